@@ -1,0 +1,426 @@
+//! The experiment config (one YAML file describes a whole experiment), parsed in one function.
+//!
+//! Parsing is: read → YAML syntax → overlay on the embedded defaults → typed deserialisation
+//! with key-path tracking → `validate` of every component. Errors name the file, the key path
+//! and, for an unknown `type`, the registered choices.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_yaml_ng::{Mapping, Value};
+
+use crate::geometry::HomographyParams;
+use crate::registry::{
+    names, AcceptanceConfig, BuildContext, ComponentKind, DescriptorHeadConfig, DetectorConfig,
+    EncoderConfig, HomographyHeadConfig, InterestPointHeadConfig, MatcherConfig, RejectorConfig,
+};
+use crate::{Error, Result};
+
+/// The embedded defaults: the classical pipeline that `xpoint register` runs with no config.
+/// This is the one place where the default components are named.
+pub const DEFAULTS_YAML: &str = include_str!("defaults.yaml");
+
+/// A whole experiment: label export, model, training, inference and evaluation.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Stage A: pseudo labels by homographic adaptation of a base detector.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub labels: Option<LabelsConfig>,
+    /// Stage B/C: the network.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelConfig>,
+    /// Stage B: training.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train: Option<TrainConfig>,
+    /// Stage C: inference (always present; defaults to the classical pipeline).
+    pub infer: InferConfig,
+    /// Evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval: Option<EvalConfig>,
+}
+
+/// Label export settings (spec §2).
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabelsConfig {
+    /// The base detector run on every view.
+    pub detector: Box<dyn DetectorConfig>,
+    /// How the two spectra's detections are accepted.
+    pub acceptance: Box<dyn AcceptanceConfig>,
+    /// Number of views, the identity included.
+    #[serde(default = "defaults::num_homographies")]
+    pub num_homographies: usize,
+    /// Parameters of the random homographies.
+    #[serde(default)]
+    pub homographies: HomographyParams,
+}
+
+/// The network: an encoder and its heads.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// The shared backbone.
+    pub encoder: Box<dyn EncoderConfig>,
+    /// The heads on top of it.
+    pub heads: HeadsConfig,
+}
+
+/// The heads of the network.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadsConfig {
+    /// Keypoint logits.
+    pub interest_point: Box<dyn InterestPointHeadConfig>,
+    /// Dense descriptors.
+    pub descriptor: Box<dyn DescriptorHeadConfig>,
+    /// Homography regression; omitted to disable.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub homography: Option<Box<dyn HomographyHeadConfig>>,
+}
+
+/// Training settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Passes over the training set.
+    pub epochs: usize,
+    /// Pairs per step.
+    pub batch_size: usize,
+    /// Learning rate.
+    pub lr: f64,
+    /// Crop size `[height, width]`.
+    pub crop: [usize; 2],
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            epochs: 3000,
+            batch_size: 16,
+            lr: 1.0e-4,
+            crop: [256, 256],
+        }
+    }
+}
+
+/// Inference: a base detector (classical pipeline) or a model, then matcher and rejector.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferConfig {
+    /// Classical detector; when absent the `model` section is used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector: Option<Box<dyn DetectorConfig>>,
+    /// Weights of the model (safetensors), relative to the config file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<PathBuf>,
+    /// Detection threshold on the keypoint probability.
+    #[serde(default = "defaults::threshold")]
+    pub threshold: f64,
+    /// Side of the NMS box in pixels.
+    #[serde(default = "defaults::nms_radius")]
+    pub nms_radius: usize,
+    /// Descriptor matcher.
+    pub matcher: Box<dyn MatcherConfig>,
+    /// Robust homography estimator.
+    pub rejector: Box<dyn RejectorConfig>,
+}
+
+/// Evaluation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// The persisted test set.
+    pub test_set: Option<PathBuf>,
+    /// Pixel thresholds of the accuracy curves.
+    pub thresholds_px: Vec<f64>,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            test_set: None,
+            thresholds_px: (1..=10).map(f64::from).collect(),
+        }
+    }
+}
+
+mod defaults {
+    pub fn num_homographies() -> usize {
+        10
+    }
+    pub fn threshold() -> f64 {
+        0.015
+    }
+    pub fn nms_radius() -> usize {
+        8
+    }
+}
+
+impl ExperimentConfig {
+    /// The embedded default experiment (the classical registration pipeline).
+    pub fn default_pipeline() -> Result<Self> {
+        Self::from_yaml_str("", "<default>")
+    }
+
+    /// Reads, resolves and validates the config file at `path`.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let cfg = Self::parse(&text, path)?;
+        let ctx = BuildContext {
+            base_dir: path.parent().map(Path::to_path_buf),
+            ..BuildContext::default()
+        };
+        cfg.validate(&ctx).map_err(|e| in_file(e, path))?;
+        Ok(cfg)
+    }
+
+    /// Parses and validates YAML text; `origin` names it in errors.
+    pub fn from_yaml_str(text: &str, origin: impl AsRef<Path>) -> Result<Self> {
+        let origin = origin.as_ref();
+        let cfg = Self::parse(text, origin)?;
+        cfg.validate(&BuildContext::default())
+            .map_err(|e| in_file(e, origin))?;
+        Ok(cfg)
+    }
+
+    fn parse(text: &str, file: &Path) -> Result<Self> {
+        let cfg_err = |key: String, reason: String| Error::Config {
+            file: file.to_path_buf(),
+            key,
+            reason,
+        };
+        let user: Value = if text.trim().is_empty() {
+            Value::Mapping(Mapping::new())
+        } else {
+            serde_yaml_ng::from_str(text).map_err(|e| cfg_err(String::new(), e.to_string()))?
+        };
+        let Value::Mapping(user) = user else {
+            return Err(cfg_err(
+                String::new(),
+                "the document must be a mapping of sections".into(),
+            ));
+        };
+        let defaults: Value = serde_yaml_ng::from_str(DEFAULTS_YAML)
+            .map_err(|e| cfg_err(String::new(), format!("embedded defaults: {e}")))?;
+        let merged = overlay_sections(defaults, user);
+        let de = merged;
+        serde_path_to_error::deserialize::<_, ExperimentConfig>(de).map_err(|e| {
+            let key = e.path().to_string();
+            let key = if key == "." { String::new() } else { key };
+            let reason = explain(&key, &e.inner().to_string());
+            cfg_err(key, reason)
+        })
+    }
+
+    /// Validates every component; errors carry the key path of the component at fault.
+    pub fn validate(&self, ctx: &BuildContext) -> Result<()> {
+        let at = |key: &str, r: Result<()>| r.map_err(|e| keyed(e, key));
+        if let Some(l) = &self.labels {
+            at("labels.detector", l.detector.validate(ctx))?;
+            at("labels.acceptance", l.acceptance.validate(ctx))?;
+            if l.num_homographies == 0 {
+                return Err(keyed(
+                    Error::invalid("num_homographies", 0, "at least 1 (the identity view)"),
+                    "labels.num_homographies",
+                ));
+            }
+            at("labels.homographies", l.homographies.validate())?;
+        }
+        if let Some(m) = &self.model {
+            at("model.encoder", m.encoder.validate(ctx))?;
+            at(
+                "model.heads.interest_point",
+                m.heads.interest_point.validate(ctx),
+            )?;
+            at("model.heads.descriptor", m.heads.descriptor.validate(ctx))?;
+            if let Some(h) = &m.heads.homography {
+                at("model.heads.homography", h.validate(ctx))?;
+            }
+        }
+        if let Some(t) = &self.train {
+            if t.batch_size == 0 || !(t.lr.is_finite() && t.lr > 0.0) || t.crop.contains(&0) {
+                return Err(keyed(
+                    Error::invalid(
+                        "train",
+                        format!("{t:?}"),
+                        "batch_size, lr and crop must be positive",
+                    ),
+                    "train",
+                ));
+            }
+        }
+        let i = &self.infer;
+        if let Some(d) = &i.detector {
+            at("infer.detector", d.validate(ctx))?;
+        } else if self.model.is_none() {
+            return Err(keyed(
+                Error::msg(
+                    "needs either `infer.detector` (classical pipeline) or a `model` section",
+                ),
+                "infer",
+            ));
+        }
+        if !(i.threshold.is_finite() && (0.0..=1.0).contains(&i.threshold)) {
+            return Err(keyed(
+                Error::invalid("threshold", i.threshold, "must be in [0, 1]"),
+                "infer.threshold",
+            ));
+        }
+        at("infer.matcher", i.matcher.validate(ctx))?;
+        at("infer.rejector", i.rejector.validate(ctx))?;
+        if let Some(e) = &self.eval {
+            if e.thresholds_px.iter().any(|t| !(t.is_finite() && *t > 0.0)) {
+                return Err(keyed(
+                    Error::invalid(
+                        "thresholds_px",
+                        format!("{:?}", e.thresholds_px),
+                        "must be positive",
+                    ),
+                    "eval.thresholds_px",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The resolved config (every default filled in) as YAML.
+    pub fn to_yaml(&self) -> Result<String> {
+        serde_yaml_ng::to_string(self)
+            .map_err(|e| Error::msg(format!("cannot write config as YAML: {e}")))
+    }
+
+    /// Writes the resolved config beside an output, atomically.
+    pub fn save_resolved(&self, path: impl AsRef<Path>) -> Result<()> {
+        crate::io::write_atomic(path, self.to_yaml()?.as_bytes())
+    }
+}
+
+/// Gives an error raised by `validate` the key path of its component.
+fn keyed(e: Error, key: &str) -> Error {
+    match e {
+        Error::Config {
+            file,
+            key: inner,
+            reason,
+        } => {
+            let key = if inner.is_empty() {
+                key.to_string()
+            } else {
+                format!("{key}.{inner}")
+            };
+            Error::Config { file, key, reason }
+        }
+        other => Error::Config {
+            file: PathBuf::new(),
+            key: key.to_string(),
+            reason: other.to_string(),
+        },
+    }
+}
+
+fn in_file(e: Error, file: &Path) -> Error {
+    match e {
+        Error::Config {
+            file: f,
+            key,
+            reason,
+        } if f.as_os_str().is_empty() => Error::Config {
+            file: file.to_path_buf(),
+            key,
+            reason,
+        },
+        other => other,
+    }
+}
+
+/// Which slot a key path names, for listing the valid choices of an unknown `type`.
+fn slot_of(key: &str) -> Option<ComponentKind> {
+    let last = key.rsplit('.').next().unwrap_or(key);
+    Some(match last {
+        "detector" => ComponentKind::Detector,
+        "acceptance" => ComponentKind::Acceptance,
+        "encoder" => ComponentKind::Encoder,
+        "interest_point" => ComponentKind::InterestPointHead,
+        "descriptor" => ComponentKind::DescriptorHead,
+        "homography" if key.contains("heads") => ComponentKind::HomographyHead,
+        "matcher" => ComponentKind::Matcher,
+        "rejector" => ComponentKind::Rejector,
+        _ => return None,
+    })
+}
+
+fn explain(key: &str, inner: &str) -> String {
+    let unknown_type = inner.contains("unknown variant")
+        || inner.contains("missing field `type`")
+        || inner.contains("tag");
+    match slot_of(key) {
+        Some(kind) if unknown_type => {
+            let choices = names(kind);
+            let list = if choices.is_empty() {
+                "none are linked into this build".to_string()
+            } else {
+                choices.join(", ")
+            };
+            format!("{inner}; valid {} types: {list}", kind.label())
+        }
+        _ => inner.to_string(),
+    }
+}
+
+/// Overlays the user's sections on the defaults: `infer` always, the other sections only when
+/// the user wrote them. A component mapping whose `type` differs from the default replaces it.
+fn overlay_sections(defaults: Value, user: Mapping) -> Value {
+    let mut out = Mapping::new();
+    let Value::Mapping(defaults) = defaults else {
+        return Value::Mapping(user);
+    };
+    let infer_key = Value::String("infer".into());
+    for (k, v) in &user {
+        let merged = match defaults.get(k) {
+            Some(d) => overlay(d.clone(), v.clone()),
+            None => v.clone(),
+        };
+        out.insert(k.clone(), merged);
+    }
+    if !out.contains_key(&infer_key) {
+        if let Some(d) = defaults.get(&infer_key) {
+            out.insert(infer_key.clone(), d.clone());
+        }
+    }
+    // A config with a model runs the learned pipeline unless it names a detector itself.
+    let user_names_detector = user
+        .get(&infer_key)
+        .and_then(|i| i.get("detector"))
+        .is_some();
+    if user.contains_key(Value::String("model".into())) && !user_names_detector {
+        if let Some(Value::Mapping(infer)) = out.get_mut(&infer_key) {
+            infer.remove(Value::String("detector".into()));
+        }
+    }
+    Value::Mapping(out)
+}
+
+fn overlay(default: Value, user: Value) -> Value {
+    match (default, user) {
+        (Value::Mapping(d), Value::Mapping(u)) => {
+            let ty = Value::String("type".into());
+            if let (Some(dt), Some(ut)) = (d.get(&ty), u.get(&ty)) {
+                if dt != ut {
+                    return Value::Mapping(u);
+                }
+            }
+            let mut out = d;
+            for (k, v) in u {
+                let merged = match out.remove(&k) {
+                    Some(dv) => overlay(dv, v),
+                    None => v,
+                };
+                out.insert(k, merged);
+            }
+            Value::Mapping(out)
+        }
+        (_, u) => u,
+    }
+}

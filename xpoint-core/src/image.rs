@@ -1,0 +1,302 @@
+//! `Image`: single- or three-channel f32 pixels in `[0, 1]`, row-major, loaded from PNG, JPEG,
+//! BMP or TIFF (8- or 16-bit, 16-bit kept at full precision) and saved as PNG.
+
+use std::path::Path;
+
+use image::{DynamicImage, ImageBuffer, ImageReader, Luma, Rgb};
+
+use crate::{io::write_atomic_with, Error, Result};
+
+/// Gray weights of OpenCV's `BGR2GRAY` (ITU-R BT.601), which the reference uses.
+const GRAY_WEIGHTS: [f32; 3] = [0.299, 0.587, 0.114];
+
+/// A row-major image with interleaved channels (1 = gray, 3 = RGB), values in `[0, 1]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    width: usize,
+    height: usize,
+    channels: usize,
+    data: Vec<f32>,
+}
+
+impl Image {
+    /// Wraps a buffer of `width × height × channels` values.
+    pub fn new(width: usize, height: usize, channels: usize, data: Vec<f32>) -> Result<Self> {
+        if channels != 1 && channels != 3 {
+            return Err(Error::invalid(
+                "channels",
+                channels,
+                "must be 1 (gray) or 3 (RGB)",
+            ));
+        }
+        if width == 0 || height == 0 {
+            return Err(Error::invalid(
+                "image size",
+                format!("{width}x{height}"),
+                "must be non-empty",
+            ));
+        }
+        if data.len() != width * height * channels {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "{width}x{height}x{channels} image needs {} values, got {}",
+                    width * height * channels,
+                    data.len()
+                ),
+            });
+        }
+        Ok(Image {
+            width,
+            height,
+            channels,
+            data,
+        })
+    }
+
+    /// A gray image from a row-major buffer.
+    pub fn from_gray(width: usize, height: usize, data: Vec<f32>) -> Result<Self> {
+        Self::new(width, height, 1, data)
+    }
+
+    /// A gray image filled with `value`.
+    pub fn filled(width: usize, height: usize, value: f32) -> Result<Self> {
+        Self::new(width, height, 1, vec![value; width * height])
+    }
+
+    /// Loads a file keeping its colour: gray stays gray, colour becomes RGB (alpha dropped).
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let img = decode(path)?;
+        let gray = matches!(
+            img,
+            DynamicImage::ImageLuma8(_)
+                | DynamicImage::ImageLuma16(_)
+                | DynamicImage::ImageLumaA8(_)
+                | DynamicImage::ImageLumaA16(_)
+        );
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let out = if gray {
+            Image::new(w, h, 1, img.to_luma32f().into_raw())
+        } else {
+            Image::new(w, h, 3, img.to_rgb32f().into_raw())
+        };
+        out.map_err(|e| Error::image(path, e.to_string()))
+    }
+
+    /// Loads a file as gray (colour converted with OpenCV's BGR2GRAY weights).
+    pub fn load_gray(path: impl AsRef<Path>) -> Result<Self> {
+        Ok(Self::load(path)?.to_gray())
+    }
+
+    /// Loads a file as RGB (gray replicated).
+    pub fn load_rgb(path: impl AsRef<Path>) -> Result<Self> {
+        Ok(Self::load(path)?.to_rgb())
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Number of channels (1 or 3).
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// The interleaved row-major buffer.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+
+    /// Mutable access to the buffer.
+    pub fn data_mut(&mut self) -> &mut [f32] {
+        &mut self.data
+    }
+
+    /// Consumes the image, returning its buffer.
+    pub fn into_data(self) -> Vec<f32> {
+        self.data
+    }
+
+    /// Value at column `x`, row `y`, channel `c` (panics when out of range: an internal index).
+    pub fn get(&self, x: usize, y: usize, c: usize) -> f32 {
+        self.data[(y * self.width + x) * self.channels + c]
+    }
+
+    /// The gray version (a copy when already gray).
+    pub fn to_gray(&self) -> Image {
+        if self.channels == 1 {
+            return self.clone();
+        }
+        let data = self
+            .data
+            .chunks_exact(3)
+            .map(|p| GRAY_WEIGHTS[0] * p[0] + GRAY_WEIGHTS[1] * p[1] + GRAY_WEIGHTS[2] * p[2])
+            .collect();
+        Image {
+            width: self.width,
+            height: self.height,
+            channels: 1,
+            data,
+        }
+    }
+
+    /// The RGB version (gray replicated to three channels).
+    pub fn to_rgb(&self) -> Image {
+        if self.channels == 3 {
+            return self.clone();
+        }
+        let data = self.data.iter().flat_map(|&v| [v, v, v]).collect();
+        Image {
+            width: self.width,
+            height: self.height,
+            channels: 3,
+            data,
+        }
+    }
+
+    /// Gray values quantised as OpenCV's `(img * 255).astype(uint8)` does (truncation).
+    pub fn to_u8_truncated(&self) -> Vec<u8> {
+        self.to_gray()
+            .data
+            .iter()
+            .map(|&v| (v.clamp(0.0, 1.0) * 255.0) as u8)
+            .collect()
+    }
+
+    /// True when every pixel is finite.
+    pub fn is_finite(&self) -> bool {
+        self.data.iter().all(|v| v.is_finite())
+    }
+
+    /// Saves as an 8-bit PNG (gray or RGB), written atomically.
+    pub fn save_png(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let bytes: Vec<u8> = self
+            .data
+            .iter()
+            .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect();
+        let (w, h) = (self.width as u32, self.height as u32);
+        let dynimg = if self.channels == 1 {
+            ImageBuffer::<Luma<u8>, _>::from_raw(w, h, bytes).map(DynamicImage::ImageLuma8)
+        } else {
+            ImageBuffer::<Rgb<u8>, _>::from_raw(w, h, bytes).map(DynamicImage::ImageRgb8)
+        };
+        let dynimg =
+            dynimg.ok_or_else(|| Error::image(path, "buffer does not match the image size"))?;
+        let mut encoded = Vec::new();
+        dynimg
+            .write_to(
+                &mut std::io::Cursor::new(&mut encoded),
+                image::ImageFormat::Png,
+            )
+            .map_err(|e| Error::image(path, format!("cannot encode PNG: {e}")))?;
+        write_atomic_with(path, |f| std::io::Write::write_all(f, &encoded))
+    }
+}
+
+fn decode(path: &Path) -> Result<DynamicImage> {
+    if !path.exists() {
+        return Err(Error::image(path, "file not found"));
+    }
+    let reader = ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    if reader.format().is_none() {
+        return Err(Error::image(
+            path,
+            "unsupported or unrecognised image format (expected PNG, JPEG, BMP or TIFF)",
+        ));
+    }
+    // Decoders may panic on adversarial input in rare cases; never let that reach the user.
+    let decoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode()));
+    match decoded {
+        Ok(Ok(img)) => Ok(img),
+        Ok(Err(e)) => Err(Error::image(path, format!("cannot decode: {e}"))),
+        Err(_) => Err(Error::image(path, "decoder failed on a corrupt file")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_round_trip_gray_and_rgb() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = Image::from_gray(3, 2, vec![0.0, 0.5, 1.0, 0.25, 0.75, 1.0]).unwrap();
+        let p = dir.path().join("g.png");
+        g.save_png(&p).unwrap();
+        let back = Image::load(&p).unwrap();
+        assert_eq!(back.channels(), 1);
+        for (a, b) in g.data().iter().zip(back.data()) {
+            assert!((a - b).abs() <= 0.5 / 255.0 + 1e-6);
+        }
+        let rgb = g.to_rgb();
+        let p = dir.path().join("c.png");
+        rgb.save_png(&p).unwrap();
+        assert_eq!(Image::load(&p).unwrap().channels(), 3);
+        assert_eq!(Image::load_gray(&p).unwrap().channels(), 1);
+    }
+
+    #[test]
+    fn sixteen_bit_keeps_precision() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.png");
+        let raw: Vec<u16> = vec![0, 1, 32768, 65535];
+        ImageBuffer::<Luma<u16>, _>::from_raw(2, 2, raw)
+            .unwrap()
+            .save(&p)
+            .unwrap();
+        let img = Image::load(&p).unwrap();
+        assert!((img.data()[1] - 1.0 / 65535.0).abs() < 1e-9);
+        assert!((img.data()[3] - 1.0).abs() < 1e-7);
+    }
+
+    #[test]
+    fn bad_files_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nope.png");
+        assert!(Image::load(&missing)
+            .unwrap_err()
+            .to_string()
+            .contains("nope.png"));
+        let corrupt = dir.path().join("bad.png");
+        std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\nnot really").unwrap();
+        assert!(Image::load(&corrupt)
+            .unwrap_err()
+            .to_string()
+            .contains("bad.png"));
+        let text = dir.path().join("t.txt");
+        std::fs::write(&text, b"hello").unwrap();
+        let e = Image::load(&text).unwrap_err().to_string();
+        assert!(e.contains("t.txt") && e.contains("unsupported"), "{e}");
+    }
+
+    #[test]
+    fn truncated_png_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("full.png");
+        Image::filled(64, 64, 0.3).unwrap().save_png(&p).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let cut = dir.path().join("cut.png");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        assert!(Image::load(&cut)
+            .unwrap_err()
+            .to_string()
+            .contains("cut.png"));
+    }
+
+    #[test]
+    fn gray_uses_bt601_weights() {
+        let img = Image::new(1, 1, 3, vec![1.0, 0.0, 0.0]).unwrap();
+        assert!((img.to_gray().data()[0] - 0.299).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,1 @@
+//! RIFT2: radiation-variation insensitive feature transform (Li et al.).

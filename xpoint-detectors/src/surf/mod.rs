@@ -1,0 +1,1 @@
+//! SURF: speeded-up robust features (Bay et al., CVIU 2008).

@@ -1,0 +1,1 @@
+//! Robust homography estimation: RANSAC and MAGSAC++.
