@@ -1,1 +1,53 @@
-fn main() {}
+//! `xpoint`: multispectral image registration from the command line.
+
+mod commands;
+mod plugins;
+mod viz;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Multispectral image registration: keypoints, matching across the spectral gap, and the
+/// homography that aligns two images.
+#[derive(Debug, Parser)]
+#[command(name = "xpoint", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List every registered component, grouped by kind.
+    List(commands::list::Args),
+    /// Check a config file: exit 0 when valid, otherwise print the error and exit 1.
+    ValidateConfig(commands::validate::Args),
+    /// Detect keypoints and descriptors in one image and write them as JSON.
+    Detect(commands::detect::Args),
+    /// Register image A onto image B: homography, matches and overlays.
+    Register(commands::register::Args),
+    /// Pseudo labels for aligned pairs by homographic adaptation (resumable JSON lines).
+    Label(commands::label::Args),
+    /// Draw one pair's labels on both images side by side (PNG).
+    ShowLabels(commands::show_labels::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::List(a) => commands::list::run(a),
+        Command::ValidateConfig(a) => commands::validate::run(a),
+        Command::Detect(a) => commands::detect::run(a),
+        Command::Register(a) => commands::register::run(a),
+        Command::Label(a) => commands::label::run(a),
+        Command::ShowLabels(a) => commands::show_labels::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

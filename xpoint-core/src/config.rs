@@ -40,7 +40,8 @@ pub struct ExperimentConfig {
     pub eval: Option<EvalConfig>,
 }
 
-/// Label export settings (spec §2).
+/// Label export settings (spec §2). Defaults are those of the shipped export config
+/// (`config_export_keypoints.yaml`, spec §2.2); the paper's values are noted where they differ.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LabelsConfig {
@@ -48,12 +49,41 @@ pub struct LabelsConfig {
     pub detector: Box<dyn DetectorConfig>,
     /// How the two spectra's detections are accepted.
     pub acceptance: Box<dyn AcceptanceConfig>,
-    /// Number of views, the identity included.
+    /// Number of views, the identity included (10; the paper says 100).
     #[serde(default = "defaults::num_homographies")]
     pub num_homographies: usize,
-    /// Parameters of the random homographies.
-    #[serde(default)]
+    /// Parameters of the random homographies; keys left out take the export config's values
+    /// (scaling 0.2, perspective 0.2/0.2, patch ratio 0.85, max angle 1.57).
+    #[serde(
+        default = "defaults::label_homographies",
+        deserialize_with = "defaults::over_label_homographies"
+    )]
     pub homographies: HomographyParams,
+    /// Seed of the homography sampler; each pair's stream is derived from (seed, pair name).
+    #[serde(default)]
+    pub seed: u64,
+    /// Erosion of each view's valid mask in pixels (3).
+    #[serde(default = "defaults::erosion_radius")]
+    pub erosion_radius: usize,
+    /// Erode the valid mask from the image boundary too (true).
+    #[serde(default = "defaults::yes")]
+    pub mask_border: bool,
+    /// A pixel must be valid in at least this many views (identity included) to be labelled (5).
+    #[serde(default = "defaults::min_count")]
+    pub min_count: usize,
+    /// Final threshold on the aggregated probability, also the NMS candidate threshold (0.015).
+    #[serde(default = "defaults::threshold")]
+    pub detection_threshold: f64,
+    /// Side of the NMS box in pixels; 0 disables NMS (8).
+    #[serde(default = "defaults::nms_radius")]
+    pub nms: usize,
+    /// Keep at most this many labels per image after NMS, strongest first; 0 keeps all (0).
+    #[serde(default)]
+    pub top_k: usize,
+    /// Warp views with the reference's kornia tensor warper (spec §1.4, a `W/(W−1)` stretch)
+    /// so that labels match the reference (true); false uses the exact warp.
+    #[serde(default = "defaults::yes")]
+    pub reference_compat: bool,
 }
 
 /// The network: an encoder and its heads.
@@ -155,6 +185,45 @@ mod defaults {
     pub fn nms_radius() -> usize {
         8
     }
+    pub fn erosion_radius() -> usize {
+        3
+    }
+    pub fn min_count() -> usize {
+        5
+    }
+    pub fn yes() -> bool {
+        true
+    }
+    /// The homographies of the shipped export config (spec §2.2).
+    pub fn label_homographies() -> crate::geometry::HomographyParams {
+        crate::geometry::HomographyParams {
+            scaling_amplitude: 0.2,
+            perspective_amplitude_x: 0.2,
+            perspective_amplitude_y: 0.2,
+            patch_ratio: 0.85,
+            max_angle: 1.57,
+            ..Default::default()
+        }
+    }
+    /// Overlays the keys a user wrote on [`label_homographies`], so that a partial mapping
+    /// does not fall back to the sampler's own defaults.
+    pub fn over_label_homographies<'de, D: serde::Deserializer<'de>>(
+        d: D,
+    ) -> Result<crate::geometry::HomographyParams, D::Error> {
+        use serde::de::Error as _;
+        let user = <serde_yaml_ng::Value as serde::Deserialize>::deserialize(d)?;
+        let mut base = serde_yaml_ng::to_value(label_homographies()).map_err(D::Error::custom)?;
+        if let (serde_yaml_ng::Value::Mapping(b), serde_yaml_ng::Value::Mapping(u)) =
+            (&mut base, &user)
+        {
+            for (k, v) in u {
+                b.insert(k.clone(), v.clone());
+            }
+        } else if !user.is_null() {
+            return Err(D::Error::custom("`homographies` must be a mapping"));
+        }
+        serde_yaml_ng::from_value(base).map_err(D::Error::custom)
+    }
 }
 
 impl ExperimentConfig {
@@ -227,6 +296,23 @@ impl ExperimentConfig {
                 ));
             }
             at("labels.homographies", l.homographies.validate())?;
+            if !(l.detection_threshold.is_finite() && (0.0..=1.0).contains(&l.detection_threshold))
+            {
+                return Err(keyed(
+                    Error::invalid("detection_threshold", l.detection_threshold, "in [0, 1]"),
+                    "labels.detection_threshold",
+                ));
+            }
+            if l.min_count > l.num_homographies {
+                return Err(keyed(
+                    Error::invalid(
+                        "min_count",
+                        l.min_count,
+                        format!("at most num_homographies ({})", l.num_homographies),
+                    ),
+                    "labels.min_count",
+                ));
+            }
         }
         if let Some(m) = &self.model {
             at("model.encoder", m.encoder.validate(ctx))?;
@@ -422,5 +508,67 @@ fn overlay(default: Value, user: Value) -> Value {
             Value::Mapping(out)
         }
         (_, u) => u,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn yaml(s: &str) -> Value {
+        serde_yaml_ng::from_str(s).unwrap()
+    }
+
+    fn mapping(s: &str) -> Mapping {
+        match yaml(s) {
+            Value::Mapping(m) => m,
+            _ => panic!("not a mapping"),
+        }
+    }
+
+    #[test]
+    fn overlay_keeps_default_type_and_merges_fields() {
+        let d = yaml("infer: { matcher: { type: mnn, metric: l2 }, rejector: { type: magsac } }");
+        let out = overlay_sections(d, mapping("infer: { matcher: { ratio: 0.8 } }"));
+        assert_eq!(out, yaml("infer: { matcher: { type: mnn, metric: l2, ratio: 0.8 }, rejector: { type: magsac } }"));
+    }
+
+    #[test]
+    fn overlay_replaces_a_component_of_another_type() {
+        let d = yaml("infer: { matcher: { type: mnn, metric: l2 } }");
+        let out = overlay_sections(d, mapping("infer: { matcher: { type: other } }"));
+        assert_eq!(out, yaml("infer: { matcher: { type: other } }"));
+    }
+
+    #[test]
+    fn sections_the_user_omits_stay_out_except_infer() {
+        let d = yaml("infer: { matcher: { type: mnn } }\nlabels: { num_homographies: 10 }");
+        let out = overlay_sections(d, Mapping::new());
+        assert_eq!(out, yaml("infer: { matcher: { type: mnn } }"));
+    }
+
+    #[test]
+    fn a_model_drops_the_default_detector() {
+        let d = yaml("infer: { detector: { type: rift2 }, matcher: { type: mnn } }");
+        let out = overlay_sections(d, mapping("model: { encoder: { type: cnn } }"));
+        assert_eq!(out.get("infer"), Some(&yaml("{ matcher: { type: mnn } }")));
+    }
+
+    #[test]
+    fn non_mapping_document_is_rejected() {
+        let e = ExperimentConfig::from_yaml_str("- a\n- b\n", "list.yaml").unwrap_err().to_string();
+        assert!(e.contains("list.yaml") && e.contains("mapping"), "{e}");
+    }
+
+    #[test]
+    fn unknown_top_level_key_names_it() {
+        let e = ExperimentConfig::parse("trian: {}\n", Path::new("x.yaml")).unwrap_err().to_string();
+        assert!(e.contains("x.yaml") && e.contains("trian"), "{e}");
+    }
+
+    #[test]
+    fn embedded_defaults_parse_as_yaml() {
+        let v: Value = serde_yaml_ng::from_str(DEFAULTS_YAML).unwrap();
+        assert!(v.get("infer").is_some());
     }
 }

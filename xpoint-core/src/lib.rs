@@ -12,6 +12,7 @@ pub mod image;
 pub mod io;
 pub mod pipeline;
 pub mod registry;
+pub mod tensor_ops;
 pub mod traits;
 pub mod types;
 pub mod warp;

@@ -61,9 +61,11 @@ pub fn read_npy(path: impl AsRef<Path>) -> NpyArray {
         "{}: only C-order arrays are supported",
         path.display()
     );
+    // npyz renders the dtype as a Python literal (`'<f4'`): strip quotes and byte order.
     let descr = npy.dtype().descr();
-    let data: Vec<f64> = match descr.trim_start_matches(['<', '|', '=']) {
-        "f8" => npy.into_vec::<f64>().map(|v| v),
+    let code = descr.trim_matches(|c| c == '\'' || c == '"').trim_start_matches(['<', '|', '=']).to_string();
+    let data: Vec<f64> = match code.as_str() {
+        "f8" => npy.into_vec::<f64>(),
         "f4" => npy
             .into_vec::<f32>()
             .map(|v| v.into_iter().map(f64::from).collect()),

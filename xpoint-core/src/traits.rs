@@ -72,14 +72,28 @@ pub trait Encoder: Send + Sync + std::fmt::Debug {
     fn stride(&self) -> usize;
 }
 
-/// The interest-point head: features → `B×65×Hc×Wc` logits (64 cell positions + dustbin).
+/// The interest-point head: features → `B×(s²+1)×Hc×Wc` logits (`s²` cell positions, class
+/// `s·dy + dx`, then the dustbin; 65 channels at stride 8).
 pub trait InterestPointHead: Send + Sync + std::fmt::Debug {
-    /// Logits from encoder features.
+    /// Logits from encoder features `B×C×Hc×Wc`.
     fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor>;
-    /// Full-resolution probabilities `B×H×W` from logits.
+    /// Full-resolution probabilities `B×H×W` from logits (softmax, dustbin dropped,
+    /// depth-to-space).
     fn probabilities(&self, logits: &Tensor) -> Result<Tensor>;
-    /// Detector loss against keypoint label maps `B×H×W` and a valid mask `B×H×W`.
+    /// Detector loss (a scalar) against keypoint label maps `B×H×W` (1 at keypoints) and a
+    /// valid mask `B×H×W` (1 where the image is valid).
     fn loss(&self, logits: &Tensor, labels: &Tensor, valid: &Tensor) -> Result<Tensor>;
+}
+
+/// The parts of a descriptor loss, each a scalar: `total = positive + negative`.
+#[derive(Clone, Debug)]
+pub struct DescriptorLoss {
+    /// The loss to minimise.
+    pub total: Tensor,
+    /// The part from corresponding cells (`λ_d·s·max(0, m_p − d)`).
+    pub positive: Tensor,
+    /// The part from non-corresponding cells (`(1−s)·max(0, d − m_n)`).
+    pub negative: Tensor,
 }
 
 /// The descriptor head: features → dense `B×D×Hc×Wc` descriptors (L2-normalised along D).
@@ -88,22 +102,25 @@ pub trait DescriptorHead: Send + Sync + std::fmt::Debug {
     fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor>;
     /// Descriptor length `D`.
     fn dim(&self) -> usize;
-    /// Hinge loss between the dense descriptors of an image pair related by `homographies`
-    /// (`B×3×3`, first → second), restricted to the second image's valid mask.
+    /// Hinge loss between the dense descriptors of the two images of a pair. Each image has
+    /// its homography `B×3×3` from the common original frame to that image (`(x, y, 1)`,
+    /// identity for the unwarped one) and its valid mask `B×H×W`.
     fn loss(
         &self,
         first: &Tensor,
         second: &Tensor,
-        homographies: &Tensor,
-        valid: &Tensor,
-    ) -> Result<Tensor>;
+        first_homography: &Tensor,
+        second_homography: &Tensor,
+        first_valid: &Tensor,
+        second_valid: &Tensor,
+    ) -> Result<DescriptorLoss>;
 }
 
 /// The homography regression head: features of a pair → `B×8` corner offsets.
 pub trait HomographyHead: Send + Sync + std::fmt::Debug {
-    /// Regresses the 4-point parameterisation from both images' features.
+    /// Regresses the 4-point parameterisation from both images' features (`B×C×Hc×Wc`).
     fn forward_t(&self, first: &Tensor, second: &Tensor, train: bool) -> Result<Tensor>;
-    /// Loss against the target `B×8`.
+    /// Loss (a scalar) against the target corner displacements `B×8`.
     fn loss(&self, predicted: &Tensor, target: &Tensor) -> Result<Tensor>;
 }
 

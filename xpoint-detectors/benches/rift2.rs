@@ -1,1 +1,53 @@
-fn main() {}
+//! RIFT2 detect + describe (spec §3.2) on a 500×500 and the 640×512 thermal sample.
+//! Reference: about 3 s per 512×640 image on 2 cores (fixture README).
+
+use std::path::PathBuf;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use xpoint_core::{BaseDetector, Image};
+use xpoint_detectors::rift2::{compute_maps, Rift2Config, Rift2Detector};
+
+fn shared() -> Option<PathBuf> {
+    let dir = std::env::var_os("XPOINT_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"));
+    dir.join("data/samples").is_dir().then_some(dir)
+}
+
+fn bench(c: &mut Criterion) {
+    let Some(dir) = shared() else {
+        eprintln!("skipping rift2 bench: shared data folder not found (set XPOINT_SHARED)");
+        return;
+    };
+    let Ok(det) = Rift2Detector::new(Rift2Config::default()) else {
+        eprintln!("rift2 bench: the default config was rejected");
+        return;
+    };
+    for (name, file) in [
+        ("rift2_500x500_day_night", "day-night/pair1.jpg"),
+        ("rift2_640x512_thermal", "thermal-optical-mp/pair1.png"),
+    ] {
+        let img = match Image::load(dir.join("data/samples").join(file)) {
+            Ok(img) => img,
+            Err(e) => {
+                eprintln!("skipping {name}: {e}");
+                continue;
+            }
+        };
+        c.bench_function(name, |b| {
+            b.iter(|| det.detect(std::hint::black_box(&img)).map(|f| f.len()))
+        });
+        // The phase-congruency part alone (FFTs, filter bank from the cache, MIM).
+        c.bench_function(&format!("{name}_maps_only"), |b| {
+            b.iter(|| compute_maps(std::hint::black_box(&img), det.config()).map(|m| m.width))
+        });
+    }
+}
+
+criterion_group! {
+    name = benches;
+    // Each iteration takes a fraction of a second: a few samples suffice.
+    config = Criterion::default().sample_size(10);
+    targets = bench
+}
+criterion_main!(benches);

@@ -1,1 +1,9 @@
-//! placeholder
+//! Network encoders for xpoint on candle: the MultiPoint/SuperPoint CNN (Swin-T and VMamba-T
+//! follow).
+//!
+//! Every encoder maps `B×C_in×H×W` images to `B×C×H/8×W/8` features and is registered in the
+//! component catalog (`xpoint list`).
+
+pub mod cnn;
+
+pub use cnn::{CnnEncoder, CnnEncoderConfig};

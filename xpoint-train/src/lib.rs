@@ -1,1 +1,10 @@
-//! placeholder
+//! Training-side stages of xpoint: pair datasets, augmentation, pseudo-label export by
+//! homographic adaptation, and the trainer.
+//!
+//! Stage A (pseudo labels, spec §2) lives in [`labels`]: a base detector is run on an aligned
+//! pair under random homographies, the two spectra's detections are combined by a
+//! [`xpoint_core::KeypointAcceptance`] rule, and the result is written to a resumable
+//! [`labels::LabelSet`] file. Pairs come from [`data`].
+
+pub mod data;
+pub mod labels;

@@ -1,9 +1,12 @@
-//! Image and keypoint warping by homographies (OpenCV `warpPerspective` semantics).
+//! Image and keypoint warping by homographies (OpenCV `warpPerspective` semantics), valid
+//! masks, and PyTorch's `grid_sample` on plain buffers.
 
+mod grid_sample;
 mod keypoints;
 mod mask;
 mod perspective;
 
+pub use grid_sample::{grid_sample, GridSampleOptions, Padding};
 pub use keypoints::*;
 pub use mask::*;
 pub use perspective::*;

@@ -1,0 +1,15 @@
+//! The library example (`tests/examples/register_pair.rs`) is compiled by `cargo test` as an
+//! example target; here it is also run on the shipped pair and its result checked.
+
+#[path = "../examples/register_pair.rs"]
+mod register_pair;
+
+#[test]
+fn example_registers_the_shipped_pair() {
+    let (a, b) = register_pair::shipped_pair();
+    let reg = register_pair::register(&a, &b).unwrap();
+    let r = reg.homography().expect("a homography").to_rows();
+    // The infrared and optical images are about 180° apart.
+    assert!(r[0][0] < -0.9 && r[1][1] < -0.9, "{r:?}");
+    assert!(reg.estimate.num_inliers() >= 50, "{} inliers", reg.estimate.num_inliers());
+}

@@ -1,0 +1,92 @@
+//! `xpoint register A B --out DIR`: the main job.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use serde::Serialize;
+use xpoint_core::pipeline::{Pipeline, Timings};
+use xpoint_core::{Image, Result};
+
+use crate::viz;
+
+/// Arguments of `xpoint register`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Image A (its pixels are mapped by the homography).
+    pub a: PathBuf,
+    /// Image B (the target frame).
+    pub b: PathBuf,
+    /// Output folder: homography.json, matches.png, warped.png, checkerboard.png, config.yaml.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Experiment config (default: the embedded RIFT2 + MNN + MAGSAC++ pipeline).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Side of the checkerboard tiles in pixels.
+    #[arg(long, default_value_t = 64)]
+    pub tile: usize,
+}
+
+#[derive(Serialize)]
+struct Report {
+    /// Row-major 3×3 mapping pixels of A to pixels of B, or null.
+    #[serde(rename = "H")]
+    h: Option<[[f64; 3]; 3]>,
+    matches: usize,
+    inliers: usize,
+    keypoints: [usize; 2],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reason: Option<String>,
+    images: [String; 2],
+    timings_ms: Timings,
+}
+
+/// Runs the registration and writes every output.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let (cfg, ctx) = super::load_config(args.config.as_deref())?;
+    let pipeline = Pipeline::from_config(&cfg, &ctx)?;
+    let a = Image::load(&args.a)?;
+    let b = Image::load(&args.b)?;
+    let reg = pipeline.register(&a, &b)?;
+    std::fs::create_dir_all(&args.out).map_err(|e| xpoint_core::Error::io(&args.out, e))?;
+    cfg.save_resolved(args.out.join("config.yaml"))?;
+    let report = Report {
+        h: reg.homography().map(|h| h.to_rows()),
+        matches: reg.matches.len(),
+        inliers: reg.estimate.num_inliers(),
+        keypoints: [reg.first.len(), reg.second.len()],
+        reason: reg.estimate.reason.clone(),
+        images: [args.a.display().to_string(), args.b.display().to_string()],
+        timings_ms: reg.timings.clone(),
+    };
+    xpoint_core::io::write_json_atomic(args.out.join("homography.json"), &report)?;
+    viz::draw_matches(&a, &b, &reg.first, &reg.second, &reg.matches, &reg.estimate.inliers)?.save_png(args.out.join("matches.png"))?;
+    match reg.homography() {
+        Some(h) => {
+            write_overlays(&a, &b, h, args.tile, &args.out)?;
+            eprintln!(
+                "registered {} -> {}: {} matches, {} inliers; outputs in {}",
+                args.a.display(),
+                args.b.display(),
+                report.matches,
+                report.inliers,
+                args.out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        None => {
+            // Overlays of an earlier run in the same folder would contradict this result.
+            for stale in ["warped.png", "checkerboard.png"] {
+                let _ = std::fs::remove_file(args.out.join(stale));
+            }
+            eprintln!("no homography found: {}", report.reason.as_deref().unwrap_or("unknown reason"));
+            Ok(ExitCode::from(2))
+        }
+    }
+}
+
+fn write_overlays(a: &Image, b: &Image, h: &xpoint_core::Homography, tile: usize, out: &std::path::Path) -> Result<()> {
+    let warped = viz::warp_into(a, h, b.width(), b.height())?;
+    warped.save_png(out.join("warped.png"))?;
+    viz::checkerboard(b, &warped, tile)?.save_png(out.join("checkerboard.png"))
+}

@@ -1,0 +1,130 @@
+//! Pictures a person would rather look at: matches side by side, the warped image and a
+//! checkerboard overlay.
+
+use xpoint_core::warp::{warp_perspective, Border, Interpolation};
+use xpoint_core::{Features, Homography, Image, Matches, Result};
+
+const INLIER: [f32; 3] = [0.1, 0.9, 0.2];
+const OUTLIER: [f32; 3] = [0.95, 0.15, 0.1];
+
+/// RGB canvas with both images side by side (first left) and one line per match: inliers green
+/// over outliers red.
+pub fn draw_matches(first: &Image, second: &Image, fa: &Features, fb: &Features, matches: &Matches, inliers: &[bool]) -> Result<Image> {
+    let (a, b) = (first.to_rgb(), second.to_rgb());
+    let width = a.width() + b.width();
+    let height = a.height().max(b.height());
+    let mut data = vec![0.0f32; width * height * 3];
+    for (img, x0) in [(&a, 0usize), (&b, a.width())] {
+        for y in 0..img.height() {
+            let src = &img.data()[y * img.width() * 3..(y + 1) * img.width() * 3];
+            let start = (y * width + x0) * 3;
+            data[start..start + src.len()].copy_from_slice(src);
+        }
+    }
+    let mut canvas = Image::new(width, height, 3, data)?;
+    let offset = a.width() as f64;
+    // Outliers first so that inliers stay visible on top.
+    for pass_inliers in [false, true] {
+        for (i, m) in matches.matches.iter().enumerate() {
+            let is_inlier = inliers.get(i).copied().unwrap_or(false);
+            if is_inlier != pass_inliers {
+                continue;
+            }
+            let (Some(ka), Some(kb)) = (fa.keypoints.get(m.query), fb.keypoints.get(m.train)) else { continue };
+            let colour = if is_inlier { INLIER } else { OUTLIER };
+            let alpha = if is_inlier { 0.9 } else { 0.35 };
+            let (x0, y0, x1, y1) = (ka.x as f64, ka.y as f64, kb.x as f64 + offset, kb.y as f64);
+            draw_line(&mut canvas, x0, y0, x1, y1, colour, alpha);
+            draw_dot(&mut canvas, x0, y0, colour);
+            draw_dot(&mut canvas, x1, y1, colour);
+        }
+    }
+    Ok(canvas)
+}
+
+/// `first` warped into the frame of `second` (`width × height`) by `h`.
+pub fn warp_into(first: &Image, h: &Homography, width: usize, height: usize) -> Result<Image> {
+    warp_perspective(first, h, width, height, Interpolation::Bilinear, Border::Constant(0.0))
+}
+
+/// Tiles of `base` and `overlay` alternating like a chessboard (both the same size).
+pub fn checkerboard(base: &Image, overlay: &Image, tile: usize) -> Result<Image> {
+    let (a, b) = (base.to_rgb(), overlay.to_rgb());
+    let tile = tile.max(1);
+    let (w, h) = (a.width(), a.height());
+    let mut data = a.data().to_vec();
+    for y in 0..h.min(b.height()) {
+        for x in 0..w.min(b.width()) {
+            if ((x / tile) + (y / tile)) % 2 == 1 {
+                let i = (y * w + x) * 3;
+                let j = (y * b.width() + x) * 3;
+                data[i..i + 3].copy_from_slice(&b.data()[j..j + 3]);
+            }
+        }
+    }
+    Image::new(w, h, 3, data)
+}
+
+fn blend(img: &mut Image, x: i64, y: i64, colour: [f32; 3], alpha: f32) {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    if x < 0 || y < 0 || x >= w || y >= h {
+        return;
+    }
+    let i = ((y * w + x) * 3) as usize;
+    let px = &mut img.data_mut()[i..i + 3];
+    for c in 0..3 {
+        px[c] = px[c] * (1.0 - alpha) + colour[c] * alpha;
+    }
+}
+
+fn draw_line(img: &mut Image, x0: f64, y0: f64, x1: f64, y1: f64, colour: [f32; 3], alpha: f32) {
+    let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
+    if steps > 100_000 {
+        return;
+    }
+    for s in 0..=steps {
+        let t = s as f64 / steps as f64;
+        blend(img, (x0 + t * (x1 - x0)).round() as i64, (y0 + t * (y1 - y0)).round() as i64, colour, alpha);
+    }
+}
+
+fn draw_dot(img: &mut Image, x: f64, y: f64, colour: [f32; 3]) {
+    let (cx, cy) = (x.round() as i64, y.round() as i64);
+    for dy in -2..=2i64 {
+        for dx in -2..=2i64 {
+            if dx * dx + dy * dy <= 5 {
+                blend(img, cx + dx, cy + dy, colour, 1.0);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use xpoint_core::{Keypoint, Match};
+
+    #[test]
+    fn matches_canvas_has_both_images_and_coloured_lines() {
+        let a = Image::filled(10, 8, 0.0).unwrap();
+        let b = Image::filled(6, 12, 0.0).unwrap();
+        let fa = Features::new(vec![Keypoint::new(2.0, 2.0, 1.0)], None).unwrap();
+        let fb = Features::new(vec![Keypoint::new(3.0, 9.0, 1.0)], None).unwrap();
+        let m = Matches { matches: vec![Match { query: 0, train: 0, distance: 0.0 }] };
+        let c = draw_matches(&a, &b, &fa, &fb, &m, &[true]).unwrap();
+        assert_eq!((c.width(), c.height()), (16, 12));
+        // The inlier endpoint in the second image is green.
+        let i = (9 * 16 + 13) * 3;
+        assert!(c.data()[i + 1] > 0.8 && c.data()[i] < 0.2);
+    }
+
+    #[test]
+    fn checkerboard_alternates_tiles() {
+        let a = Image::filled(4, 4, 0.0).unwrap();
+        let b = Image::filled(4, 4, 1.0).unwrap();
+        let c = checkerboard(&a, &b, 2).unwrap();
+        assert_eq!(c.data()[0], 0.0);
+        assert_eq!(c.data()[2 * 3], 1.0);
+        assert_eq!(c.data()[(2 * 4 + 2) * 3], 0.0);
+    }
+}

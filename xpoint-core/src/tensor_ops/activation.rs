@@ -1,0 +1,194 @@
+//! Softplus (PyTorch's, threshold 20, exact `log1p`), drop path and dropout with explicit
+//! random number generators (so that training is reproducible from the seed).
+
+use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
+use rand::Rng;
+
+use super::util::{ensure_cpu_f32, f32_slice};
+use crate::{Error, Result};
+
+/// Above this, softplus is the identity (PyTorch's default threshold, beta 1).
+const SOFTPLUS_THRESHOLD: f32 = 20.0;
+
+struct Softplus;
+
+impl CustomOp1 for Softplus {
+    fn name(&self) -> &'static str {
+        "softplus"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        let out = x
+            .iter()
+            .map(|&v| {
+                if v > SOFTPLUS_THRESHOLD {
+                    v
+                } else {
+                    v.exp().ln_1p()
+                }
+            })
+            .collect();
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        // d softplus / dx = sigmoid(x) below the threshold, 1 above it.
+        let sigmoid = (arg.neg()?.exp()? + 1.0)?.recip()?;
+        let above = arg.gt(SOFTPLUS_THRESHOLD as f64)?;
+        let slope = above.where_cond(&arg.ones_like()?, &sigmoid)?;
+        Ok(Some((grad * slope)?))
+    }
+}
+
+/// `log(1 + exp(x))`, the identity above 20 (PyTorch `F.softplus`). f32 on the CPU.
+pub fn softplus(x: &Tensor) -> Result<Tensor> {
+    ensure_cpu_f32(x, "softplus")?;
+    Ok(x.contiguous()?.apply_op1(Softplus)?)
+}
+
+fn check_prob(p: f64, key: &str) -> Result<()> {
+    if !(0.0..1.0).contains(&p) {
+        return Err(Error::invalid(key, p, "must lie in [0, 1)"));
+    }
+    Ok(())
+}
+
+/// Stochastic depth: in training, zeroes whole samples (dimension 0) with probability `p` and
+/// scales the survivors by `1/(1−p)`; the identity otherwise.
+pub fn drop_path(x: &Tensor, p: f64, train: bool, rng: &mut impl Rng) -> Result<Tensor> {
+    check_prob(p, "drop_path")?;
+    if !train || p == 0.0 || x.rank() == 0 {
+        return Ok(x.clone());
+    }
+    let b = x.dim(0)?;
+    let keep = 1.0 - p;
+    let mask: Vec<f32> = (0..b)
+        .map(|_| {
+            if rng.random::<f64>() < keep {
+                (1.0 / keep) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut shape = vec![1usize; x.rank()];
+    shape[0] = b;
+    let mask = Tensor::from_vec(mask, shape, x.device())?.to_dtype(x.dtype())?;
+    Ok(x.broadcast_mul(&mask)?)
+}
+
+/// Dropout: in training, zeroes each element with probability `p` and scales the rest by
+/// `1/(1−p)`; the identity otherwise.
+pub fn dropout(x: &Tensor, p: f64, train: bool, rng: &mut impl Rng) -> Result<Tensor> {
+    check_prob(p, "dropout")?;
+    if !train || p == 0.0 {
+        return Ok(x.clone());
+    }
+    let keep = 1.0 - p;
+    let mask: Vec<f32> = (0..x.elem_count())
+        .map(|_| {
+            if rng.random::<f64>() < keep {
+                (1.0 / keep) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+    Ok((x * mask)?)
+}
+
+struct Relu;
+
+impl CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        Ok((
+            CpuStorage::F32(x.iter().map(|&v| v.max(0.0)).collect()),
+            l.shape().clone(),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some((grad * arg.gt(0.0)?.to_dtype(grad.dtype())?)?))
+    }
+}
+
+/// `max(x, 0)` with PyTorch's gradient at 0 (zero; candle's `relu` passes it, as `x ≥ 0`).
+/// One pass on f32 CPU tensors; other tensors use a masked product.
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+        return Ok(x.contiguous()?.apply_op1(Relu)?);
+    }
+    let mask = x.gt(0.0)?.to_dtype(x.dtype())?;
+    Ok((x * mask)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor_ops::gradcheck::check_gradient;
+    use candle_core::Device;
+    use rand::SeedableRng;
+
+    #[test]
+    fn softplus_values_and_gradient() {
+        let x = Tensor::new(&[-30f32, -1., 0., 2., 25.], &Device::Cpu).unwrap();
+        let y: Vec<f32> = softplus(&x).unwrap().to_vec1().unwrap();
+        assert!((y[0] - (-30f32).exp()).abs() < 1e-18);
+        assert!((y[2] - 2f32.ln()).abs() < 1e-7);
+        assert_eq!(y[4], 25.0);
+        let x = Tensor::new(&[-3f32, -0.5, 0.3, 4.0, 19.0, 21.0], &Device::Cpu).unwrap();
+        check_gradient(softplus, &x, 1e-2, 1e-3).unwrap();
+    }
+
+    #[test]
+    fn relu_gradient_is_zero_at_zero() {
+        let x = candle_core::Var::new(&[-1f32, 0., 2.], &Device::Cpu).unwrap();
+        let y = relu(x.as_tensor()).unwrap();
+        assert_eq!(y.to_vec1::<f32>().unwrap(), vec![0., 0., 2.]);
+        let g = y.sum_all().unwrap().backward().unwrap();
+        assert_eq!(
+            g.get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap(),
+            vec![0., 0., 1.]
+        );
+    }
+
+    #[test]
+    fn drop_path_and_dropout() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let x = Tensor::ones((64, 2, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let y = drop_path(&x, 0.5, true, &mut rng).unwrap();
+        let per: Vec<f32> = y.sum((1, 2)).unwrap().to_vec1().unwrap();
+        assert!(per.iter().all(|&v| v == 0.0 || v == 8.0));
+        assert!(per.contains(&0.0) && per.contains(&8.0));
+        assert_eq!(
+            drop_path(&x, 0.5, false, &mut rng)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap(),
+            256.0
+        );
+        let d = dropout(&x, 0.25, true, &mut rng).unwrap();
+        let mean = d.mean_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!((mean - 1.0).abs() < 0.2);
+        assert!(dropout(&x, 1.0, true, &mut rng).is_err());
+    }
+}

@@ -1,0 +1,35 @@
+//! Tensor operations that candle 0.11 lacks or gets wrong for training, each with a forward and
+//! a backward pass (a custom op, or a composition of differentiable candle ops).
+//!
+//! Why this module exists: candle's fused `LayerNorm`, `rms_norm` and `softmax_last_dim` have no
+//! backward and silently detach, `upsample_bilinear2d` has no backward, pooling has a backward
+//! only when kernel == stride, and its conv2d input gradient goes through a slow transposed
+//! convolution. Everything here is checked against finite differences, and against PyTorch
+//! where fixtures exist (`grid_sample`).
+//!
+//! Tensors are NCHW; the custom ops compute in f32 on the CPU (other dtypes and devices fall back
+//! to candle's ops where one exists, or are reported as errors).
+
+mod activation;
+mod conv;
+pub mod gradcheck;
+mod grid_sample;
+mod layers;
+mod norm;
+mod optim;
+mod pad;
+mod params;
+mod pool;
+mod shuffle;
+mod util;
+
+pub use activation::{drop_path, dropout, relu, softplus};
+pub use conv::conv2d;
+pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
+pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
+pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize};
+pub use optim::{Adam, AdamConfig, LrSchedule};
+pub use pad::reflection_pad2d;
+pub use params::{ParamInit, ParamStore, Scope};
+pub use pool::{max_pool2d, max_pool_nms};
+pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};

@@ -1,0 +1,50 @@
+//! Small helpers shared by the custom ops: contiguous f32 views of CPU storage.
+
+use candle_core::{CpuStorage, Layout, Tensor};
+
+/// The contiguous f32 slice that `layout` describes inside `storage`.
+pub(crate) fn f32_slice<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &'static str,
+) -> candle_core::Result<&'a [f32]> {
+    let data = storage.as_slice::<f32>()?;
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&data[start..end]),
+        None => Err(candle_core::Error::Msg(format!(
+            "{op}: expected a contiguous input"
+        ))),
+    }
+}
+
+/// Copies a tensor into a flat f32 vector (any device, any layout).
+pub(crate) fn to_f32_vec(t: &Tensor) -> candle_core::Result<Vec<f32>> {
+    t.to_dtype(candle_core::DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()
+}
+
+/// Errors unless `t` is f32 on the CPU (the custom ops' only kernel).
+pub(crate) fn ensure_cpu_f32(t: &Tensor, op: &str) -> crate::Result<()> {
+    if t.dtype() != candle_core::DType::F32 || !t.device().is_cpu() {
+        return Err(crate::Error::msg(format!(
+            "{op}: needs an f32 tensor on the CPU, got {:?} on {:?}",
+            t.dtype(),
+            t.device().location()
+        )));
+    }
+    Ok(())
+}
+
+/// Splits `dims` into (planes, height, width) for ops over the last two dimensions.
+pub(crate) fn planes_hw(dims: &[usize], op: &str) -> crate::Result<(usize, usize, usize)> {
+    if dims.len() < 2 {
+        return Err(crate::Error::SizeMismatch {
+            what: format!("{op}: needs at least 2 dimensions, got {dims:?}"),
+        });
+    }
+    let h = dims[dims.len() - 2];
+    let w = dims[dims.len() - 1];
+    let planes = dims[..dims.len() - 2].iter().product();
+    Ok((planes, h, w))
+}

@@ -1,0 +1,164 @@
+//! FAST-9/16 corner detection with OpenCV's score and non-maximum suppression, run by RIFT2
+//! (Li et al.) on the uint8 phase-congruency map.
+//!
+//! Input: a row-major `H × W` u8 map. Output: corners `(x, y, score)` in row-major order, with
+//! `score` = the largest threshold at which the pixel is still a corner (OpenCV's
+//! `cornerScore<16>`). Candidates lie at rows `3..H−3` and columns `3..W−3` (exclusive ends).
+
+/// Circle of 16 pixels at radius 3, as `(dx, dy)` in circular order (OpenCV's `offsets16`).
+pub const CIRCLE: [(isize, isize); 16] = [
+    (0, 3),
+    (1, 3),
+    (2, 2),
+    (3, 1),
+    (3, 0),
+    (3, -1),
+    (2, -2),
+    (1, -3),
+    (0, -3),
+    (-1, -3),
+    (-2, -2),
+    (-3, -1),
+    (-3, 0),
+    (-3, 1),
+    (-2, 2),
+    (-1, 3),
+];
+
+/// A FAST corner: integer pixel position and score.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FastCorner {
+    /// Column.
+    pub x: usize,
+    /// Row.
+    pub y: usize,
+    /// Corner score (≥ the threshold for every returned corner).
+    pub score: i32,
+}
+
+/// The largest `min` over 9 contiguous circle pixels of `d` (circularly), i.e. how far the
+/// most uniform arc sits on one side of the centre.
+fn best_arc(d: &[i32; 16]) -> i32 {
+    let mut best = i32::MIN;
+    for start in 0..16 {
+        let mut m = i32::MAX;
+        for k in 0..9 {
+            m = m.min(d[(start + k) & 15]);
+            if m <= best {
+                break;
+            }
+        }
+        best = best.max(m);
+    }
+    best
+}
+
+/// Score of the pixel at `(x, y)`: `max over arcs of min |I_q − I_p| (one sign) − 1`; a pixel
+/// is a corner at threshold `t` exactly when this is `≥ t`.
+fn corner_score(map: &[u8], w: usize, x: usize, y: usize) -> i32 {
+    let centre = i32::from(map[y * w + x]);
+    let mut darker = [0i32; 16];
+    let mut brighter = [0i32; 16];
+    for (k, &(dx, dy)) in CIRCLE.iter().enumerate() {
+        let q = ((y as isize + dy) as usize) * w + (x as isize + dx) as usize;
+        let d = centre - i32::from(map[q]);
+        darker[k] = d;
+        brighter[k] = -d;
+    }
+    best_arc(&darker).max(best_arc(&brighter)) - 1
+}
+
+/// A quick rejection used by OpenCV too: a 9-arc must contain one of each opposite pair
+/// among the 4 compass pixels, so at least 2 adjacent compass pixels must pass.
+fn may_be_corner(map: &[u8], w: usize, x: usize, y: usize, t: i32) -> bool {
+    let c = i32::from(map[y * w + x]);
+    let at = |k: usize| {
+        let (dx, dy) = CIRCLE[k];
+        i32::from(map[((y as isize + dy) as usize) * w + (x as isize + dx) as usize])
+    };
+    let v = [at(0), at(4), at(8), at(12)];
+    let bright = v.iter().filter(|&&q| q > c + t).count();
+    let dark = v.iter().filter(|&&q| q < c - t).count();
+    bright >= 2 || dark >= 2
+}
+
+/// Scores of every pixel (0 where not a corner at threshold `t`), row-major `H × W`.
+pub fn score_map(map: &[u8], w: usize, h: usize, t: u8) -> Vec<i32> {
+    let mut scores = vec![0i32; w * h];
+    if w < 7 || h < 7 {
+        return scores;
+    }
+    let t = i32::from(t);
+    for y in 3..h - 3 {
+        for x in 3..w - 3 {
+            if !may_be_corner(map, w, x, y, t) {
+                continue;
+            }
+            let s = corner_score(map, w, x, y);
+            if s >= t {
+                scores[y * w + x] = s;
+            }
+        }
+    }
+    scores
+}
+
+/// FAST-9/16 at threshold `t`; with `nms`, a corner survives only if its score is strictly
+/// greater than all 8 neighbours' (non-corners count as 0). Row-major order.
+pub fn fast_9_16(map: &[u8], w: usize, h: usize, t: u8, nms: bool) -> Vec<FastCorner> {
+    let scores = score_map(map, w, h, t);
+    let mut out = Vec::new();
+    if w < 7 || h < 7 {
+        return out;
+    }
+    for y in 3..h - 3 {
+        for x in 3..w - 3 {
+            let s = scores[y * w + x];
+            if s == 0 && !(t == 0 && is_corner_at_zero(map, w, x, y)) {
+                continue;
+            }
+            if nms {
+                let mut keep = true;
+                'n: for ny in y - 1..=y + 1 {
+                    for nx in x - 1..=x + 1 {
+                        if (nx, ny) != (x, y) && scores[ny * w + nx] >= s {
+                            keep = false;
+                            break 'n;
+                        }
+                    }
+                }
+                if !keep {
+                    continue;
+                }
+            }
+            out.push(FastCorner { x, y, score: s });
+        }
+    }
+    out
+}
+
+/// At threshold 0 a corner may have score 0, which the score map cannot tell from "none".
+fn is_corner_at_zero(map: &[u8], w: usize, x: usize, y: usize) -> bool {
+    may_be_corner(map, w, x, y, 0) && corner_score(map, w, x, y) >= 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arc_of_nine_is_needed() {
+        let mut d = [-5i32; 16];
+        for v in d.iter_mut().take(9) {
+            *v = 7;
+        }
+        assert_eq!(best_arc(&d), 7);
+        d[4] = 2;
+        assert_eq!(best_arc(&d), 2);
+        let mut e = [7i32; 16];
+        for v in e.iter_mut().step_by(2) {
+            *v = -1;
+        }
+        assert_eq!(best_arc(&e), -1);
+    }
+}

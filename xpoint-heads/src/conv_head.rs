@@ -1,0 +1,72 @@
+//! The two-convolution decoder shared by the interest-point and descriptor heads (XPoint,
+//! arXiv 2411.07430, spec §4.5): `pad 1 → conv 3×3 C→hidden → ReLU → BN → conv 1×1
+//! hidden→out → BN`, shapes `B×C×Hc×Wc → B×out×Hc×Wc`.
+//!
+//! Module indices follow the reference's `nn.Sequential` (`1` conv, `3` BN, `4` conv, `5` BN;
+//! with `bn_first` the first BN sits at `2`), so its checkpoints load by name.
+
+use candle_core::Tensor;
+use xpoint_core::tensor_ops::{reflection_pad2d, relu, BatchNorm2d, Conv2d, Scope};
+use xpoint_core::Result;
+
+/// Layout options of a [`ConvHead`].
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ConvHeadLayout {
+    pub in_channels: usize,
+    pub hidden: usize,
+    pub out_channels: usize,
+    pub reflection_pad: bool,
+    pub bn_first: bool,
+    pub final_batch_norm: bool,
+}
+
+#[derive(Debug)]
+pub(crate) struct ConvHead {
+    conv1: Conv2d,
+    bn1: BatchNorm2d,
+    conv2: Conv2d,
+    bn2: Option<BatchNorm2d>,
+    layout: ConvHeadLayout,
+}
+
+impl ConvHead {
+    pub(crate) fn new(scope: &Scope, l: ConvHeadLayout) -> Result<Self> {
+        let pad = usize::from(!l.reflection_pad);
+        let conv1 = scope.pp(1).conv2d(l.in_channels, l.hidden, 3, pad, true)?;
+        let bn1 = scope
+            .pp(if l.bn_first { 2 } else { 3 })
+            .batch_norm(l.hidden)?;
+        let conv2 = scope.pp(4).conv2d(l.hidden, l.out_channels, 1, 0, true)?;
+        let bn2 = if l.final_batch_norm {
+            Some(scope.pp(5).batch_norm(l.out_channels)?)
+        } else {
+            None
+        };
+        Ok(ConvHead {
+            conv1,
+            bn1,
+            conv2,
+            bn2,
+            layout: l,
+        })
+    }
+
+    pub(crate) fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let x = if self.layout.reflection_pad {
+            reflection_pad2d(x, [1; 4])?
+        } else {
+            x.clone()
+        };
+        let x = self.conv1.forward(&x)?;
+        let x = if self.layout.bn_first {
+            relu(&self.bn1.forward_t(&x, train)?)?
+        } else {
+            self.bn1.forward_t(&relu(&x)?, train)?
+        };
+        let x = self.conv2.forward(&x)?;
+        match &self.bn2 {
+            Some(bn) => bn.forward_t(&x, train),
+            None => Ok(x),
+        }
+    }
+}
