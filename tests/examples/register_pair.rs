@@ -5,6 +5,7 @@
 //! cargo run --release -p xpoint-tests --example register_pair -- A.png B.png
 //! ```
 //! Without arguments it registers the shipped infrared/optical pair.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 
@@ -21,7 +22,11 @@ pub fn register(a: &Path, b: &Path) -> anyhow::Result<Registration> {
     let ctx = BuildContext::default();
     let detector = Rift2Config::default().build(&ctx)?;
     let matcher = MnnConfig::default().build(&ctx)?;
-    let rejector = MagsacConfig { threshold: 3.0, ..MagsacConfig::default() }.build(&ctx)?;
+    let rejector = MagsacConfig {
+        threshold: 3.0,
+        ..MagsacConfig::default()
+    }
+    .build(&ctx)?;
     let pipeline = Pipeline::new(detector, matcher, rejector);
     let first = Image::load(a).with_context(|| format!("loading {}", a.display()))?;
     let second = Image::load(b).with_context(|| format!("loading {}", b.display()))?;
@@ -43,10 +48,19 @@ fn main() -> anyhow::Result<()> {
         _ => anyhow::bail!("usage: register_pair [A B]"),
     };
     let reg = register(&a, &b)?;
-    println!("keypoints: {} / {}, matches: {}, inliers: {}", reg.first.len(), reg.second.len(), reg.matches.len(), reg.estimate.num_inliers());
+    println!(
+        "keypoints: {} / {}, matches: {}, inliers: {}",
+        reg.first.len(),
+        reg.second.len(),
+        reg.matches.len(),
+        reg.estimate.num_inliers()
+    );
     match reg.homography() {
         Some(h) => println!("H (A -> B): {:?}", h.to_rows()),
-        None => println!("no homography: {}", reg.estimate.reason.as_deref().unwrap_or("unknown")),
+        None => println!(
+            "no homography: {}",
+            reg.estimate.reason.as_deref().unwrap_or("unknown")
+        ),
     }
     Ok(())
 }

@@ -4,3 +4,4 @@
 use xpoint_detectors as _;
 use xpoint_matchers as _;
 use xpoint_plugin_example as _;
+use xpoint_train as _;

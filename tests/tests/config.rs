@@ -1,5 +1,6 @@
 //! Config parsing end to end: every shipped config validates, and bad input gives errors that
 //! name the file, the key path and the valid choices.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +9,9 @@ use xpoint_core::ExperimentConfig;
 use xpoint_tests as _;
 
 fn configs_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("configs")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("configs")
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -20,7 +23,9 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 fn err_of(text: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let p = write(dir.path(), "exp.yaml", text);
-    let e = ExperimentConfig::from_file(&p).expect_err("config should be rejected").to_string();
+    let e = ExperimentConfig::from_file(&p)
+        .expect_err("config should be rejected")
+        .to_string();
     assert!(e.contains("exp.yaml"), "error does not name the file: {e}");
     e
 }
@@ -29,11 +34,17 @@ fn err_of(text: &str) -> String {
 fn every_shipped_config_parses_and_validates() {
     let mut n = 0;
     for entry in walk(&configs_dir()) {
-        let cfg = ExperimentConfig::from_file(&entry).unwrap_or_else(|e| panic!("{}: {e}", entry.display()));
+        let cfg = ExperimentConfig::from_file(&entry)
+            .unwrap_or_else(|e| panic!("{}: {e}", entry.display()));
         // The resolved config is itself a valid config that resolves to the same thing.
         let yaml = cfg.to_yaml().unwrap();
         let again = ExperimentConfig::from_yaml_str(&yaml, &entry).unwrap();
-        assert_eq!(again.to_yaml().unwrap(), yaml, "{} does not round-trip", entry.display());
+        assert_eq!(
+            again.to_yaml().unwrap(),
+            yaml,
+            "{} does not round-trip",
+            entry.display()
+        );
         n += 1;
     }
     assert!(n >= 3, "expected the shipped configs, found {n}");
@@ -56,7 +67,10 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
 #[test]
 fn every_catalog_example_round_trips() {
     let all = catalog();
-    assert!(all.iter().any(|c| c.name == "mnn"), "component crates are not linked");
+    assert!(
+        all.iter().any(|c| c.name == "mnn"),
+        "component crates are not linked"
+    );
     for info in all {
         check_example(info).unwrap_or_else(|e| panic!("{}: {e}", info.name));
     }
@@ -66,14 +80,21 @@ fn every_catalog_example_round_trips() {
 fn empty_config_is_the_embedded_default_pipeline() {
     let cfg = ExperimentConfig::from_yaml_str("", "<test>").unwrap();
     let yaml = cfg.to_yaml().unwrap();
-    assert!(yaml.contains("rift2") && yaml.contains("mnn") && yaml.contains("magsac"), "{yaml}");
+    assert!(
+        yaml.contains("rift2") && yaml.contains("mnn") && yaml.contains("magsac"),
+        "{yaml}"
+    );
 }
 
 #[test]
 fn partial_component_settings_keep_the_default_type() {
-    let cfg = ExperimentConfig::from_yaml_str("infer:\n  rejector: { threshold: 2.0 }\n", "<test>").unwrap();
+    let cfg = ExperimentConfig::from_yaml_str("infer:\n  rejector: { threshold: 2.0 }\n", "<test>")
+        .unwrap();
     let yaml = cfg.to_yaml().unwrap();
-    assert!(yaml.contains("type: magsac") && yaml.contains("threshold: 2.0"), "{yaml}");
+    assert!(
+        yaml.contains("type: magsac") && yaml.contains("threshold: 2.0"),
+        "{yaml}"
+    );
 }
 
 #[test]
@@ -81,7 +102,10 @@ fn unknown_key_names_file_key_path_and_field() {
     let e = err_of("infer:\n  matcher: { type: mnn, metrc: l2 }\n");
     assert!(e.contains("infer.matcher"), "{e}");
     assert!(e.contains("metrc"), "{e}");
-    assert!(e.contains("metric"), "the valid fields should be listed: {e}");
+    assert!(
+        e.contains("metric"),
+        "the valid fields should be listed: {e}"
+    );
 }
 
 #[test]
@@ -95,7 +119,10 @@ fn unknown_type_lists_the_choices() {
     let e = err_of("infer:\n  matcher: { type: flann }\n");
     assert!(e.contains("infer.matcher"), "{e}");
     assert!(e.contains("flann"), "{e}");
-    assert!(e.contains("mnn"), "the registered matchers should be listed: {e}");
+    assert!(
+        e.contains("mnn"),
+        "the registered matchers should be listed: {e}"
+    );
 }
 
 #[test]
@@ -107,7 +134,10 @@ fn wrong_value_type_names_the_key() {
 #[test]
 fn out_of_range_value_names_the_key() {
     let e = err_of("infer:\n  rejector: { type: magsac, threshold: -1.0 }\n");
-    assert!(e.contains("infer.rejector") && e.contains("threshold"), "{e}");
+    assert!(
+        e.contains("infer.rejector") && e.contains("threshold"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -118,7 +148,9 @@ fn syntax_error_names_the_file() {
 
 #[test]
 fn missing_file_names_the_path() {
-    let e = ExperimentConfig::from_file("does/not/exist.yaml").unwrap_err().to_string();
+    let e = ExperimentConfig::from_file("does/not/exist.yaml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("does/not/exist.yaml"), "{e}");
 }
 

@@ -1,5 +1,6 @@
 //! The library example (`tests/examples/register_pair.rs`) is compiled by `cargo test` as an
 //! example target; here it is also run on the shipped pair and its result checked.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 #[path = "../examples/register_pair.rs"]
 mod register_pair;
@@ -11,5 +12,9 @@ fn example_registers_the_shipped_pair() {
     let r = reg.homography().expect("a homography").to_rows();
     // The infrared and optical images are about 180° apart.
     assert!(r[0][0] < -0.9 && r[1][1] < -0.9, "{r:?}");
-    assert!(reg.estimate.num_inliers() >= 50, "{} inliers", reg.estimate.num_inliers());
+    assert!(
+        reg.estimate.num_inliers() >= 50,
+        "{} inliers",
+        reg.estimate.num_inliers()
+    );
 }

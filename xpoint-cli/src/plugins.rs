@@ -6,4 +6,3 @@ use xpoint_encoders as _;
 use xpoint_heads as _;
 use xpoint_matchers as _;
 use xpoint_train as _;
-

@@ -9,7 +9,14 @@ const OUTLIER: [f32; 3] = [0.95, 0.15, 0.1];
 
 /// RGB canvas with both images side by side (first left) and one line per match: inliers green
 /// over outliers red.
-pub fn draw_matches(first: &Image, second: &Image, fa: &Features, fb: &Features, matches: &Matches, inliers: &[bool]) -> Result<Image> {
+pub fn draw_matches(
+    first: &Image,
+    second: &Image,
+    fa: &Features,
+    fb: &Features,
+    matches: &Matches,
+    inliers: &[bool],
+) -> Result<Image> {
     let (a, b) = (first.to_rgb(), second.to_rgb());
     let width = a.width() + b.width();
     let height = a.height().max(b.height());
@@ -30,7 +37,10 @@ pub fn draw_matches(first: &Image, second: &Image, fa: &Features, fb: &Features,
             if is_inlier != pass_inliers {
                 continue;
             }
-            let (Some(ka), Some(kb)) = (fa.keypoints.get(m.query), fb.keypoints.get(m.train)) else { continue };
+            let (Some(ka), Some(kb)) = (fa.keypoints.get(m.query), fb.keypoints.get(m.train))
+            else {
+                continue;
+            };
             let colour = if is_inlier { INLIER } else { OUTLIER };
             let alpha = if is_inlier { 0.9 } else { 0.35 };
             let (x0, y0, x1, y1) = (ka.x as f64, ka.y as f64, kb.x as f64 + offset, kb.y as f64);
@@ -44,7 +54,14 @@ pub fn draw_matches(first: &Image, second: &Image, fa: &Features, fb: &Features,
 
 /// `first` warped into the frame of `second` (`width × height`) by `h`.
 pub fn warp_into(first: &Image, h: &Homography, width: usize, height: usize) -> Result<Image> {
-    warp_perspective(first, h, width, height, Interpolation::Bilinear, Border::Constant(0.0))
+    warp_perspective(
+        first,
+        h,
+        width,
+        height,
+        Interpolation::Bilinear,
+        Border::Constant(0.0),
+    )
 }
 
 /// Tiles of `base` and `overlay` alternating like a chessboard (both the same size).
@@ -84,7 +101,13 @@ fn draw_line(img: &mut Image, x0: f64, y0: f64, x1: f64, y1: f64, colour: [f32; 
     }
     for s in 0..=steps {
         let t = s as f64 / steps as f64;
-        blend(img, (x0 + t * (x1 - x0)).round() as i64, (y0 + t * (y1 - y0)).round() as i64, colour, alpha);
+        blend(
+            img,
+            (x0 + t * (x1 - x0)).round() as i64,
+            (y0 + t * (y1 - y0)).round() as i64,
+            colour,
+            alpha,
+        );
     }
 }
 
@@ -110,7 +133,13 @@ mod tests {
         let b = Image::filled(6, 12, 0.0).unwrap();
         let fa = Features::new(vec![Keypoint::new(2.0, 2.0, 1.0)], None).unwrap();
         let fb = Features::new(vec![Keypoint::new(3.0, 9.0, 1.0)], None).unwrap();
-        let m = Matches { matches: vec![Match { query: 0, train: 0, distance: 0.0 }] };
+        let m = Matches {
+            matches: vec![Match {
+                query: 0,
+                train: 0,
+                distance: 0.0,
+            }],
+        };
         let c = draw_matches(&a, &b, &fa, &fb, &m, &[true]).unwrap();
         assert_eq!((c.width(), c.height()), (16, 12));
         // The inlier endpoint in the second image is green.

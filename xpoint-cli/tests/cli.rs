@@ -1,5 +1,6 @@
 //! The `xpoint` binary end to end: help and version, the catalog, config validation, and
 //! `register` on the shipped thermal/visible pair, including bad input.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -8,7 +9,10 @@ use xpoint_core::warp::{warp_perspective, Border, Interpolation};
 use xpoint_core::{Homography, Image};
 
 fn xpoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_xpoint")).args(args).output().expect("run xpoint")
+    Command::new(env!("CARGO_BIN_EXE_xpoint"))
+        .args(args)
+        .output()
+        .expect("run xpoint")
 }
 
 fn root() -> PathBuf {
@@ -16,7 +20,11 @@ fn root() -> PathBuf {
 }
 
 fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 fn path_str(p: &Path) -> &str {
@@ -39,7 +47,15 @@ fn list_groups_components_by_kind() {
     let o = xpoint(&["list"]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
-    for needle in ["detector:", "rift2", "matcher:", "mnn", "outlier rejector:", "magsac", "ransac"] {
+    for needle in [
+        "detector:",
+        "rift2",
+        "matcher:",
+        "mnn",
+        "outlier rejector:",
+        "magsac",
+        "ransac",
+    ] {
         assert!(t.contains(needle), "missing {needle} in:\n{t}");
     }
 }
@@ -55,7 +71,10 @@ fn validate_config_exit_codes() {
     let o = xpoint(&["validate-config", path_str(&bad)]);
     assert!(!o.status.success());
     let t = text(&o);
-    assert!(t.contains("bad.yaml") && t.contains("infer.matcher") && t.contains("mnn"), "{t}");
+    assert!(
+        t.contains("bad.yaml") && t.contains("infer.matcher") && t.contains("mnn"),
+        "{t}"
+    );
     assert!(!t.contains("panicked"), "{t}");
 }
 
@@ -86,7 +105,15 @@ fn known_warp() -> Homography {
 fn warped_visible(dir: &Path, h: &Homography, crop: Option<(usize, usize)>) -> PathBuf {
     let src = Image::load(root().join("data/thermal-optical/visible.png")).unwrap();
     let (w, hgt) = crop.unwrap_or((src.width(), src.height()));
-    let warped = warp_perspective(&src, h, w, hgt, Interpolation::Bilinear, Border::Constant(0.0)).unwrap();
+    let warped = warp_perspective(
+        &src,
+        h,
+        w,
+        hgt,
+        Interpolation::Bilinear,
+        Border::Constant(0.0),
+    )
+    .unwrap();
     let p = dir.join("warped.png");
     warped.save_png(&p).unwrap();
     p
@@ -95,7 +122,13 @@ fn warped_visible(dir: &Path, h: &Homography, crop: Option<(usize, usize)>) -> P
 fn register_ok(a: &Path, b: &Path, out: &Path) -> Homography {
     let o = xpoint(&["register", path_str(a), path_str(b), "--out", path_str(out)]);
     assert!(o.status.success(), "{}", text(&o));
-    for f in ["homography.json", "matches.png", "warped.png", "checkerboard.png", "config.yaml"] {
+    for f in [
+        "homography.json",
+        "matches.png",
+        "warped.png",
+        "checkerboard.png",
+        "config.yaml",
+    ] {
         assert!(out.join(f).is_file(), "missing {f}");
     }
     h_from_json(&out.join("homography.json")).expect("a homography")
@@ -106,7 +139,11 @@ fn register_recovers_a_known_warp_of_the_aligned_sample() {
     let dir = tempfile::tempdir().unwrap();
     let truth = known_warp();
     let b = warped_visible(dir.path(), &truth, None);
-    let est = register_ok(&root().join("data/thermal-optical/visible.png"), &b, &dir.path().join("out"));
+    let est = register_ok(
+        &root().join("data/thermal-optical/visible.png"),
+        &b,
+        &dir.path().join("out"),
+    );
     let err = est.image_corner_error(&truth, 640, 512);
     assert!(err < 3.0, "mean corner error {err:.2} px");
 }
@@ -132,8 +169,12 @@ fn register_the_infrared_optical_pair() {
     let h = register_ok(&data.join("infrared.jpg"), &data.join("optical.jpg"), &out);
     // The two images are about 180° apart: the linear part is close to −I.
     let r = h.to_rows();
-    assert!(r[0][0] < -0.9 && r[1][1] < -0.9 && r[0][1].abs() < 0.1 && r[1][0].abs() < 0.1, "{r:?}");
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
+    assert!(
+        r[0][0] < -0.9 && r[1][1] < -0.9 && r[0][1].abs() < 0.1 && r[1][0].abs() < 0.1,
+        "{r:?}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
     assert!(v["inliers"].as_u64().unwrap() >= 50, "{v}");
 }
 
@@ -144,15 +185,28 @@ fn register_runs_across_the_thermal_visible_gap() {
     let data = root().join("data/thermal-optical");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
-    let o = xpoint(&["register", path_str(&data.join("thermal.png")), path_str(&data.join("visible_warped.png")), "--out", path_str(&out)]);
+    let o = xpoint(&[
+        "register",
+        path_str(&data.join("thermal.png")),
+        path_str(&data.join("visible_warped.png")),
+        "--out",
+        path_str(&out),
+    ]);
     assert!(!text(&o).contains("panicked"), "{}", text(&o));
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
-    let (m, i) = (v["matches"].as_u64().unwrap(), v["inliers"].as_u64().unwrap());
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
+    let (m, i) = (
+        v["matches"].as_u64().unwrap(),
+        v["inliers"].as_u64().unwrap(),
+    );
     assert!(m > 0 && i <= m, "{v}");
     assert_eq!(o.status.success(), !v["H"].is_null(), "{v}");
     if let Some(h) = h_from_json(&out.join("homography.json")) {
         let truth = read_h(&data.join("H_thermal_to_visible_warped.txt"));
-        eprintln!("thermal -> visible_warped: mean corner error {:.2} px", h.image_corner_error(&truth, 640, 512));
+        eprintln!(
+            "thermal -> visible_warped: mean corner error {:.2} px",
+            h.image_corner_error(&truth, 640, 512)
+        );
     }
 }
 
@@ -163,22 +217,52 @@ fn bad_inputs_give_clear_errors_without_panics() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     // Missing file.
-    let o = xpoint(&["register", "no/such/image.png", path_str(&good), "--out", path_str(&out)]);
+    let o = xpoint(&[
+        "register",
+        "no/such/image.png",
+        path_str(&good),
+        "--out",
+        path_str(&out),
+    ]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("no/such/image.png") && !text(&o).contains("panicked"), "{}", text(&o));
+    assert!(
+        text(&o).contains("no/such/image.png") && !text(&o).contains("panicked"),
+        "{}",
+        text(&o)
+    );
     // Corrupt file.
     let corrupt = dir.path().join("corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\n garbage").unwrap();
-    let o = xpoint(&["register", path_str(&corrupt), path_str(&good), "--out", path_str(&out)]);
+    let o = xpoint(&[
+        "register",
+        path_str(&corrupt),
+        path_str(&good),
+        "--out",
+        path_str(&out),
+    ]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("corrupt.png") && !text(&o).contains("panicked"), "{}", text(&o));
+    assert!(
+        text(&o).contains("corrupt.png") && !text(&o).contains("panicked"),
+        "{}",
+        text(&o)
+    );
     // Blank image: no keypoints, so no homography; the JSON still says why.
     let blank = dir.path().join("blank.png");
-    Image::filled(320, 256, 0.5).unwrap().save_png(&blank).unwrap();
-    let o = xpoint(&["register", path_str(&blank), path_str(&good), "--out", path_str(&out)]);
+    Image::filled(320, 256, 0.5)
+        .unwrap()
+        .save_png(&blank)
+        .unwrap();
+    let o = xpoint(&[
+        "register",
+        path_str(&blank),
+        path_str(&good),
+        "--out",
+        path_str(&out),
+    ]);
     assert!(!o.status.success(), "{}", text(&o));
     assert!(!text(&o).contains("panicked"), "{}", text(&o));
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
     assert!(v["H"].is_null());
     assert!(v["reason"].as_str().is_some_and(|r| !r.is_empty()), "{v}");
 }
@@ -188,7 +272,12 @@ fn detect_writes_features_json() {
     let data = root().join("data/thermal-optical");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("f.json");
-    let o = xpoint(&["detect", path_str(&data.join("thermal.png")), "--out", path_str(&out)]);
+    let o = xpoint(&[
+        "detect",
+        path_str(&data.join("thermal.png")),
+        "--out",
+        path_str(&out),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let kps = v["keypoints"].as_array().unwrap();

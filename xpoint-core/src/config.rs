@@ -150,6 +150,9 @@ pub struct InferConfig {
     /// Side of the NMS box in pixels.
     #[serde(default = "defaults::nms_radius")]
     pub nms_radius: usize,
+    /// Fewest inliers for an estimate to count as a registration; below it `H` is null.
+    #[serde(default = "defaults::min_inliers")]
+    pub min_inliers: usize,
     /// Descriptor matcher.
     pub matcher: Box<dyn MatcherConfig>,
     /// Robust homography estimator.
@@ -184,6 +187,9 @@ mod defaults {
     }
     pub fn nms_radius() -> usize {
         8
+    }
+    pub fn min_inliers() -> usize {
+        crate::pipeline::DEFAULT_MIN_INLIERS
     }
     pub fn erosion_radius() -> usize {
         3
@@ -352,6 +358,16 @@ impl ExperimentConfig {
             return Err(keyed(
                 Error::invalid("threshold", i.threshold, "must be in [0, 1]"),
                 "infer.threshold",
+            ));
+        }
+        if i.min_inliers < 4 {
+            return Err(keyed(
+                Error::invalid(
+                    "min_inliers",
+                    i.min_inliers,
+                    "a homography needs at least 4",
+                ),
+                "infer.min_inliers",
             ));
         }
         at("infer.matcher", i.matcher.validate(ctx))?;
@@ -556,13 +572,17 @@ mod tests {
 
     #[test]
     fn non_mapping_document_is_rejected() {
-        let e = ExperimentConfig::from_yaml_str("- a\n- b\n", "list.yaml").unwrap_err().to_string();
+        let e = ExperimentConfig::from_yaml_str("- a\n- b\n", "list.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("list.yaml") && e.contains("mapping"), "{e}");
     }
 
     #[test]
     fn unknown_top_level_key_names_it() {
-        let e = ExperimentConfig::parse("trian: {}\n", Path::new("x.yaml")).unwrap_err().to_string();
+        let e = ExperimentConfig::parse("trian: {}\n", Path::new("x.yaml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.yaml") && e.contains("trian"), "{e}");
     }
 

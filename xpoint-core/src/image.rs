@@ -295,6 +295,18 @@ mod tests {
     }
 
     #[test]
+    fn truncation_recovers_every_8_bit_level() {
+        let data: Vec<f32> = (0..=255u16).map(|k| k as f32 / 255.0).collect();
+        let img = Image::from_gray(256, 1, data).unwrap();
+        let back = img.to_u8_truncated();
+        assert!(back.iter().enumerate().all(|(k, &v)| v as usize == k));
+        assert_eq!(
+            Image::from_gray(1, 1, vec![0.5]).unwrap().to_u8_truncated(),
+            vec![127]
+        );
+    }
+
+    #[test]
     fn gray_uses_bt601_weights() {
         let img = Image::new(1, 1, 3, vec![1.0, 0.0, 0.0]).unwrap();
         assert!((img.to_gray().data()[0] - 0.299).abs() < 1e-6);

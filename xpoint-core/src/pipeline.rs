@@ -11,6 +11,10 @@ use crate::registry::BuildContext;
 use crate::traits::{BaseDetector, Estimate, Matcher, OutlierRejector};
 use crate::{Error, Features, Homography, Image, Matches, Result};
 
+/// Fewest inliers for an estimate to count as a registration. A model resting on its minimal
+/// sample plus a few chance agreements is what a failed registration looks like.
+pub const DEFAULT_MIN_INLIERS: usize = 8;
+
 /// A built pipeline: detector, matcher and outlier rejector.
 #[derive(Debug)]
 pub struct Pipeline {
@@ -20,6 +24,8 @@ pub struct Pipeline {
     pub matcher: Box<dyn Matcher>,
     /// Robust homography estimation.
     pub rejector: Box<dyn OutlierRejector>,
+    /// Fewest inliers for a homography to be reported.
+    pub min_inliers: usize,
 }
 
 /// Wall time of each stage in milliseconds.
@@ -57,8 +63,23 @@ impl Registration {
 
 impl Pipeline {
     /// Composes a pipeline from built components (library use, no YAML).
-    pub fn new(detector: Box<dyn BaseDetector>, matcher: Box<dyn Matcher>, rejector: Box<dyn OutlierRejector>) -> Self {
-        Pipeline { detector, matcher, rejector }
+    pub fn new(
+        detector: Box<dyn BaseDetector>,
+        matcher: Box<dyn Matcher>,
+        rejector: Box<dyn OutlierRejector>,
+    ) -> Self {
+        Pipeline {
+            detector,
+            matcher,
+            rejector,
+            min_inliers: DEFAULT_MIN_INLIERS,
+        }
+    }
+
+    /// Sets the fewest inliers for a homography to be reported (at least 4).
+    pub fn with_min_inliers(mut self, min_inliers: usize) -> Self {
+        self.min_inliers = min_inliers.max(4);
+        self
     }
 
     /// Builds the pipeline described by the `infer` section of `config`.
@@ -74,12 +95,20 @@ impl Pipeline {
                 })
             }
         };
-        Ok(Pipeline { detector, matcher: infer.matcher.build(ctx)?, rejector: infer.rejector.build(ctx)? })
+        let pipeline = Pipeline::new(
+            detector,
+            infer.matcher.build(ctx)?,
+            infer.rejector.build(ctx)?,
+        );
+        Ok(pipeline.with_min_inliers(infer.min_inliers))
     }
 
     /// Detects keypoints in both images (in parallel).
     pub fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
-        let (a, b) = rayon::join(|| self.detector.detect(first), || self.detector.detect(second));
+        let (a, b) = rayon::join(
+            || self.detector.detect(first),
+            || self.detector.detect(second),
+        );
         Ok((a?, b?))
     }
 
@@ -99,9 +128,26 @@ impl Pipeline {
         let (src, dst) = matches.points(&fa, &fb)?;
         let estimate = if fa.is_empty() || fb.is_empty() {
             let which = if fa.is_empty() { "first" } else { "second" };
-            Estimate::none(src.len(), 0, format!("no keypoints found in the {which} image"))
+            Estimate::none(
+                src.len(),
+                0,
+                format!("no keypoints found in the {which} image"),
+            )
         } else {
             self.rejector.estimate(&src, &dst)?
+        };
+        let estimate = match estimate.homography {
+            Some(_) if estimate.num_inliers() < self.min_inliers => Estimate::none(
+                src.len(),
+                estimate.iterations,
+                format!(
+                    "only {} inliers among {} matches (at least {} needed)",
+                    estimate.num_inliers(),
+                    src.len(),
+                    self.min_inliers
+                ),
+            ),
+            _ => estimate,
         };
         let t3 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
@@ -110,7 +156,101 @@ impl Pipeline {
             second: fb,
             matches,
             estimate,
-            timings: Timings { detect_ms: ms(t0, t1), match_ms: ms(t1, t2), estimate_ms: ms(t2, t3) },
+            timings: Timings {
+                detect_ms: ms(t0, t1),
+                match_ms: ms(t1, t2),
+                estimate_ms: ms(t2, t3),
+            },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Keypoint, Match, Point};
+
+    #[derive(Debug)]
+    struct Grid;
+    impl BaseDetector for Grid {
+        fn detect(&self, _image: &Image) -> Result<Features> {
+            let kps = (0..10)
+                .map(|i| Keypoint::new(i as f32 * 3.0, (i % 3) as f32 * 5.0, 1.0))
+                .collect();
+            Features::new(kps, None)
+        }
+    }
+
+    #[derive(Debug)]
+    struct Identity;
+    impl Matcher for Identity {
+        fn match_features(&self, a: &Features, _b: &Features) -> Result<Matches> {
+            Ok(Matches {
+                matches: (0..a.len())
+                    .map(|i| Match {
+                        query: i,
+                        train: i,
+                        distance: 0.0,
+                    })
+                    .collect(),
+            })
+        }
+    }
+
+    /// Claims the identity with the first `n` correspondences as inliers.
+    #[derive(Debug)]
+    struct Claims(usize);
+    impl OutlierRejector for Claims {
+        fn estimate(&self, src: &[Point], _dst: &[Point]) -> Result<Estimate> {
+            let inliers = (0..src.len()).map(|i| i < self.0).collect();
+            Ok(Estimate {
+                homography: Some(Homography::identity()),
+                inliers,
+                iterations: 1,
+                reason: None,
+            })
+        }
+    }
+
+    fn run(claimed: usize) -> Registration {
+        let img = Image::filled(32, 16, 0.5).unwrap();
+        Pipeline::new(
+            Box::new(Grid),
+            Box::new(Identity),
+            Box::new(Claims(claimed)),
+        )
+        .register(&img, &img)
+        .unwrap()
+    }
+
+    #[test]
+    fn too_few_inliers_is_no_registration() {
+        let reg = run(5);
+        assert!(reg.homography().is_none());
+        let reason = reg.estimate.reason.clone().unwrap();
+        assert!(
+            reason.contains("only 5 inliers") && reason.contains("8"),
+            "{reason}"
+        );
+        assert_eq!(reg.estimate.num_inliers(), 0);
+    }
+
+    #[test]
+    fn enough_inliers_is_a_registration() {
+        let reg = run(9);
+        assert_eq!(reg.homography(), Some(&Homography::identity()));
+        assert_eq!(reg.matches.len(), 10);
+    }
+
+    #[test]
+    fn non_finite_images_are_rejected() {
+        let mut img = Image::filled(8, 8, 0.5).unwrap();
+        img.data_mut()[3] = f32::NAN;
+        let p = Pipeline::new(Box::new(Grid), Box::new(Identity), Box::new(Claims(9)));
+        assert!(p
+            .register(&img, &img)
+            .unwrap_err()
+            .to_string()
+            .contains("first image"));
     }
 }

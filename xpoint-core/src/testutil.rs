@@ -63,7 +63,10 @@ pub fn read_npy(path: impl AsRef<Path>) -> NpyArray {
     );
     // npyz renders the dtype as a Python literal (`'<f4'`): strip quotes and byte order.
     let descr = npy.dtype().descr();
-    let code = descr.trim_matches(|c| c == '\'' || c == '"').trim_start_matches(['<', '|', '=']).to_string();
+    let code = descr
+        .trim_matches(|c| c == '\'' || c == '"')
+        .trim_start_matches(['<', '|', '='])
+        .to_string();
     let data: Vec<f64> = match code.as_str() {
         "f8" => npy.into_vec::<f64>(),
         "f4" => npy

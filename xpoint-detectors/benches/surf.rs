@@ -1,6 +1,7 @@
 //! SURF detect + describe (OpenCV defaults) on the 640×512 thermal sample, beside RIFT2's
 //! bench. OpenCV 4.10's single-run time on the same image is 0.158 s (opencv_default) and
 //! 0.061 s (threshold 1500) per the SURF fixture index.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
 

@@ -11,48 +11,7 @@ use xpoint_core::testutil::shared_dir;
 use xpoint_core::Image;
 use xpoint_detectors::rift2::{compute_maps, Rift2Config, Rift2Detector};
 
-struct Npy {
-    shape: Vec<usize>,
-    data: Vec<f64>,
-}
-
-/// Reads a C-order `.npy` of the dtypes the fixtures use. (`testutil::read_npy` does not strip
-/// the quotes of npyz's `descr()`, so it rejects every dtype but the first match.)
-fn read_npy(path: impl AsRef<Path>) -> Npy {
-    let bytes = std::fs::read(path.as_ref()).unwrap();
-    let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
-    let shape = npy.shape().iter().map(|&d| d as usize).collect();
-    let descr = npy.dtype().descr();
-    let data = match descr.trim_matches('\'').trim_start_matches(['<', '|', '=']) {
-        "f4" => npy
-            .into_vec::<f32>()
-            .unwrap()
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        "f8" => npy.into_vec::<f64>().unwrap(),
-        "u1" => npy
-            .into_vec::<u8>()
-            .unwrap()
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        "u2" => npy
-            .into_vec::<u16>()
-            .unwrap()
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        "i4" => npy
-            .into_vec::<i32>()
-            .unwrap()
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        other => panic!("unsupported dtype {other}"),
-    };
-    Npy { shape, data }
-}
+use xpoint_core::testutil::read_npy;
 
 struct Stats {
     u8_equal: f64,

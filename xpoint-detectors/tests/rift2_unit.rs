@@ -48,17 +48,29 @@ fn rift2_fast_needs_nine_contiguous_pixels() {
 }
 
 #[test]
+fn rift2_fast_single_dark_pixel() {
+    let (w, h) = (15, 15);
+    let mut m = blank(w, h, 200);
+    m[7 * w + 7] = 20;
+    let c = fast_9_16(&m, w, h, 1, true);
+    assert_eq!(c.len(), 1);
+    assert_eq!((c[0].x, c[0].y, c[0].score), (7, 7, 179));
+}
+
+#[test]
 fn rift2_fast_darker_arc_and_nms() {
     let (w, h) = (30, 30);
     let mut m = blank(w, h, 200);
-    // The corner pixel of a dark square sees a bright arc of 11 circle pixels.
+    // The corner pixel of a dark square sees a bright arc of 11 circle pixels (its diagonal
+    // neighbour inside the square scores the same, so NMS keeps neither).
     for y in 10..30 {
         for x in 10..30 {
             m[y * w + x] = 20;
         }
     }
-    let c = fast_9_16(&m, w, h, 1, true);
+    let c = fast_9_16(&m, w, h, 1, false);
     assert!(c.iter().any(|c| (c.x, c.y) == (10, 10)), "{c:?}");
+    let c = fast_9_16(&m, w, h, 1, true);
     // Row-major order and NMS: no two kept corners are 8-neighbours.
     for a in &c {
         for b in &c {

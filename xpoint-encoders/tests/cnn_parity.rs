@@ -2,6 +2,8 @@
 //! and `networks/xpoint_cnn_train`): eval-mode activations at 1e-4, and the batch-norm running
 //! statistics after a train-mode pass over the optical then the thermal batch at 1e-5.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failure should stop the test
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 

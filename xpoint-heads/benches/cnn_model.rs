@@ -9,6 +9,8 @@
 //!
 //! Run: `cargo bench -p xpoint-heads --bench cnn_model`.
 
+#![allow(clippy::unwrap_used)] // a benchmark: a failure should stop it loudly
+
 use candle_core::{DType, Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_core::tensor_ops::{Adam, AdamConfig, ParamStore};

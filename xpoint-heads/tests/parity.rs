@@ -1,6 +1,8 @@
 //! Parity of the XPoint CNN model (our encoder and heads) with the reference module, at the
 //! fixtures' tolerances (`../shared/fixtures/networks/*/README.md`).
 
+#![allow(clippy::unwrap_used)] // test helpers: a failure should stop the test
+
 mod common;
 
 use candle_core::{Tensor, Var};
@@ -320,5 +322,47 @@ fn train_mode_outputs_match_reference() {
         );
         println!("train {s}: desc max |Δ| {d:e}");
         assert!(d <= 1e-5);
+    }
+}
+
+#[test]
+fn keypoints_and_descriptors_match_reference() {
+    let Some(dir) = networks("keypoint extraction parity") else {
+        return;
+    };
+    let io = load(dir.join("xpoint_cnn").join("io.safetensors"));
+    for s in ["optical", "thermal"] {
+        let prob = io[&format!("{s}.prob")]
+            .squeeze(0)
+            .unwrap()
+            .squeeze(0)
+            .unwrap();
+        let (h, w) = prob.dims2().unwrap();
+        for (tag, thr) in [("015", 0.015f32), ("001", 0.001)] {
+            let cfg = xpoint_heads::ExtractConfig {
+                threshold: thr,
+                ..Default::default()
+            };
+            let kps = xpoint_heads::extract_keypoints(&prob, &cfg).unwrap();
+            let want = io[&format!("{s}.keypoints_{tag}")]
+                .to_vec2::<i64>()
+                .unwrap();
+            let got: Vec<Vec<i64>> = kps.iter().map(|k| vec![k.y as i64, k.x as i64]).collect();
+            assert_eq!(got, want, "{s} {tag}");
+            let scores = Tensor::new(
+                kps.iter().map(|k| k.score).collect::<Vec<_>>(),
+                &candle_core::Device::Cpu,
+            )
+            .unwrap();
+            assert!(max_abs(&scores, &io[&format!("{s}.scores_{tag}")]) <= 1e-6);
+            let desc = io[&format!("{s}.desc")].squeeze(0).unwrap();
+            let kd = xpoint_heads::sample_descriptors(&desc, &kps, h, w).unwrap();
+            let d = max_abs(&kd, &io[&format!("{s}.kp_desc_{tag}")]);
+            println!(
+                "{s} {tag}: {} keypoints identical, kp_desc max |Δ| {d:e} (tol 1e-5)",
+                kps.len()
+            );
+            assert!(d <= 1e-5);
+        }
     }
 }

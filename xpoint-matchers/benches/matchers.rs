@@ -2,6 +2,9 @@
 //! RANSAC for reference) on the `N1000_s0.5_o0.5` fixture with OpenCV's settings (threshold 2,
 //! confidence 0.999; OpenCV 5.1 USAC_MAGSAC: 0.79 ms median on the reference machine).
 
+// A benchmark's setup has nobody to report an error to: failing loudly is the right outcome.
+#![allow(clippy::unwrap_used)]
+
 use std::hint::black_box;
 use std::path::Path;
 
@@ -25,9 +28,7 @@ fn unit_features(rng: &mut ChaCha8Rng, n: usize, dim: usize) -> Features {
 }
 
 fn points(path: &Path) -> Vec<Point> {
-    let bytes = std::fs::read(path).unwrap();
-    let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
-    let v: Vec<f64> = npy.into_vec().unwrap();
+    let v = xpoint_core::testutil::read_npy(path).data;
     v.chunks(2).map(|c| Point::new(c[0], c[1])).collect()
 }
 

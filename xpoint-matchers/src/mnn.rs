@@ -1,10 +1,11 @@
 //! Mutual nearest-neighbour matching (OpenCV's brute force `NORM_L2` with `crossCheck`, spec
 //! §7.3), with optional distance and ratio filters.
 //!
-//! Distances come from dot products, `‖a − b‖² = ‖a‖² + ‖b‖² − 2·a·b`, computed in blocks of
-//! queries (parallel with rayon) against tiles of the train set so that both stay in cache. The
-//! reverse nearest neighbours needed by the cross check are reduced in the same pass.
+//! Distances come from dot products, `‖a − b‖² = ‖a‖² + ‖b‖² − 2·a·b`, computed as one matrix
+//! product per block of queries; the forward and reverse nearest neighbours needed by the cross
+//! check are reduced from the same block.
 
+use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, MatcherConfig};
@@ -91,10 +92,8 @@ pub struct MnnMatcher {
     config: MnnConfig,
 }
 
-/// Queries per parallel work item: large enough to amortise the train tile loads.
-const QUERY_BLOCK: usize = 32;
-/// Train rows per tile, sized so one tile of 256-D f32 rows stays in L2 cache.
-const TRAIN_TILE: usize = 128;
+/// Queries per matrix product: bounds the distance block to `QUERY_BLOCK × n_train` floats.
+const QUERY_BLOCK: usize = 1024;
 
 /// The best and second-best squared distance of one query.
 #[derive(Clone, Copy, Debug)]
@@ -149,7 +148,7 @@ impl Matcher for MnnMatcher {
         let dim = a.dim();
         let (a, na) = prepare(a, cosine);
         let (b, nb) = prepare(b, cosine);
-        let (rows, cols) = nearest(&a, &na, &b, &nb, dim, self.config.cross_check);
+        let (rows, cols) = nearest(&a, &na, &b, &nb, dim, self.config.cross_check)?;
 
         let matches = rows
             .iter()
@@ -225,8 +224,14 @@ fn prepare(d: &Descriptors, cosine: bool) -> (std::borrow::Cow<'_, [f32]>, Vec<f
     (std::borrow::Cow::Owned(unit), vec![1.0; norms.len()])
 }
 
+/// Per-query best rows and, for the cross check, per-train-row `(d², nearest query)`.
+type Nearest = (Vec<RowBest>, Vec<(f32, usize)>);
+
 /// For every query its nearest and second-nearest train row (squared distances), and when
 /// `reverse` is set, for every train row its nearest query as `(d², index)`.
+///
+/// The dot products come from one matrix product per block of queries (candle's CPU GEMM,
+/// which is multi-threaded and vectorised); the row and column reductions run in parallel.
 fn nearest(
     a: &[f32],
     na: &[f32],
@@ -234,124 +239,50 @@ fn nearest(
     nb: &[f32],
     dim: usize,
     reverse: bool,
-) -> (Vec<RowBest>, Vec<(f32, usize)>) {
+) -> Result<Nearest> {
     let n_train = nb.len();
-    let empty = RowBest {
-        best: f32::INFINITY,
-        index: 0,
-        second: f32::INFINITY,
-    };
-    let mut rows = vec![empty; na.len()];
-    let no_cols = || vec![(f32::INFINITY, usize::MAX); if reverse { n_train } else { 0 }];
-    let cols = rows
-        .par_chunks_mut(QUERY_BLOCK)
-        .enumerate()
-        .fold(no_cols, |mut cols, (blk, out)| {
-            let q0 = blk * QUERY_BLOCK;
-            let mut dots = [[0f32; 4]; 2];
-            for t0 in (0..n_train).step_by(TRAIN_TILE) {
-                let t1 = (t0 + TRAIN_TILE).min(n_train);
-                // Two queries at a time: each loaded train chunk serves both.
-                for (pair, rows2) in out.chunks_mut(2).enumerate() {
-                    let q = q0 + 2 * pair;
-                    let nq = rows2.len();
-                    let qa = &a[q * dim..(q + nq) * dim];
-                    let mut j = t0;
-                    while j < t1 {
-                        let m = (t1 - j).min(4);
-                        dot_block(qa, &b[j * dim..(j + m) * dim], dim, nq, m, &mut dots);
-                        for (k, row) in rows2.iter_mut().enumerate() {
-                            for (o, dot) in dots[k][..m].iter().enumerate() {
-                                let t = j + o;
-                                let d2 = na[q + k] + nb[t] - 2.0 * dot;
-                                if d2 < row.best {
-                                    row.second = row.best;
-                                    row.best = d2;
-                                    row.index = t;
-                                } else if d2 < row.second {
-                                    row.second = d2;
-                                }
-                                // Ties go to the lower query index, as a sequential scan would.
-                                if reverse && (d2, q + k) < cols[t] {
-                                    cols[t] = (d2, q + k);
-                                }
-                            }
-                        }
-                        j += m;
+    let device = Device::Cpu;
+    let bt = Tensor::from_slice(b, (n_train, dim), &device)?
+        .t()?
+        .contiguous()?;
+    let mut rows = Vec::with_capacity(na.len());
+    let mut cols = vec![(f32::INFINITY, usize::MAX); if reverse { n_train } else { 0 }];
+    for q0 in (0..na.len()).step_by(QUERY_BLOCK) {
+        let q1 = (q0 + QUERY_BLOCK).min(na.len());
+        let block = Tensor::from_slice(&a[q0 * dim..q1 * dim], (q1 - q0, dim), &device)?;
+        let dots: Vec<f32> = block.matmul(&bt)?.flatten_all()?.to_vec1()?;
+        let d2 = |q: usize, t: usize| na[q0 + q] + nb[t] - 2.0 * dots[q * n_train + t];
+        rows.par_extend((0..q1 - q0).into_par_iter().map(|q| {
+            let mut r = RowBest {
+                best: f32::INFINITY,
+                index: 0,
+                second: f32::INFINITY,
+            };
+            for t in 0..n_train {
+                let d = d2(q, t);
+                if d < r.best {
+                    r.second = r.best;
+                    r.best = d;
+                    r.index = t;
+                } else if d < r.second {
+                    r.second = d;
+                }
+            }
+            r
+        }));
+        if reverse {
+            cols.par_iter_mut().enumerate().for_each(|(t, best)| {
+                // Rows in increasing order with a strict `<`: ties go to the lower query index.
+                for q in 0..q1 - q0 {
+                    let d = d2(q, t);
+                    if d < best.0 {
+                        *best = (d, q0 + q);
                     }
                 }
-            }
-            cols
-        })
-        .reduce(no_cols, |mut x, y| {
-            for (a, b) in x.iter_mut().zip(y) {
-                if b < *a {
-                    *a = b;
-                }
-            }
-            x
-        });
-    (rows, cols)
-}
-
-/// Dot products of `nq ≤ 2` consecutive query rows with `m ≤ 4` consecutive train rows into
-/// `out[query][train]`. The full 2 × 4 case keeps its 8 four-lane accumulators in vector
-/// registers (float sums do not reassociate, so the lanes are spelled out).
-#[inline]
-fn dot_block(
-    queries: &[f32],
-    rows: &[f32],
-    dim: usize,
-    nq: usize,
-    m: usize,
-    out: &mut [[f32; 4]; 2],
-) {
-    const L: usize = 4;
-    if nq == 2 && m == 4 {
-        let (q0, q1) = queries.split_at(dim);
-        let (r0, rest) = rows.split_at(dim);
-        let (r1, rest) = rest.split_at(dim);
-        let (r2, r3) = rest.split_at(dim);
-        let mut acc = [[[0f32; L]; 4]; 2];
-        let lanes = q0
-            .chunks_exact(L)
-            .zip(q1.chunks_exact(L))
-            .zip(r0.chunks_exact(L).zip(r1.chunks_exact(L)))
-            .zip(r2.chunks_exact(L).zip(r3.chunks_exact(L)));
-        for (((a0, a1), (c0, c1)), (c2, c3)) in lanes {
-            for l in 0..L {
-                acc[0][0][l] += a0[l] * c0[l];
-                acc[0][1][l] += a0[l] * c1[l];
-                acc[0][2][l] += a0[l] * c2[l];
-                acc[0][3][l] += a0[l] * c3[l];
-                acc[1][0][l] += a1[l] * c0[l];
-                acc[1][1][l] += a1[l] * c1[l];
-                acc[1][2][l] += a1[l] * c2[l];
-                acc[1][3][l] += a1[l] * c3[l];
-            }
-        }
-        let tail = dim - dim % L;
-        for (k, qk) in [q0, q1].iter().enumerate() {
-            for (o, r) in [r0, r1, r2, r3].iter().enumerate() {
-                let t: f32 = qk[tail..].iter().zip(&r[tail..]).map(|(x, y)| x * y).sum();
-                out[k][o] = acc[k][o].iter().sum::<f32>() + t;
-            }
-        }
-        return;
-    }
-    for (k, qk) in queries.chunks_exact(dim).take(nq).enumerate() {
-        for (o, r) in rows.chunks_exact(dim).take(m).enumerate() {
-            let mut acc = [0f32; L];
-            for (x, y) in qk.chunks_exact(L).zip(r.chunks_exact(L)) {
-                for l in 0..L {
-                    acc[l] += x[l] * y[l];
-                }
-            }
-            let tail = dim - dim % L;
-            let t: f32 = qk[tail..].iter().zip(&r[tail..]).map(|(x, y)| x * y).sum();
-            out[k][o] = acc.iter().sum::<f32>() + t;
+            });
         }
     }
+    Ok((rows, cols))
 }
 
 #[cfg(test)]

@@ -1,4 +1,5 @@
 //! Every catalog entry of this crate parses, validates and round-trips its example YAML.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use xpoint_core::registry::{catalog, check_example};
 

@@ -1,5 +1,6 @@
 //! MAGSAC++ (and RANSAC, for information) on the OpenCV fixtures of `tests/fixtures/magsac`,
 //! with the tolerances of its README.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -1,4 +1,5 @@
 //! Seeded statistical and edge-case tests of both rejectors on synthetic data.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 

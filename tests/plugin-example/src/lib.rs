@@ -58,16 +58,25 @@ impl Matcher for L1RatioMatcher {
             return Ok(Matches::default());
         }
         let (Some(da), Some(db)) = (&first.descriptors, &second.descriptors) else {
-            return Err(Error::msg("l1_ratio needs descriptors in both feature sets"));
+            return Err(Error::msg(
+                "l1_ratio needs descriptors in both feature sets",
+            ));
         };
         if da.dim() != db.dim() {
-            return Err(Error::SizeMismatch { what: format!("descriptor dims {} and {}", da.dim(), db.dim()) });
+            return Err(Error::SizeMismatch {
+                what: format!("descriptor dims {} and {}", da.dim(), db.dim()),
+            });
         }
         let mut matches = Vec::new();
         for q in 0..da.len() {
             let (mut best, mut second_best, mut best_j) = (f32::INFINITY, f32::INFINITY, 0);
             for j in 0..db.len() {
-                let d: f32 = da.row(q).iter().zip(db.row(j)).map(|(a, b)| (a - b).abs()).sum();
+                let d: f32 = da
+                    .row(q)
+                    .iter()
+                    .zip(db.row(j))
+                    .map(|(a, b)| (a - b).abs())
+                    .sum();
                 if d < best {
                     second_best = best;
                     best = d;
@@ -77,7 +86,11 @@ impl Matcher for L1RatioMatcher {
                 }
             }
             if self.ratio >= 1.0 || best < self.ratio * second_best {
-                matches.push(Match { query: q, train: best_j, distance: best });
+                matches.push(Match {
+                    query: q,
+                    train: best_j,
+                    distance: best,
+                });
             }
         }
         Ok(Matches { matches })

@@ -33,7 +33,11 @@ struct Output<'a> {
 /// Detects and writes the features.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (cfg, ctx) = super::load_config(args.config.as_deref())?;
-    let detector_cfg = cfg.infer.detector.as_ref().context("the config has no `infer.detector`")?;
+    let detector_cfg = cfg
+        .infer
+        .detector
+        .as_ref()
+        .context("the config has no `infer.detector`")?;
     let detector = detector_cfg.build(&ctx)?;
     let image = Image::load(&args.image)?;
     let features = detector.detect(&image)?;
@@ -47,6 +51,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         descriptors: descriptors.map(|d| (0..d.len()).map(|i| d.row(i)).collect()),
     };
     xpoint_core::io::write_json_atomic(&args.out, &out)?;
-    eprintln!("{}: {} keypoints -> {}", args.image.display(), features.len(), args.out.display());
+    eprintln!(
+        "{}: {} keypoints -> {}",
+        args.image.display(),
+        features.len(),
+        args.out.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -17,9 +17,15 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<(ExperimentConfig, Bui
     match path {
         Some(p) => {
             let cfg = ExperimentConfig::from_file(p)?;
-            let ctx = BuildContext { base_dir: p.parent().map(Path::to_path_buf), ..BuildContext::default() };
+            let ctx = BuildContext {
+                base_dir: p.parent().map(Path::to_path_buf),
+                ..BuildContext::default()
+            };
             Ok((cfg, ctx))
         }
-        None => Ok((ExperimentConfig::default_pipeline().context("embedded default pipeline")?, BuildContext::default())),
+        None => Ok((
+            ExperimentConfig::default_pipeline().context("embedded default pipeline")?,
+            BuildContext::default(),
+        )),
     }
 }

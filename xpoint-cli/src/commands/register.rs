@@ -60,7 +60,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         timings_ms: reg.timings.clone(),
     };
     xpoint_core::io::write_json_atomic(args.out.join("homography.json"), &report)?;
-    viz::draw_matches(&a, &b, &reg.first, &reg.second, &reg.matches, &reg.estimate.inliers)?.save_png(args.out.join("matches.png"))?;
+    viz::draw_matches(
+        &a,
+        &b,
+        &reg.first,
+        &reg.second,
+        &reg.matches,
+        &reg.estimate.inliers,
+    )?
+    .save_png(args.out.join("matches.png"))?;
     match reg.homography() {
         Some(h) => {
             write_overlays(&a, &b, h, args.tile, &args.out)?;
@@ -79,13 +87,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             for stale in ["warped.png", "checkerboard.png"] {
                 let _ = std::fs::remove_file(args.out.join(stale));
             }
-            eprintln!("no homography found: {}", report.reason.as_deref().unwrap_or("unknown reason"));
+            eprintln!(
+                "no homography found: {}",
+                report.reason.as_deref().unwrap_or("unknown reason")
+            );
             Ok(ExitCode::from(2))
         }
     }
 }
 
-fn write_overlays(a: &Image, b: &Image, h: &xpoint_core::Homography, tile: usize, out: &std::path::Path) -> Result<()> {
+fn write_overlays(
+    a: &Image,
+    b: &Image,
+    h: &xpoint_core::Homography,
+    tile: usize,
+    out: &std::path::Path,
+) -> Result<()> {
     let warped = viz::warp_into(a, h, b.width(), b.height())?;
     warped.save_png(out.join("warped.png"))?;
     viz::checkerboard(b, &warped, tile)?.save_png(out.join("checkerboard.png"))

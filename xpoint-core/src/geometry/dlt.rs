@@ -209,13 +209,10 @@ pub(crate) mod tests {
     use crate::testutil::project_fixtures;
     use proptest::prelude::*;
 
-    /// Reads an f64 `.npy` fixture. `testutil::read_npy` compares npyz's quoted dtype string
-    /// (`'<f8'`) against unquoted names and rejects every file, so read it directly.
+    /// Reads a `.npy` fixture as (shape, f64 values).
     pub(crate) fn read_f64(path: &std::path::Path) -> (Vec<usize>, Vec<f64>) {
-        let bytes = std::fs::read(path).unwrap();
-        let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
-        let shape = npy.shape().iter().map(|&d| d as usize).collect();
-        (shape, npy.into_vec::<f64>().unwrap())
+        let a = crate::testutil::read_npy(path);
+        (a.shape, a.data)
     }
 
     const CORNERS: [Point; 4] = [

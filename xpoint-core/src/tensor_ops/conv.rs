@@ -41,11 +41,21 @@ impl Geometry {
     }
 }
 
-/// Unfolds one image (`C×H×W`) into the `(C·kh·kw) × (Ho·Wo)` matrix of its receptive fields.
-fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
+/// Output rows per GEMM tile: the unfolded tile stays near the caches (a whole 512×640 image
+/// at 64 channels would unfold to 755 MB) while the GEMM stays large enough to run well.
+fn tile_rows(g: &Geometry) -> usize {
     let (ho, wo) = g.out_hw();
-    let mut col = vec![0f32; g.ckk() * ho * wo];
-    col.par_chunks_mut(ho * wo)
+    let budget = (1usize << 20) / g.ckk().max(1); // ~4 MB of f32 per tile
+    (budget / wo.max(1)).clamp(1, ho.max(1))
+}
+
+/// Unfolds output rows `r0..r1` of one image (`C×H×W`) into the `(C·kh·kw) × ((r1−r0)·Wo)`
+/// matrix of their receptive fields.
+fn im2col(x: &[f32], g: &Geometry, r0: usize, r1: usize) -> Vec<f32> {
+    let (_, wo) = g.out_hw();
+    let n = (r1 - r0) * wo;
+    let mut col = vec![0f32; g.ckk() * n];
+    col.par_chunks_mut(n.max(1))
         .enumerate()
         .for_each(|(row, dst)| {
             let ci = row / (g.kh * g.kw);
@@ -55,15 +65,15 @@ fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
             // Output columns whose input column `ox + kx − pw` lies inside the image.
             let x_lo = g.pw.saturating_sub(kx);
             let x_hi = (g.w + g.pw).saturating_sub(kx).min(wo);
-            for oy in 0..ho {
+            for oy in r0..r1 {
                 let iy = oy + ky;
                 if iy < g.ph || iy >= g.h + g.ph || x_lo >= x_hi {
                     continue;
                 }
                 let src = &plane[(iy - g.ph) * g.w..(iy - g.ph + 1) * g.w];
                 let start = x_lo + kx - g.pw;
-                dst[oy * wo + x_lo..oy * wo + x_hi]
-                    .copy_from_slice(&src[start..start + x_hi - x_lo]);
+                let d = (oy - r0) * wo;
+                dst[d + x_lo..d + x_hi].copy_from_slice(&src[start..start + x_hi - x_lo]);
             }
         });
     col
@@ -101,19 +111,23 @@ impl CustomOp2 for Conv2dOp {
         let w_layout = Layout::contiguous_with_offset((g.o, ckk), l2.start_offset());
         let mut out = vec![0f32; g.b * g.o * hw];
         for (b, dst) in out.chunks_exact_mut(g.o * hw).enumerate() {
-            let y = if g.is_pointwise() {
+            if g.is_pointwise() {
                 let layout = Layout::contiguous_with_offset((ckk, hw), l1.start_offset() + b * chw);
-                s2.matmul(s1, (1, g.o, hw, ckk), &w_layout, &layout)?
-            } else {
-                let col = CpuStorage::F32(im2col(&x[b * chw..(b + 1) * chw], &g));
-                s2.matmul(
-                    &col,
-                    (1, g.o, hw, ckk),
-                    &w_layout,
-                    &Layout::contiguous((ckk, hw)),
-                )?
-            };
-            dst.copy_from_slice(&f32_vec(y)?);
+                let y = s2.matmul(s1, (1, g.o, hw, ckk), &w_layout, &layout)?;
+                dst.copy_from_slice(&f32_vec(y)?);
+                continue;
+            }
+            let rows = tile_rows(&g);
+            for r0 in (0..ho).step_by(rows) {
+                let r1 = (r0 + rows).min(ho);
+                let n = (r1 - r0) * wo;
+                let col = CpuStorage::F32(im2col(&x[b * chw..(b + 1) * chw], &g, r0, r1));
+                let cl = Layout::contiguous((ckk, n));
+                let y = f32_vec(s2.matmul(&col, (1, g.o, n, ckk), &w_layout, &cl)?)?;
+                for (o, seg) in y.chunks_exact(n).enumerate() {
+                    dst[o * hw + r0 * wo..o * hw + r1 * wo].copy_from_slice(seg);
+                }
+            }
         }
         Ok((CpuStorage::F32(out), Shape::from((g.b, g.o, ho, wo))))
     }
@@ -184,23 +198,33 @@ impl CustomOp2 for WeightGrad {
         let (ho, wo) = g.out_hw();
         let (hw, ckk, chw) = (ho * wo, g.ckk(), g.c * g.h * g.w);
         let mut acc = vec![0f32; g.o * ckk];
+        let mut add = |y: CpuStorage| -> candle_core::Result<()> {
+            for (a, v) in acc.iter_mut().zip(f32_vec(y)?) {
+                *a += v;
+            }
+            Ok(())
+        };
         for b in 0..g.b {
-            let g_layout =
-                Layout::contiguous_with_offset((g.o, hw), l2.start_offset() + b * g.o * hw);
-            let y = if g.is_pointwise() {
+            let g_off = l2.start_offset() + b * g.o * hw;
+            if g.is_pointwise() {
+                let gl = Layout::contiguous_with_offset((g.o, hw), g_off);
                 let t = Layout::new(
                     Shape::from((hw, ckk)),
                     vec![1, hw],
                     l1.start_offset() + b * chw,
                 );
-                s2.matmul(s1, (1, g.o, ckk, hw), &g_layout, &t)?
-            } else {
-                let col = CpuStorage::F32(im2col(&x[b * chw..(b + 1) * chw], &g));
-                let t = Layout::new(Shape::from((hw, ckk)), vec![1, hw], 0);
-                s2.matmul(&col, (1, g.o, ckk, hw), &g_layout, &t)?
-            };
-            for (a, v) in acc.iter_mut().zip(f32_vec(y)?) {
-                *a += v;
+                add(s2.matmul(s1, (1, g.o, ckk, hw), &gl, &t)?)?;
+                continue;
+            }
+            let rows = tile_rows(&g);
+            for r0 in (0..ho).step_by(rows) {
+                let r1 = (r0 + rows).min(ho);
+                let n = (r1 - r0) * wo;
+                let col = CpuStorage::F32(im2col(&x[b * chw..(b + 1) * chw], &g, r0, r1));
+                // The output-gradient tile: O rows of n values, hw apart.
+                let gl = Layout::new(Shape::from((g.o, n)), vec![hw, 1], g_off + r0 * wo);
+                let t = Layout::new(Shape::from((n, ckk)), vec![1, n], 0);
+                add(s2.matmul(&col, (1, g.o, ckk, n), &gl, &t)?)?;
             }
         }
         Ok((CpuStorage::F32(acc), Shape::from((g.o, g.c, g.kh, g.kw))))
@@ -308,6 +332,7 @@ mod tests {
             (2, 128, 256, 10, 12, 3, 0),
             (2, 64, 128, 16, 20, 3, 1),
             (2, 1, 64, 18, 22, 3, 0),
+            (1, 64, 8, 40, 64, 3, 1),
         ] {
             let x = candle_core::Var::randn(0f32, 1., (b, c, h, w), &dev).unwrap();
             let k_ = candle_core::Var::randn(0f32, 0.1, (o, c, k, k), &dev).unwrap();

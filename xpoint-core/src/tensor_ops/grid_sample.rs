@@ -277,33 +277,11 @@ mod tests {
     use crate::testutil::shared_dir;
     use candle_core::{Device, Var};
 
-    /// Reads a little-endian f32 `.npy` file. (`testutil::read_npy` mis-parses the quoted
-    /// dtype descriptor of these files; reported to the lead.)
+    /// Reads a `.npy` fixture as an f32 tensor of its shape.
     fn npy_tensor(path: std::path::PathBuf) -> Tensor {
-        let bytes = std::fs::read(&path).unwrap();
-        let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
-        let header = std::str::from_utf8(&bytes[10..10 + header_len]).unwrap();
-        assert!(
-            header.contains("<f4") && header.contains("'fortran_order': False"),
-            "{header}"
-        );
-        let shape_text = header
-            .split("'shape': (")
-            .nth(1)
-            .unwrap()
-            .split(')')
-            .next()
-            .unwrap();
-        let shape: Vec<usize> = shape_text
-            .split(',')
-            .filter(|s| !s.trim().is_empty())
-            .map(|s| s.trim().parse().unwrap())
-            .collect();
-        let data: Vec<f32> = bytes[10 + header_len..]
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        Tensor::from_vec(data, shape, &Device::Cpu).unwrap()
+        let a = crate::testutil::read_npy(&path);
+        let data: Vec<f32> = a.data.iter().map(|&v| v as f32).collect();
+        Tensor::from_vec(data, a.shape, &Device::Cpu).unwrap()
     }
 
     #[test]

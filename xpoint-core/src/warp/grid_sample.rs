@@ -213,8 +213,8 @@ fn reflect(x: f64, twice_low: f64, twice_high: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testutil::shared_dir;
     use crate::testutil::read_npy as read_fixture;
+    use crate::testutil::shared_dir;
 
     fn opts(mode: Interpolation, padding: Padding, align_corners: bool) -> GridSampleOptions {
         GridSampleOptions {
@@ -230,8 +230,8 @@ mod tests {
             return;
         };
         let dir = shared.join("fixtures").join("warp");
-        let input = read_fixture(&dir.join("gs_input.npy"));
-        let grid = read_fixture(&dir.join("gs_grid.npy"));
+        let input = read_fixture(dir.join("gs_input.npy"));
+        let grid = read_fixture(dir.join("gs_grid.npy"));
         let shape = |v: &[usize]| -> [usize; 4] { v.try_into().unwrap() };
         let inp: Vec<f32> = input.data.iter().map(|&v| v as f32).collect();
         let g: Vec<f32> = grid.data.iter().map(|&v| v as f32).collect();
@@ -246,7 +246,7 @@ mod tests {
                     ("border", Padding::Border),
                     ("reflection", Padding::Reflection),
                 ] {
-                    let want = read_fixture(&dir.join(format!("gs_{mname}_ac{ac}_{pname}.npy")));
+                    let want = read_fixture(dir.join(format!("gs_{mname}_ac{ac}_{pname}.npy")));
                     let got = grid_sample(
                         &inp,
                         shape(&input.shape),

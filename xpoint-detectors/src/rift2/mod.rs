@@ -10,12 +10,19 @@
 //!    and a `grid² · nbin` (216-D) descriptor per oriented keypoint.
 //!
 //! The default reproduces the MATLAB original; `python_compat` reproduces the Python port that
-//! the XPoint reference used for its labels (spec §9 item 12). FAST follows OpenCV in both
-//! modes: the labels are built from the u8 map and OpenCV's FAST, and MATLAB's float-map
+//! the XPoint reference used for its labels (spec §9 item 12). Differences (default vs compat):
+//! border window `[r, W−r−1]` vs `[r+1, W−r−1]`; disk vs OpenCV-ellipse orientation mask;
+//! half-away vs half-even angle-bin rounding; MIM `1..=n` with histogram centres and the
+//! `0 → n` wrap fix vs `0..n` with edges `1..=n+1` (value 0 never counted); cell boundaries
+//! `round` vs banker's rounding; column-major vs row-major flattening; out-of-image patch
+//! samples left out vs read as index 0. Not reproduced in either mode: MATLAB's orientation
+//! loop skipping bin 0 (it breaks rotation equivariance). FAST follows OpenCV in both modes:
+//! the labels are built from the u8 map and OpenCV's FAST, and MATLAB's float-map
 //! `detectFASTFeatures` has no documented exact semantics to reproduce.
 
 pub mod descriptor;
 pub mod fast;
+mod filter_bank;
 pub mod orientation;
 pub mod phase_congruency;
 
@@ -314,15 +321,7 @@ impl Rift2Detector {
             let per: Vec<Vec<f64>> = corners
                 .par_iter()
                 .map(|c| {
-                    orientation::peak_angles(
-                        &grads,
-                        &weights,
-                        c.x,
-                        c.y,
-                        r,
-                        cfg.ori_peak_ratio,
-                        cfg.python_compat,
-                    )
+                    orientation::peak_angles(&grads, &weights, c.x, c.y, r, cfg.ori_peak_ratio)
                 })
                 .collect();
             corners

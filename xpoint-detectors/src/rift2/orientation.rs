@@ -107,7 +107,6 @@ pub fn peak_angles(
     y: usize,
     r: usize,
     peak_ratio: f64,
-    python_compat: bool,
 ) -> Vec<f64> {
     let side = 2 * r + 1;
     let mut hist = [0.0f64; ORI_BINS];
@@ -127,10 +126,9 @@ pub fn peak_angles(
             hist[b] += g.magnitude[row + xx] * wgt;
         }
     }
-    if !python_compat {
-        // MATLAB's accumulation loop never visits bin 0 (harmless original quirk, kept).
-        hist[0] = 0.0;
-    }
+    // MATLAB's accumulation loop never visits bin 0. That quirk is not reproduced: it breaks
+    // the rotation equivariance of the angle (a 90° rotation moves the skipped bin), and the
+    // Python port counts bin 0 as done here.
     let n = ORI_BINS;
     let smooth: Vec<f64> = (0..n)
         .map(|i| {

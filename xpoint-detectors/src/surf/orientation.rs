@@ -91,7 +91,7 @@ impl OrientationSampler {
         for &(vx, vy, a) in &samples {
             for (w, (sx, sy)) in sum_x.iter_mut().zip(sum_y.iter_mut()).enumerate() {
                 let d = (a - (w * ORI_SEARCH_INC) as i32).abs();
-                let inside = d < ORI_WIN / 2 || d > 360 - ORI_WIN / 2;
+                let inside = !(ORI_WIN / 2..=360 - ORI_WIN / 2).contains(&d);
                 *sx += if inside { vx } else { 0.0 };
                 *sy += if inside { vy } else { 0.0 };
             }

@@ -86,63 +86,7 @@ pub fn load_reference(dir: &Path, image: &str, config: &str) -> (Vec<RefKeypoint
     (kps, descs)
 }
 
-/// A `.npy` array (shape, values as f64). `xpoint_core::testutil::read_npy` rejects these
-/// files (npyz reports the dtype with quotes, `'|u1'`), so the tests read the simple
-/// C-order little-endian layout themselves.
-pub struct Npy {
-    pub shape: Vec<usize>,
-    pub data: Vec<f64>,
-}
-
-pub fn read_npy(path: impl AsRef<Path>) -> Npy {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    assert_eq!(&bytes[..6], b"\x93NUMPY", "{}", path.display());
-    let (hlen, start) = if bytes[6] == 1 {
-        (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10)
-    } else {
-        (
-            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
-            12,
-        )
-    };
-    let header = std::str::from_utf8(&bytes[start..start + hlen]).unwrap();
-    assert!(header.contains("'fortran_order': False"), "{header}");
-    let descr = header
-        .split("'descr':")
-        .nth(1)
-        .unwrap()
-        .split('\'')
-        .nth(1)
-        .unwrap();
-    let shape_txt = header.split("'shape':").nth(1).unwrap();
-    let shape_txt = &shape_txt[shape_txt.find('(').unwrap() + 1..shape_txt.find(')').unwrap()];
-    let shape: Vec<usize> = shape_txt
-        .split(',')
-        .filter(|t| !t.trim().is_empty())
-        .map(|t| t.trim().parse().unwrap())
-        .collect();
-    let body = &bytes[start + hlen..];
-    let data: Vec<f64> = match descr {
-        "|u1" => body.iter().map(|&v| f64::from(v)).collect(),
-        "<f4" => body
-            .chunks_exact(4)
-            .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
-            .collect(),
-        "<f8" => body
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-            .collect(),
-        other => panic!("{}: unsupported dtype {other}", path.display()),
-    };
-    assert_eq!(
-        data.len(),
-        shape.iter().product::<usize>(),
-        "{}",
-        path.display()
-    );
-    Npy { shape, data }
-}
+pub use xpoint_core::testutil::read_npy;
 
 /// The fixture folder, or `None` (with a printed reason) when `../shared` is absent.
 pub fn fixture_dir(test: &str) -> Option<PathBuf> {

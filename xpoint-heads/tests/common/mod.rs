@@ -1,7 +1,7 @@
 //! Shared helpers of the parity tests: fixture lookup, safetensors loading (bools as f32),
 //! and the reference CNN model assembled from our components.
 
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used)] // test helpers: a failure should stop the test
 
 use std::collections::HashMap;
 use std::path::PathBuf;

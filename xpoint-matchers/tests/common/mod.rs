@@ -1,5 +1,6 @@
 //! Shared helpers of the integration tests: fixture loading and synthetic correspondences.
-#![allow(dead_code)]
+// Test helpers: each test binary uses a subset, and a bad fixture should fail the test.
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 
@@ -13,20 +14,9 @@ pub fn magsac_dir() -> PathBuf {
     xpoint_core::testutil::project_fixtures().join("magsac")
 }
 
-/// Reads a `.npy` of f64 or u8 values as f64. Read with npyz directly: `testutil::read_npy`
-/// compares npyz's quoted dtype string (`'<f8'`) against unquoted names and rejects every file.
+/// Reads a `.npy` fixture of any numeric dtype as f64.
 pub fn read(path: &Path) -> Vec<f64> {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
-    if npy.dtype().descr().contains("u1") {
-        npy.into_vec::<u8>()
-            .unwrap()
-            .into_iter()
-            .map(f64::from)
-            .collect()
-    } else {
-        npy.into_vec::<f64>().unwrap()
-    }
+    xpoint_core::testutil::read_npy(path).data
 }
 
 pub fn points(path: &Path) -> Vec<Point> {

@@ -53,10 +53,10 @@ impl FolderPairs {
     pub fn open(root: impl AsRef<Path>, modalities: Option<[&str; 2]>) -> Result<Self> {
         let root = root.as_ref();
         if !root.is_dir() {
-            return Err(Error::io(
-                root,
-                std::io::Error::new(std::io::ErrorKind::NotFound, "dataset folder not found"),
-            ));
+            return Err(Error::msg(format!(
+                "{}: dataset folder not found",
+                root.display()
+            )));
         }
         let [a, b] = match modalities {
             Some(m) => m,

@@ -1,8 +1,8 @@
 //! Tests of `perspective`.
 
 use super::*;
-use crate::testutil::shared_dir;
 use crate::testutil::read_npy as read_fixture;
+use crate::testutil::shared_dir;
 
 fn ramp(w: usize, h: usize) -> Image {
     let data = (0..w * h)
@@ -21,8 +21,8 @@ fn matches_opencv_fixtures() {
         return;
     };
     let dir = shared.join("fixtures").join("warp");
-    let images = read_fixture(&dir.join("images.npy"));
-    let hs = read_fixture(&dir.join("H.npy"));
+    let images = read_fixture(dir.join("images.npy"));
+    let hs = read_fixture(dir.join("H.npy"));
     let (n, h, w) = (images.shape[0], images.shape[1], images.shape[2]);
     assert_eq!(hs.shape, vec![n, 3, 3, 3]);
     let modes = [
@@ -36,7 +36,7 @@ fn matches_opencv_fixtures() {
         ("nearest", Interpolation::Nearest),
     ] {
         for (bname, border) in modes {
-            let want = read_fixture(&dir.join(format!("warp_{iname}_{bname}.npy")));
+            let want = read_fixture(dir.join(format!("warp_{iname}_{bname}.npy")));
             assert_eq!(want.shape, vec![n, 3, h, w]);
             let (mut max_err, mut differing) = (0.0f64, 0usize);
             for i in 0..n {
