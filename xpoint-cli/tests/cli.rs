@@ -286,3 +286,29 @@ fn detect_writes_features_json() {
     assert_eq!(v["descriptor_dim"], 216);
     assert_eq!(v["descriptors"].as_array().unwrap().len(), kps.len());
 }
+
+#[test]
+fn detect_with_a_surf_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("surf.json");
+    let cfg = root().join("configs/surf-magsac.yaml");
+    let img = root().join("data/thermal-optical/thermal.png");
+    let o = xpoint(&[
+        "detect",
+        path_str(&img),
+        "--out",
+        path_str(&out),
+        "--config",
+        path_str(&cfg),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let kps = v["keypoints"].as_array().unwrap();
+    assert!(kps.len() > 100, "{} keypoints", kps.len());
+    assert!(
+        kps[0]["scale"].is_number() && kps[0]["angle"].is_number(),
+        "{}",
+        kps[0]
+    );
+    assert_eq!(v["descriptor_dim"], 64);
+}

@@ -261,6 +261,38 @@ mod tests {
     }
 
     #[test]
+    fn bmp_jpeg_and_tiff_load() {
+        let dir = tempfile::tempdir().unwrap();
+        let rgb: Vec<u8> = (0..16 * 8 * 3).map(|i| (i * 7 % 256) as u8).collect();
+        let img = ImageBuffer::<Rgb<u8>, _>::from_raw(16, 8, rgb.clone()).unwrap();
+        for ext in ["bmp", "jpg", "tif"] {
+            let p = dir.path().join(format!("c.{ext}"));
+            img.save(&p).unwrap();
+            let back = Image::load(&p).unwrap();
+            assert_eq!(
+                (back.width(), back.height(), back.channels()),
+                (16, 8, 3),
+                "{ext}"
+            );
+            if ext != "jpg" {
+                assert!(
+                    (back.data()[5] - rgb[5] as f32 / 255.0).abs() < 1e-6,
+                    "{ext}"
+                );
+            }
+        }
+        let p = dir.path().join("d16.tif");
+        let raw: Vec<u16> = vec![0, 1, 40000, 65535];
+        ImageBuffer::<Luma<u16>, _>::from_raw(2, 2, raw)
+            .unwrap()
+            .save(&p)
+            .unwrap();
+        let back = Image::load(&p).unwrap();
+        assert_eq!(back.channels(), 1);
+        assert!((back.data()[2] - 40000.0 / 65535.0).abs() < 1e-7);
+    }
+
+    #[test]
     fn bad_files_name_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let missing = dir.path().join("nope.png");
