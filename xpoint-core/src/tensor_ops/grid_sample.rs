@@ -285,6 +285,66 @@ mod tests {
     }
 
     #[test]
+    fn agrees_with_the_plain_buffer_implementation() {
+        use crate::warp::{self, GridSampleOptions, Interpolation, Padding};
+        // A small LCG keeps the data deterministic without a dev-dependency.
+        let mut state = 12345u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 40) as f32) / (1u64 << 24) as f32
+        };
+        let (ishape, gshape) = ([2usize, 3, 9, 11], [2usize, 7, 8, 2]);
+        let input: Vec<f32> = (0..ishape.iter().product::<usize>())
+            .map(|_| next())
+            .collect();
+        let grid: Vec<f32> = (0..gshape.iter().product::<usize>())
+            .map(|_| 2.4 * next() - 1.2)
+            .collect();
+        let (ti, tg) = (
+            Tensor::from_vec(input.clone(), ishape.to_vec(), &Device::Cpu).unwrap(),
+            Tensor::from_vec(grid.clone(), gshape.to_vec(), &Device::Cpu).unwrap(),
+        );
+        let modes = [
+            (GridSampleMode::Bilinear, Interpolation::Bilinear),
+            (GridSampleMode::Nearest, Interpolation::Nearest),
+        ];
+        let pads = [
+            (GridSamplePadding::Zeros, Padding::Zeros),
+            (GridSamplePadding::Border, Padding::Border),
+            (GridSamplePadding::Reflection, Padding::Reflection),
+        ];
+        for (tm, wm) in modes {
+            for (tp, wp) in pads {
+                for ac in [false, true] {
+                    let t: Vec<f32> = grid_sample(&ti, &tg, tm, tp, ac)
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1()
+                        .unwrap();
+                    let opts = GridSampleOptions {
+                        mode: wm,
+                        padding: wp,
+                        align_corners: ac,
+                    };
+                    let w = warp::grid_sample(&input, ishape, &grid, gshape, opts).unwrap();
+                    let max = t
+                        .iter()
+                        .zip(&w)
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0f32, f32::max);
+                    assert!(
+                        max <= 1e-6,
+                        "{tm:?} {tp:?} align_corners={ac}: max abs diff {max}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn matches_pytorch_fixtures() {
         let Some(dir) = shared_dir("grid_sample fixtures") else {
             return;
