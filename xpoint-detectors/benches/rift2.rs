@@ -2,22 +2,13 @@
 //! Reference: about 3 s per 512×640 image on 2 cores (fixture README).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::PathBuf;
-
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_core::{BaseDetector, Image};
 use xpoint_detectors::rift2::{compute_maps, Rift2Config, Rift2Detector};
 
-fn shared() -> Option<PathBuf> {
-    let dir = std::env::var_os("XPOINT_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"));
-    dir.join("data/samples").is_dir().then_some(dir)
-}
-
 fn bench(c: &mut Criterion) {
-    let Some(dir) = shared() else {
-        eprintln!("skipping rift2 bench: shared data folder not found (set XPOINT_SHARED)");
+    // Prints why and skips when the shared data folder is absent.
+    let Some(dir) = xpoint_core::testutil::shared_dir("rift2 bench") else {
         return;
     };
     let Ok(det) = Rift2Detector::new(Rift2Config::default()) else {

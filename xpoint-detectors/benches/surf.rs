@@ -3,22 +3,13 @@
 //! 0.061 s (threshold 1500) per the SURF fixture index.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::PathBuf;
-
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_core::{BaseDetector, Image};
 use xpoint_detectors::surf::{SurfConfig, SurfDetector};
 
-fn shared() -> Option<PathBuf> {
-    let dir = std::env::var_os("XPOINT_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"));
-    dir.join("data/samples").is_dir().then_some(dir)
-}
-
 fn bench(c: &mut Criterion) {
-    let Some(dir) = shared() else {
-        eprintln!("skipping surf bench: shared data folder not found (set XPOINT_SHARED)");
+    // Prints why and skips when the shared data folder is absent.
+    let Some(dir) = xpoint_core::testutil::shared_dir("surf bench") else {
         return;
     };
     let img = match Image::load(dir.join("data/samples/thermal-optical-mp/pair1.png")) {

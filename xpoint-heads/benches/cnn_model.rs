@@ -13,49 +13,17 @@
 
 use candle_core::{DType, Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
-use xpoint_core::tensor_ops::{Adam, AdamConfig, ParamStore};
+use xpoint_core::tensor_ops::{Adam, AdamConfig};
 use xpoint_core::traits::{DescriptorHead, Encoder, InterestPointHead};
-use xpoint_encoders::{CnnEncoder, CnnEncoderConfig};
-use xpoint_heads::{Cell65Head, Cell65HeadConfig, DenseDescriptorHead, DenseDescriptorHeadConfig};
+use xpoint_heads::Cell65HeadConfig;
 
-struct Model {
-    store: ParamStore,
-    encoder: CnnEncoder,
-    detector: Cell65Head,
-    descriptor: DenseDescriptorHead,
-}
+// The same model the parity tests assemble.
+#[path = "../tests/common/mod.rs"]
+mod common;
+use common::Model;
 
 fn model() -> Model {
-    let store = ParamStore::new(0);
-    let encoder = CnnEncoder::new(
-        &CnnEncoderConfig::default(),
-        &store.scope("encoder"),
-        store.clone(),
-    )
-    .unwrap();
-    let detector = Cell65Head::new(
-        &Cell65HeadConfig::default(),
-        128,
-        8,
-        &store.scope("detector_head_convolutions"),
-        store.clone(),
-        0,
-    )
-    .unwrap();
-    let descriptor = DenseDescriptorHead::new(
-        &DenseDescriptorHeadConfig::default(),
-        128,
-        8,
-        &store.scope("descriptor_head_convolutions"),
-        store.clone(),
-    )
-    .unwrap();
-    Model {
-        store,
-        encoder,
-        detector,
-        descriptor,
-    }
+    Model::new(Cell65HeadConfig::default())
 }
 
 fn forward(c: &mut Criterion) {
