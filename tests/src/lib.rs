@@ -2,6 +2,8 @@
 //! (and the plugin example) so that their registrations are present in every test binary.
 
 use xpoint_detectors as _;
+use xpoint_encoders as _;
+use xpoint_heads as _;
 use xpoint_matchers as _;
 use xpoint_plugin_example as _;
 use xpoint_train as _;

@@ -10,6 +10,7 @@ pub mod error;
 pub mod geometry;
 pub mod image;
 pub mod io;
+pub mod model;
 pub mod pipeline;
 pub mod registry;
 pub mod tensor_ops;

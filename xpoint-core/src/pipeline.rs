@@ -82,19 +82,24 @@ impl Pipeline {
         self
     }
 
+    /// The detector of `config`: `infer.detector` when named, else the learned one of the
+    /// `model` section with `infer.weights`.
+    pub fn build_detector(
+        config: &ExperimentConfig,
+        ctx: &BuildContext,
+    ) -> Result<Box<dyn BaseDetector>> {
+        Ok(match &config.infer.detector {
+            Some(d) => d.build(ctx)?,
+            None => Box::new(crate::model::LearnedDetector::from_config(
+                config, ctx, None,
+            )?),
+        })
+    }
+
     /// Builds the pipeline described by the `infer` section of `config`.
     pub fn from_config(config: &ExperimentConfig, ctx: &BuildContext) -> Result<Self> {
         let infer = &config.infer;
-        let detector = match &infer.detector {
-            Some(d) => d.build(ctx)?,
-            None => {
-                return Err(Error::Config {
-                    file: ctx.base_dir.clone().unwrap_or_default(),
-                    key: "infer.detector".into(),
-                    reason: "this build runs classical pipelines only; name a detector (for example `type: rift2`)".into(),
-                })
-            }
-        };
+        let detector = Pipeline::build_detector(config, ctx)?;
         let pipeline = Pipeline::new(
             detector,
             infer.matcher.build(ctx)?,

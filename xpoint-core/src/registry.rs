@@ -8,6 +8,7 @@
 use std::fmt::Debug;
 use std::path::PathBuf;
 
+use crate::tensor_ops::ParamStore;
 use crate::traits::{
     BaseDetector, DescriptorHead, Encoder, HomographyHead, InterestPointHead, KeypointAcceptance,
     Matcher, OutlierRejector,
@@ -26,9 +27,34 @@ pub struct BuildContext {
     pub encoder_channels: Option<usize>,
     /// Output stride of the encoder, for heads.
     pub encoder_stride: Option<usize>,
+    /// The parameter store of the model being assembled: network components create their
+    /// variables here, so that one store holds (and loads, saves, trains) the whole model.
+    /// `None`: each component gets a store of its own.
+    pub params: Option<ParamStore>,
 }
 
 impl BuildContext {
+    /// The store a network component builds into: the shared [`BuildContext::params`], or a
+    /// fresh one seeded from `seed + offset` (components use distinct offsets).
+    pub fn store(&self, offset: u64) -> ParamStore {
+        self.params
+            .clone()
+            .unwrap_or_else(|| ParamStore::new(self.seed.wrapping_add(offset)))
+    }
+
+    /// Loads a component's own `weights` file (if any) into the variables under `prefix`.
+    pub fn load_component_weights(
+        &self,
+        store: &ParamStore,
+        prefix: &str,
+        weights: Option<&std::path::Path>,
+    ) -> Result<()> {
+        match weights {
+            Some(w) => store.load_prefixed(&self.resolve(w), prefix),
+            None => Ok(()),
+        }
+    }
+
     /// Resolves `path` against [`BuildContext::base_dir`].
     pub fn resolve(&self, path: &std::path::Path) -> PathBuf {
         match &self.base_dir {

@@ -70,6 +70,16 @@ pub trait Encoder: Send + Sync + std::fmt::Debug {
     fn out_channels(&self) -> usize;
     /// Output stride `s` (8 for every XPoint encoder).
     fn stride(&self) -> usize;
+    /// Input channels (1 for grey images; 3 for encoders pretrained on RGB, which get the
+    /// grey image repeated).
+    fn in_channels(&self) -> usize {
+        1
+    }
+    /// Input height and width must be multiples of this (the stride for convolutional
+    /// encoders; window size × patch size × merges for the transformers).
+    fn input_multiple(&self) -> usize {
+        self.stride()
+    }
 }
 
 /// The interest-point head: features → `B×(s²+1)×Hc×Wc` logits (`s²` cell positions, class

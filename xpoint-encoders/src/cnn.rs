@@ -70,11 +70,9 @@ impl EncoderConfig for CnnEncoderConfig {
 
     fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
         self.validate(ctx)?;
-        let store = ParamStore::new(ctx.seed);
+        let store = ctx.store(0);
         let enc = CnnEncoder::new(self, &store.scope("encoder"), store.clone())?;
-        if let Some(w) = &self.weights {
-            store.load(&ctx.resolve(w))?;
-        }
+        ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
         Ok(Box::new(enc))
     }
 }

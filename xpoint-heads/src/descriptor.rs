@@ -93,7 +93,7 @@ impl DescriptorHeadConfig for DenseDescriptorHeadConfig {
     fn build(&self, ctx: &BuildContext) -> Result<Box<dyn DescriptorHead>> {
         self.validate(ctx)?;
         let (c, s) = crate::encoder_dims(ctx, "dense")?;
-        let store = ParamStore::new(ctx.seed.wrapping_add(2));
+        let store = ctx.store(2);
         let head = DenseDescriptorHead::new(
             self,
             c,
@@ -101,9 +101,11 @@ impl DescriptorHeadConfig for DenseDescriptorHeadConfig {
             &store.scope("descriptor_head_convolutions"),
             store.clone(),
         )?;
-        if let Some(w) = &self.weights {
-            store.load(&ctx.resolve(w))?;
-        }
+        ctx.load_component_weights(
+            &store,
+            "descriptor_head_convolutions",
+            self.weights.as_deref(),
+        )?;
         Ok(Box::new(head))
     }
 }

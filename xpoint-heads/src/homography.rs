@@ -96,7 +96,7 @@ impl HomographyHeadConfig for CostVolumeHeadConfig {
     fn build(&self, ctx: &BuildContext) -> Result<Box<dyn HomographyHead>> {
         self.validate(ctx)?;
         let (c, s) = crate::encoder_dims(ctx, "cost_volume")?;
-        let store = ParamStore::new(ctx.seed.wrapping_add(3));
+        let store = ctx.store(3);
         let head = CostVolumeHead::new(
             self,
             c,
@@ -105,9 +105,7 @@ impl HomographyHeadConfig for CostVolumeHeadConfig {
             store.clone(),
             ctx.seed,
         )?;
-        if let Some(w) = &self.weights {
-            store.load(&ctx.resolve(w))?;
-        }
+        ctx.load_component_weights(&store, "hm_regressor", self.weights.as_deref())?;
         Ok(Box::new(head))
     }
 }

@@ -84,7 +84,7 @@ impl InterestPointHeadConfig for Cell65HeadConfig {
     fn build(&self, ctx: &BuildContext) -> Result<Box<dyn InterestPointHead>> {
         self.validate(ctx)?;
         let (c, s) = crate::encoder_dims(ctx, "cell65")?;
-        let store = ParamStore::new(ctx.seed.wrapping_add(1));
+        let store = ctx.store(1);
         let head = Cell65Head::new(
             self,
             c,
@@ -93,9 +93,11 @@ impl InterestPointHeadConfig for Cell65HeadConfig {
             store.clone(),
             ctx.seed,
         )?;
-        if let Some(w) = &self.weights {
-            store.load(&ctx.resolve(w))?;
-        }
+        ctx.load_component_weights(
+            &store,
+            "detector_head_convolutions",
+            self.weights.as_deref(),
+        )?;
         Ok(Box::new(head))
     }
 }

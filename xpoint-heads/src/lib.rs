@@ -6,12 +6,11 @@ mod conv_head;
 pub mod descriptor;
 pub mod homography;
 pub mod interest_point;
-pub mod keypoints;
 
 pub use descriptor::{DenseDescriptorHead, DenseDescriptorHeadConfig};
 pub use homography::{CostVolumeHead, CostVolumeHeadConfig};
 pub use interest_point::{Assignment, Cell65Head, Cell65HeadConfig};
-pub use keypoints::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
+pub use xpoint_core::model::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
 
 use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};

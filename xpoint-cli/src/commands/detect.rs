@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context;
 use serde::Serialize;
+use xpoint_core::pipeline::Pipeline;
 use xpoint_core::{Image, Keypoint};
 
 /// Arguments of `xpoint detect`.
@@ -18,6 +18,9 @@ pub struct Args {
     /// Experiment config whose `infer.detector` is used (default: the embedded pipeline).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Weights (safetensors) of the learned pipeline, for a config with a `model` section.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -32,13 +35,9 @@ struct Output<'a> {
 
 /// Detects and writes the features.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let (cfg, ctx) = super::load_config(args.config.as_deref())?;
-    let detector_cfg = cfg
-        .infer
-        .detector
-        .as_ref()
-        .context("the config has no `infer.detector`")?;
-    let detector = detector_cfg.build(&ctx)?;
+    let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
+    super::apply_weights(&mut cfg, args.weights.as_deref())?;
+    let detector = Pipeline::build_detector(&cfg, &ctx)?;
     let image = Image::load(&args.image)?;
     let features = detector.detect(&image)?;
     let descriptors = features.descriptors.as_ref();

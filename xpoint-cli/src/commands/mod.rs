@@ -12,6 +12,23 @@ use std::path::Path;
 use anyhow::Context;
 use xpoint_core::{BuildContext, ExperimentConfig};
 
+/// Applies `--weights`: the checkpoint of the learned pipeline, relative to the working folder.
+pub fn apply_weights(cfg: &mut ExperimentConfig, weights: Option<&Path>) -> anyhow::Result<()> {
+    let Some(w) = weights else {
+        return Ok(());
+    };
+    if cfg.infer.detector.is_some() || cfg.model.is_none() {
+        anyhow::bail!(
+            "--weights {}: the config runs a classical detector; give a config with a `model` \
+             section (for example configs/xpoint-cnn.yaml)",
+            w.display()
+        );
+    }
+    let abs = std::path::absolute(w).with_context(|| format!("--weights {}", w.display()))?;
+    cfg.infer.weights = Some(abs);
+    Ok(())
+}
+
 /// Loads `--config` (or the embedded default pipeline) with the build context for its folder.
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<(ExperimentConfig, BuildContext)> {
     match path {

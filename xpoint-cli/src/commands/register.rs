@@ -22,6 +22,9 @@ pub struct Args {
     /// Experiment config (default: the embedded RIFT2 + MNN + MAGSAC++ pipeline).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Weights (safetensors) of the learned pipeline, for a config with a `model` section.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
     /// Side of the checkerboard tiles in pixels.
     #[arg(long, default_value_t = 64)]
     pub tile: usize,
@@ -43,7 +46,8 @@ struct Report {
 
 /// Runs the registration and writes every output.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let (cfg, ctx) = super::load_config(args.config.as_deref())?;
+    let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
+    super::apply_weights(&mut cfg, args.weights.as_deref())?;
     let pipeline = Pipeline::from_config(&cfg, &ctx)?;
     let a = Image::load(&args.a)?;
     let b = Image::load(&args.b)?;

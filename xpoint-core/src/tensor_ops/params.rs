@@ -119,16 +119,7 @@ impl ParamStore {
             let t = tensors
                 .get(name)
                 .ok_or_else(|| Error::msg(format!("{source}: no tensor `{name}`")))?;
-            if t.dims() != var.dims() {
-                return Err(Error::SizeMismatch {
-                    what: format!(
-                        "{source}: `{name}` is {:?}, the model needs {:?}",
-                        t.dims(),
-                        var.dims()
-                    ),
-                });
-            }
-            var.set(&t.to_dtype(DType::F32)?.to_device(&Device::Cpu)?)?;
+            set_checked(var, t, name, source)?;
         }
         Ok(())
     }
@@ -136,26 +127,77 @@ impl ParamStore {
     /// Loads every variable from a safetensors file (extra entries, such as PyTorch's
     /// `num_batches_tracked`, are ignored).
     pub fn load(&self, path: &Path) -> Result<()> {
-        if !path.is_file() {
-            let e = std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found");
-            return Err(Error::io(path, e));
-        }
-        let tensors = candle_core::safetensors::load(path, &Device::Cpu)
-            .map_err(|e| Error::msg(format!("{}: {e}", path.display())))?;
+        let tensors = read_safetensors(path)?;
         self.set_from(&tensors, &path.display().to_string())
     }
 
-    /// Saves every tensor to a safetensors file.
-    pub fn save(&self, path: &Path) -> Result<()> {
+    /// Loads the variables whose names start with `prefix.` from a safetensors file (a
+    /// component's own weights inside a shared store).
+    pub fn load_prefixed(&self, path: &Path, prefix: &str) -> Result<()> {
+        let tensors = read_safetensors(path)?;
         let inner = self.inner.lock().map_err(|_| poisoned())?;
-        let map: HashMap<String, Tensor> = inner
-            .vars
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-            .collect();
-        candle_core::safetensors::save(&map, path)
-            .map_err(|e| Error::msg(format!("{}: {e}", path.display())))
+        let dotted = format!("{prefix}.");
+        let mut n = 0;
+        for (name, var) in inner.vars.iter().filter(|(k, _)| k.starts_with(&dotted)) {
+            let t = tensors
+                .get(name)
+                .ok_or_else(|| Error::msg(format!("{}: no tensor `{name}`", path.display())))?;
+            set_checked(var, t, name, &path.display().to_string())?;
+            n += 1;
+        }
+        if n == 0 {
+            return Err(Error::msg(format!(
+                "{}: the model has no variables under `{prefix}`",
+                path.display()
+            )));
+        }
+        Ok(())
     }
+
+    /// Saves every tensor to a safetensors file, atomically (a temporary file beside it, then
+    /// a rename), so that an interrupted save never leaves a truncated checkpoint.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let map: HashMap<String, Tensor> = {
+            let inner = self.inner.lock().map_err(|_| poisoned())?;
+            inner
+                .vars
+                .iter()
+                .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+                .collect()
+        };
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(format!(".tmp-{}", std::process::id()));
+        let tmp = std::path::PathBuf::from(tmp);
+        candle_core::safetensors::save(&map, &tmp)
+            .map_err(|e| Error::msg(format!("{}: {e}", path.display())))?;
+        std::fs::rename(&tmp, path).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            Error::io(path, e)
+        })
+    }
+}
+
+fn read_safetensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    if !path.is_file() {
+        let e = std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found");
+        return Err(Error::io(path, e));
+    }
+    candle_core::safetensors::load(path, &Device::Cpu)
+        .map_err(|e| Error::msg(format!("{}: {e}", path.display())))
+}
+
+fn set_checked(var: &Var, t: &Tensor, name: &str, source: &str) -> Result<()> {
+    if t.dims() != var.dims() {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "{source}: `{name}` is {:?}, the model needs {:?}",
+                t.dims(),
+                var.dims()
+            ),
+        });
+    }
+    var.set(&t.to_dtype(DType::F32)?.to_device(&Device::Cpu)?)?;
+    Ok(())
 }
 
 /// A name prefix inside a [`ParamStore`], with constructors for the shared layers.

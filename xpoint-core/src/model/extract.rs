@@ -4,9 +4,9 @@
 //! Shapes: probabilities `H×W` (one image), descriptors `D×Hc×Wc`. Keypoints come out in
 //! row-major order (as the reference's `torch.nonzero`), as `(x, y) = (col, row)`.
 
+use crate::tensor_ops::{grid_sample, l2_normalize, GridSampleMode, GridSamplePadding};
+use crate::{Error, Keypoint, Result};
 use candle_core::{DType, Tensor};
-use xpoint_core::tensor_ops::{grid_sample, l2_normalize, GridSampleMode, GridSamplePadding};
-use xpoint_core::{Error, Keypoint, Result};
 
 /// Settings of [`extract_keypoints`] (reference inference defaults).
 #[derive(Clone, Copy, Debug, PartialEq)]

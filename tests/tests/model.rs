@@ -1,0 +1,160 @@
+//! The model assembled from YAML (encoder + heads in one store) and the learned detector,
+//! against the reference XPoint CNN (fixtures/networks/xpoint_cnn): the same keypoints and
+//! descriptors as the reference's extraction, and batch-norm statistics per spectrum.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use xpoint_core::config::ExperimentConfig;
+use xpoint_core::model::{LearnedDetector, XPointModel};
+use xpoint_core::{BaseDetector, BuildContext, Image};
+use xpoint_tests as _;
+
+fn networks(test: &str) -> Option<PathBuf> {
+    Some(xpoint_core::testutil::shared_dir(test)?.join("fixtures/networks"))
+}
+
+fn load(path: impl AsRef<Path>) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(path, &Device::Cpu).unwrap()
+}
+
+fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
+    let d = (a.to_dtype(DType::F32).unwrap() - b.to_dtype(DType::F32).unwrap()).unwrap();
+    d.abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar()
+        .unwrap()
+}
+
+const CNN: &str = "
+model:
+  encoder: { type: cnn }
+  heads:
+    interest_point: { type: cell65 }
+    descriptor: { type: dense }
+";
+
+fn config() -> ExperimentConfig {
+    ExperimentConfig::from_yaml_str(CNN, "xpoint-cnn test").unwrap()
+}
+
+#[test]
+fn the_model_from_yaml_has_every_reference_key_in_one_store() {
+    let cfg = config();
+    let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
+    let names = model.store().names().unwrap();
+    assert!(names.iter().any(|n| n.starts_with("encoder.")));
+    assert!(names
+        .iter()
+        .any(|n| n.starts_with("detector_head_convolutions.")));
+    assert!(names
+        .iter()
+        .any(|n| n.starts_with("descriptor_head_convolutions.")));
+    let Some(dir) = networks("model key set") else {
+        return;
+    };
+    let weights = load(dir.join("xpoint_cnn").join("weights.safetensors"));
+    let mut want: Vec<String> = weights
+        .keys()
+        .filter(|k| !k.ends_with("num_batches_tracked"))
+        .cloned()
+        .collect();
+    want.sort();
+    assert_eq!(names, want);
+}
+
+#[test]
+fn learned_detector_matches_the_reference_extraction() {
+    let Some(dir) = networks("learned detector parity") else {
+        return;
+    };
+    let mut cfg = config();
+    cfg.infer.weights = Some(dir.join("xpoint_cnn").join("weights.safetensors"));
+    let det = LearnedDetector::from_config(&cfg, &BuildContext::default(), None).unwrap();
+    let io = load(dir.join("xpoint_cnn").join("io.safetensors"));
+    for s in ["optical", "thermal"] {
+        let x = &io[&format!("input.{s}")];
+        let (_, _, h, w) = x.dims4().unwrap();
+        let img =
+            Image::from_gray(w, h, x.flatten_all().unwrap().to_vec1::<f32>().unwrap()).unwrap();
+        let f = det.detect(&img).unwrap();
+        let want = io[&format!("{s}.keypoints_015")].to_vec2::<i64>().unwrap();
+        let got: Vec<Vec<i64>> = f
+            .keypoints
+            .iter()
+            .map(|k| vec![k.y as i64, k.x as i64])
+            .collect();
+        assert_eq!(got, want, "{s}");
+        let d = f.descriptors.as_ref().unwrap();
+        let got = Tensor::from_slice(d.as_slice(), (d.len(), d.dim()), &Device::Cpu).unwrap();
+        let diff = max_abs(&got, &io[&format!("{s}.kp_desc_015")]);
+        println!(
+            "{s}: {} keypoints identical, descriptors max |Δ| {diff:e}",
+            want.len()
+        );
+        assert!(diff <= 1e-5);
+    }
+}
+
+#[test]
+fn odd_sized_images_are_padded_and_keypoints_stay_inside() {
+    let cfg = config();
+    let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
+    let det = LearnedDetector::new(std::sync::Arc::new(model), Default::default());
+    let (w, h) = (45, 37);
+    let data: Vec<f32> = (0..w * h)
+        .map(|i| ((i * 7919) % 251) as f32 / 250.0)
+        .collect();
+    let f = det.detect(&Image::from_gray(w, h, data).unwrap()).unwrap();
+    assert!(!f.keypoints.is_empty());
+    assert!(f
+        .keypoints
+        .iter()
+        .all(|k| k.x >= 0.0 && k.y >= 0.0 && (k.x as usize) < w && (k.y as usize) < h));
+    let tiny = Image::from_gray(5, 5, vec![0.5; 25]).unwrap();
+    let err = det.detect(&tiny).unwrap_err().to_string();
+    assert!(err.contains("too small"), "{err}");
+}
+
+#[test]
+fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
+    let cfg = config();
+    let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
+    let dev = Device::Cpu;
+    let a = Tensor::rand(0f32, 1.0, (2, 1, 32, 32), &dev).unwrap();
+    let b = (Tensor::rand(0f32, 1.0, (2, 1, 32, 32), &dev).unwrap() * 3.0).unwrap();
+    let pair = model.forward_pair(&a, &b, true).unwrap();
+    let alone = model.forward_t(&b, true).unwrap();
+    // The second spectrum's outputs do not depend on the first's batch.
+    assert!(max_abs(&pair.second.logits, &alone.logits) < 1e-5);
+    let joint = model
+        .forward_t(&Tensor::cat(&[&a, &b], 0).unwrap(), true)
+        .unwrap()
+        .logits
+        .narrow(0, 2, 2)
+        .unwrap();
+    assert!(
+        max_abs(&pair.second.logits, &joint) > 1e-3,
+        "stats were shared"
+    );
+    assert!(pair.homography.is_none());
+    let bad = Tensor::zeros((1, 1, 30, 32), DType::F32, &dev).unwrap();
+    assert!(model.forward_t(&bad, false).is_err());
+    assert!(model.forward_pair(&a, &bad, false).is_err());
+}
+
+#[test]
+fn missing_weights_are_a_config_error() {
+    let cfg = config();
+    let err = LearnedDetector::from_config(&cfg, &BuildContext::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("infer.weights"), "{err}");
+}

@@ -1,0 +1,130 @@
+//! The learned pipeline from the command line: `configs/xpoint-cnn.yaml` with `--weights`
+//! (the reference CNN's fixture weights) in `detect` and `register`, and its errors.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn xpoint(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_xpoint"))
+        .args(args)
+        .output()
+        .expect("run xpoint")
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn weights(test: &str) -> Option<PathBuf> {
+    Some(
+        xpoint_core::testutil::shared_dir(test)?
+            .join("fixtures/networks/xpoint_cnn/weights.safetensors"),
+    )
+}
+
+#[test]
+fn detect_and_register_with_the_cnn_model() {
+    let Some(w) = weights("learned detect/register") else {
+        return;
+    };
+    let cfg = root().join("configs/xpoint-cnn.yaml");
+    let dir = tempfile::tempdir().unwrap();
+    // A 160×128 crop keeps the debug-build forward passes short.
+    let img = dir.path().join("crop.png");
+    image::open(root().join("data/thermal-optical/visible.png"))
+        .unwrap()
+        .crop_imm(200, 150, 160, 128)
+        .save(&img)
+        .unwrap();
+    let out = dir.path().join("f.json");
+    let o = xpoint(&[
+        "detect",
+        s(&img),
+        "--out",
+        s(&out),
+        "--config",
+        s(&cfg),
+        "--weights",
+        s(&w),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(v["descriptor_dim"], 256);
+    let kps = v["keypoints"].as_array().unwrap();
+    assert!(kps.len() > 50, "{} keypoints", kps.len());
+    assert!(kps[0]["x"].is_number() && kps[0]["y"].is_number());
+
+    // The fixture weights are a seeded random initialisation: every cell fires and the
+    // descriptors are nearly constant, so registration may fail; the outputs must be there.
+    let reg = dir.path().join("reg");
+    let o = xpoint(&[
+        "register",
+        s(&img),
+        s(&img),
+        "--out",
+        s(&reg),
+        "--config",
+        s(&cfg),
+        "--weights",
+        s(&w),
+    ]);
+    assert!(matches!(o.status.code(), Some(0 | 2)), "{}", text(&o));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(reg.join("homography.json")).unwrap()).unwrap();
+    assert!(v["matches"].as_u64().unwrap() > 50, "{v}");
+    assert!(v["H"].is_array() || v["reason"].is_string(), "{v}");
+    for f in ["matches.png", "config.yaml"] {
+        assert!(reg.join(f).is_file(), "{f}");
+    }
+}
+
+#[test]
+fn weights_errors_name_the_problem() {
+    let img = root().join("data/thermal-optical/visible.png");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("f.json");
+    // --weights with the classical default.
+    let o = xpoint(&[
+        "detect",
+        s(&img),
+        "--out",
+        s(&out),
+        "--weights",
+        "w.safetensors",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("classical"), "{}", text(&o));
+    // A model config without weights.
+    let cfg = root().join("configs/xpoint-cnn.yaml");
+    let o = xpoint(&["detect", s(&img), "--out", s(&out), "--config", s(&cfg)]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("infer.weights"), "{}", text(&o));
+    // A missing weights file.
+    let missing = dir.path().join("nope.safetensors");
+    let o = xpoint(&[
+        "detect",
+        s(&img),
+        "--out",
+        s(&out),
+        "--config",
+        s(&cfg),
+        "--weights",
+        s(&missing),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("nope.safetensors"), "{}", text(&o));
+    assert!(!text(&o).contains("panicked"), "{}", text(&o));
+}
