@@ -14,7 +14,8 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, EncoderConfig};
 use xpoint_core::tensor_ops::{
-    max_pool2d, reflection_pad2d, relu, BatchNorm2d, Conv2d, ParamStore, Scope,
+    conv_block_eval, max_pool2d, reflection_pad2d, relu, BatchNorm2d, Conv2d, ParamStore, Post,
+    Scope,
 };
 use xpoint_core::traits::Encoder;
 use xpoint_core::{Error, Result};
@@ -183,6 +184,19 @@ impl Encoder for CnnEncoder {
         }
         let mut x = images.clone();
         for unit in &self.units {
+            if !train {
+                // Inference: one fused pass per unit (same values, no autograd graph).
+                let post = match (&unit.bn, self.bn_first) {
+                    (Some(bn), true) => Post::BnRelu(bn),
+                    (Some(bn), false) => Post::ReluBn(bn),
+                    (None, _) => Post::Relu,
+                };
+                x = conv_block_eval(&x, &unit.conv, usize::from(self.reflection_pad), post)?;
+                if unit.pool {
+                    x = max_pool2d(&x, 2, 2, 0)?;
+                }
+                continue;
+            }
             if self.reflection_pad {
                 x = reflection_pad2d(&x, [1; 4])?;
             }

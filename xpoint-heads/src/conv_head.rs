@@ -6,7 +6,9 @@
 //! with `bn_first` the first BN sits at `2`), so its checkpoints load by name.
 
 use candle_core::Tensor;
-use xpoint_core::tensor_ops::{reflection_pad2d, relu, BatchNorm2d, Conv2d, Scope};
+use xpoint_core::tensor_ops::{
+    conv_block_eval, reflection_pad2d, relu, BatchNorm2d, Conv2d, Post, Scope,
+};
 use xpoint_core::Result;
 
 /// Layout options of a [`ConvHead`].
@@ -52,6 +54,21 @@ impl ConvHead {
     }
 
     pub(crate) fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !train {
+            // Inference: fused passes (same values, no autograd graph).
+            let post = if self.layout.bn_first {
+                Post::BnRelu(&self.bn1)
+            } else {
+                Post::ReluBn(&self.bn1)
+            };
+            let pad = usize::from(self.layout.reflection_pad);
+            let x = conv_block_eval(x, &self.conv1, pad, post)?;
+            let post = match &self.bn2 {
+                Some(bn) => Post::Bn(bn),
+                None => Post::Identity,
+            };
+            return conv_block_eval(&x, &self.conv2, 0, post);
+        }
         let x = if self.layout.reflection_pad {
             reflection_pad2d(x, [1; 4])?
         } else {

@@ -10,6 +10,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::conv_direct::{self, PadMode, Plane};
 use super::util::f32_slice;
 use crate::{Error, Result};
 
@@ -38,6 +39,21 @@ impl Geometry {
     }
     fn is_pointwise(&self) -> bool {
         self.kh == 1 && self.kw == 1 && self.ph == 0 && self.pw == 0
+    }
+    fn plane(&self) -> Plane {
+        Plane {
+            c: self.c,
+            h: self.h,
+            w: self.w,
+            o: self.o,
+            kh: self.kh,
+            kw: self.kw,
+            ph: self.ph,
+            pw: self.pw,
+        }
+    }
+    fn direct(&self) -> bool {
+        conv_direct::direct_pays(self.c, self.kh, self.kw)
     }
 }
 
@@ -110,7 +126,15 @@ impl CustomOp2 for Conv2dOp {
         let (hw, ckk, chw) = (ho * wo, g.ckk(), g.c * g.h * g.w);
         let w_layout = Layout::contiguous_with_offset((g.o, ckk), l2.start_offset());
         let mut out = vec![0f32; g.b * g.o * hw];
+        let w = f32_slice(s2, l2, self.name())?;
         for (b, dst) in out.chunks_exact_mut(g.o * hw).enumerate() {
+            if g.direct() {
+                let p = g.plane();
+                let padded = conv_direct::pad_plane(&x[b * chw..(b + 1) * chw], &p, PadMode::Zeros);
+                let y = conv_direct::conv_padded(&padded, w, &p);
+                conv_direct::crop_into(&y, &p, dst, &|_, v| v);
+                continue;
+            }
             if g.is_pointwise() {
                 let layout = Layout::contiguous_with_offset((ckk, hw), l1.start_offset() + b * chw);
                 let y = s2.matmul(s1, (1, g.o, hw, ckk), &w_layout, &layout)?;
@@ -198,6 +222,16 @@ impl CustomOp2 for WeightGrad {
         let (ho, wo) = g.out_hw();
         let (hw, ckk, chw) = (ho * wo, g.ckk(), g.c * g.h * g.w);
         let mut acc = vec![0f32; g.o * ckk];
+        if g.direct() {
+            let gr = f32_slice(s2, l2, self.name())?;
+            let p = g.plane();
+            for b in 0..g.b {
+                let padded = conv_direct::pad_plane(&x[b * chw..(b + 1) * chw], &p, PadMode::Zeros);
+                let wide = conv_direct::widen(&gr[b * g.o * hw..(b + 1) * g.o * hw], &p);
+                conv_direct::add_weight_grad(&padded, &wide, &p, &mut acc);
+            }
+            return Ok((CpuStorage::F32(acc), Shape::from((g.o, g.c, g.kh, g.kw))));
+        }
         let mut add = |y: CpuStorage| -> candle_core::Result<()> {
             for (a, v) in acc.iter_mut().zip(f32_vec(y)?) {
                 *a += v;

@@ -61,6 +61,21 @@ impl Conv2d {
     pub fn weight(&self) -> &Tensor {
         &self.weight
     }
+
+    /// The bias `O`, if any.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+
+    /// Zero padding on every side.
+    pub fn padding(&self) -> usize {
+        self.padding
+    }
+
+    /// Stride.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
 }
 
 /// Batch normalisation over dimension 1 (eps and momentum as PyTorch: running statistics
@@ -130,6 +145,28 @@ impl BatchNorm2d {
         self.running_mean.set(&rm)?;
         self.running_var.set(&rv)?;
         Ok(y)
+    }
+
+    /// The eval-mode transform as `y = x·scale + shift` per channel.
+    pub fn eval_affine(&self) -> Result<(Vec<f32>, Vec<f32>)> {
+        let v = |t: &Tensor| -> Result<Vec<f64>> {
+            Ok(t.to_dtype(candle_core::DType::F64)?.to_vec1::<f64>()?)
+        };
+        let (w, b) = (v(&self.weight)?, v(&self.bias)?);
+        let (m, var) = (
+            v(self.running_mean.as_tensor())?,
+            v(self.running_var.as_tensor())?,
+        );
+        let scale: Vec<f64> = w
+            .iter()
+            .zip(&var)
+            .map(|(w, v)| w / (v + self.eps).sqrt())
+            .collect();
+        let shift = b.iter().zip(&m).zip(&scale).map(|((b, m), s)| b - m * s);
+        Ok((
+            scale.iter().map(|&s| s as f32).collect(),
+            shift.map(|s| s as f32).collect(),
+        ))
     }
 
     /// The running mean.

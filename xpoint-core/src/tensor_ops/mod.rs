@@ -12,6 +12,8 @@
 
 mod activation;
 mod conv;
+mod conv_block;
+mod conv_direct;
 pub mod gradcheck;
 mod grid_sample;
 mod layers;
@@ -25,6 +27,7 @@ mod util;
 
 pub use activation::{drop_path, dropout, relu, softplus};
 pub use conv::conv2d;
+pub use conv_block::{conv_block_eval, Post};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
 pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize};

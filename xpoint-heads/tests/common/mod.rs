@@ -139,10 +139,11 @@ impl Model {
 /// The reference encoder's forward written out with our layers on `store`'s variables (the
 /// same computation as `CnnEncoder`), with one addition for the gradient fixtures: after the
 /// convolution `encoder.32` of the thermal batch one pre-ReLU value is 1.9e-6, inside the
-/// ~1e-6 f32 noise between two implementations, and the reference saw it on the other side of
-/// the ReLU kink. `flip_near_zero` puts values with |x| < 1e-5 after that convolution on the
-/// reference's side (a sign flip: the forward changes by < 4e-6, the ReLU mask flips), so that
-/// every gradient can be compared at the README tolerance.
+/// ~1e-6 f32 noise between two implementations, and the reference saw it below zero, where the
+/// ReLU kills it. `flip_near_zero` puts values with |x| < 1e-5 after that convolution on the
+/// reference's side (x → −|x|: the forward changes by < 4e-6, the ReLU mask follows the
+/// reference whatever our summation order), so that every gradient can be compared at the
+/// README tolerance.
 pub fn encoder_forward(store: &ParamStore, x: &Tensor, flip_near_zero: bool) -> Tensor {
     use xpoint_core::tensor_ops::{max_pool2d, reflection_pad2d, relu};
     let s = store.scope("encoder");
@@ -168,7 +169,9 @@ pub fn encoder_forward(store: &ParamStore, x: &Tensor, flip_near_zero: bool) -> 
                     .unwrap()
                     .to_dtype(DType::F32)
                     .unwrap();
-                x = (x * (1.0 - (near * 2.0).unwrap()).unwrap()).unwrap();
+                // Put them below zero, where the reference had them: x − near·(|x| + x).
+                let up = (x.abs().unwrap() + &x).unwrap();
+                x = (&x - (near * up).unwrap()).unwrap();
             }
             x = bn.forward_t(&relu(&x).unwrap(), true).unwrap();
             idx += 4;
