@@ -31,6 +31,8 @@ enum Command {
     Label(commands::label::Args),
     /// Draw one pair's labels on both images side by side (PNG).
     ShowLabels(commands::show_labels::Args),
+    /// Convert a reference checkpoint (.pth or .safetensors) to safetensors under our key names.
+    Convert(commands::convert::Args),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Command::Register(a) => commands::register::run(a),
         Command::Label(a) => commands::label::run(a),
         Command::ShowLabels(a) => commands::show_labels::run(a),
+        Command::Convert(a) => commands::convert::run(a),
     };
     match result {
         Ok(code) => code,

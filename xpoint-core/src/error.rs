@@ -27,6 +27,17 @@ pub enum Error {
         /// What went wrong.
         reason: String,
     },
+    /// A checkpoint (PyTorch `.pth` or safetensors) is missing parts, corrupt, or holds an
+    /// entry that cannot be read.
+    #[error("checkpoint {}{}: {reason}", path.display(), fmt_key(key))]
+    Checkpoint {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// The entry at fault (a state-dict key or an archive member), empty for the whole file.
+        key: String,
+        /// What went wrong.
+        reason: String,
+    },
     /// A configuration file could not be parsed, or holds an invalid key or value.
     #[error("config {}{}: {reason}", file.display(), fmt_key(key))]
     Config {
@@ -99,6 +110,19 @@ impl Error {
         Error::Image {
             path: path.as_ref().to_path_buf(),
             reason: reason.into(),
+        }
+    }
+
+    /// A checkpoint error on entry `key` (empty for the whole file) of `path`.
+    pub fn checkpoint(
+        path: impl AsRef<Path>,
+        key: impl Into<String>,
+        reason: impl std::fmt::Display,
+    ) -> Self {
+        Error::Checkpoint {
+            path: path.as_ref().to_path_buf(),
+            key: key.into(),
+            reason: reason.to_string(),
         }
     }
 

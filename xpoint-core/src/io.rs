@@ -44,6 +44,32 @@ pub fn write_atomic_with(
     Ok(())
 }
 
+/// For writers that need a path rather than a `Write`: `f` writes the temporary file it is
+/// given, which is then synced and renamed over `path`; on failure it is removed.
+pub fn write_atomic_to_path(
+    path: impl AsRef<Path>,
+    f: impl FnOnce(&Path) -> Result<()>,
+) -> Result<()> {
+    let path = path.as_ref();
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    let tmp = temp_path(path);
+    let result = f(&tmp).and_then(|()| {
+        // Write access: Windows refuses to flush a read-only handle.
+        fs::OpenOptions::new()
+            .write(true)
+            .open(&tmp)
+            .and_then(|file| file.sync_all())
+            .and_then(|()| fs::rename(&tmp, path))
+            .map_err(|e| Error::io(path, e))
+    });
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
 /// Serialises `value` as pretty JSON into `path` atomically.
 pub fn write_json_atomic<T: serde::Serialize>(path: impl AsRef<Path>, value: &T) -> Result<()> {
     let path = path.as_ref();
@@ -68,6 +94,24 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1, "temporary file left behind: {names:?}");
+    }
+
+    #[test]
+    fn path_writer_replaces_or_cleans_up() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("w.bin");
+        write_atomic_to_path(&p, |tmp| {
+            fs::write(tmp, b"new").map_err(|e| Error::io(tmp, e))
+        })
+        .unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"new");
+        let err = write_atomic_to_path(&p, |tmp| {
+            fs::write(tmp, b"torn").map_err(|e| Error::io(tmp, e))?;
+            Err(Error::msg("boom"))
+        });
+        assert!(err.is_err());
+        assert_eq!(fs::read(&p).unwrap(), b"new");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 
     #[test]

@@ -5,6 +5,7 @@
 //! coordinates and the origin at the top left; a [`Homography`] maps `src` to `dst`; images are
 //! f32 in `[0, 1]`. Tensor indices `(row, col)` are converted only by [`Point::from_row_col`].
 
+pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod geometry;

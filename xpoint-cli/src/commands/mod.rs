@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod convert;
 pub mod detect;
 pub mod label;
 pub mod list;

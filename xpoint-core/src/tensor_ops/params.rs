@@ -105,6 +105,38 @@ impl ParamStore {
         Ok(v)
     }
 
+    /// Every tensor's name and shape, sorted by name.
+    pub fn shapes(&self) -> Result<Vec<(String, Vec<usize>)>> {
+        let inner = self.inner.lock().map_err(|_| poisoned())?;
+        let mut v: Vec<(String, Vec<usize>)> = inner
+            .vars
+            .iter()
+            .map(|(k, v)| (k.clone(), v.dims().to_vec()))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(v)
+    }
+
+    /// Sets the existing variable `name` to `value` (same shape, converted to f32 on the CPU).
+    pub fn set(&self, name: &str, value: &Tensor) -> Result<()> {
+        let inner = self.inner.lock().map_err(|_| poisoned())?;
+        let var = inner
+            .vars
+            .get(name)
+            .ok_or_else(|| Error::msg(format!("parameter store has no `{name}`")))?;
+        if value.dims() != var.dims() {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "parameter {name}: is {:?}, given {:?}",
+                    var.dims(),
+                    value.dims()
+                ),
+            });
+        }
+        var.set(&value.to_dtype(DType::F32)?.to_device(&Device::Cpu)?)?;
+        Ok(())
+    }
+
     /// The tensor `name`, if present.
     pub fn tensor(&self, name: &str) -> Result<Option<Tensor>> {
         let inner = self.inner.lock().map_err(|_| poisoned())?;
@@ -261,6 +293,14 @@ mod tests {
             .unwrap();
         assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0);
         std::fs::remove_dir_all(&dir).unwrap();
+        let shapes = store.shapes().unwrap();
+        assert_eq!(shapes[0], ("encoder.1.bias".to_string(), vec![3]));
+        let ones = Tensor::ones(3, DType::F32, &Device::Cpu).unwrap();
+        store.set("encoder.1.bias", &ones).unwrap();
+        let b = store.tensor("encoder.1.bias").unwrap().unwrap();
+        assert_eq!(b.to_vec1::<f32>().unwrap(), [1.0; 3]);
+        assert!(store.set("encoder.1.weight", &ones).is_err());
+        assert!(store.set("nope", &ones).is_err());
         let missing = ParamStore::new(0);
         missing.scope("x").conv2d(1, 1, 1, 0, false).unwrap();
         assert!(missing.load(&dir.join("nope.safetensors")).is_err());
