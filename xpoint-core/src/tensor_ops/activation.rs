@@ -1,5 +1,6 @@
-//! Softplus (PyTorch's, threshold 20, exact `log1p`), drop path and dropout with explicit
-//! random number generators (so that training is reproducible from the seed).
+//! Softplus (PyTorch's, threshold 20, exact `log1p`), GELU (exact erf form), SiLU, softmax
+//! over any dimension, drop path and dropout with explicit random number generators (so that
+//! training is reproducible from the seed). All carry gradients.
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rand::Rng;
@@ -139,6 +140,35 @@ pub fn relu(x: &Tensor) -> Result<Tensor> {
     Ok((x * mask)?)
 }
 
+/// GELU in its exact form `x·Φ(x) = x/2·(1 + erf(x/√2))`, PyTorch's default `nn.GELU()`
+/// (not the tanh approximation that candle's `gelu` computes). candle's `gelu_erf` has a
+/// backward (`Φ(x) + x·φ(x)`), so this is a named entry point to it.
+pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    Ok(x.gelu_erf()?)
+}
+
+/// SiLU `x·sigmoid(x)` (VMamba's SS2D activation); candle's has a backward.
+pub fn silu(x: &Tensor) -> Result<Tensor> {
+    Ok(x.silu()?)
+}
+
+/// Softmax along `dim`, composed of differentiable ops (candle-nn's `softmax_last_dim` is
+/// fused without a backward). The subtracted row maximum is detached: softmax does not depend
+/// on it, so its gradient would be zero anyway.
+pub fn softmax(x: &Tensor, dim: usize) -> Result<Tensor> {
+    if dim >= x.rank() {
+        return Err(Error::invalid(
+            "softmax dim",
+            dim,
+            "must be below the tensor rank",
+        ));
+    }
+    let max = x.max_keepdim(dim)?.detach();
+    let e = x.broadcast_sub(&max)?.exp()?;
+    let sum = e.sum_keepdim(dim)?;
+    Ok(e.broadcast_div(&sum)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,6 +185,57 @@ mod tests {
         assert_eq!(y[4], 25.0);
         let x = Tensor::new(&[-3f32, -0.5, 0.3, 4.0, 19.0, 21.0], &Device::Cpu).unwrap();
         check_gradient(softplus, &x, 1e-2, 1e-3).unwrap();
+    }
+
+    #[test]
+    fn gelu_matches_the_erf_formula_and_has_a_gradient() {
+        // PyTorch: F.gelu(torch.tensor([-3., -1., 0., 0.5, 2.])) (approximate='none').
+        let x = Tensor::new(&[-3f32, -1., 0., 0.5, 2.], &Device::Cpu).unwrap();
+        let y: Vec<f32> = gelu(&x).unwrap().to_vec1().unwrap();
+        let want = [
+            -0.004_049_694f32,
+            -0.158_655_25,
+            0.,
+            0.345_731_23,
+            1.954_499_7,
+        ];
+        for (v, e) in y.iter().zip(want) {
+            assert!((v - e).abs() < 1e-6, "{v} vs {e}");
+        }
+        let x = Tensor::new(&[-2.5f32, -0.7, 0.1, 1.3, 3.0], &Device::Cpu).unwrap();
+        check_gradient(gelu, &x, 1e-2, 1e-3).unwrap();
+        check_gradient(silu, &x, 1e-2, 1e-3).unwrap();
+        let s: Vec<f32> = silu(&x).unwrap().to_vec1().unwrap();
+        assert!((s[3] - 1.3 / (1.0 + (-1.3f32).exp())).abs() < 1e-6);
+    }
+
+    #[test]
+    fn softmax_values_and_gradient() {
+        let dev = Device::Cpu;
+        let x = Tensor::new(&[[1f32, 2., 3.], [1000., 1000., 1000.]], &dev).unwrap();
+        let y: Vec<Vec<f32>> = softmax(&x, 1).unwrap().to_vec2().unwrap();
+        let z = 1f32 + 1f32.exp() + 2f32.exp();
+        for (v, e) in y[0].iter().zip([1. / z, 1f32.exp() / z, 2f32.exp() / z]) {
+            assert!((v - e).abs() < 1e-6);
+        }
+        assert!(y[1].iter().all(|v| (v - 1. / 3.).abs() < 1e-6));
+        let x = Tensor::randn(0f32, 1., (3, 4, 5), &dev).unwrap();
+        for dim in 0..3 {
+            let s = softmax(&x, dim).unwrap().sum(dim).unwrap();
+            assert!(
+                (s - 1.0)
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+                    < 1e-6
+            );
+            check_gradient(|t| softmax(t, dim), &x, 1e-2, 2e-3).unwrap();
+        }
+        assert!(softmax(&x, 3).is_err());
     }
 
     #[test]

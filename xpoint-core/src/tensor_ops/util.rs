@@ -48,3 +48,19 @@ pub(crate) fn planes_hw(dims: &[usize], op: &str) -> crate::Result<(usize, usize
     let planes = dims[..dims.len() - 2].iter().product();
     Ok((planes, h, w))
 }
+
+/// Runs `f` on the contiguous f32 CPU data of `t` (no copy; errors on other devices, dtypes or
+/// non-contiguous layouts).
+pub(crate) fn with_f32<R>(
+    t: &Tensor,
+    op: &'static str,
+    f: impl FnOnce(&[f32]) -> R,
+) -> candle_core::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        candle_core::Storage::Cpu(cpu) => Ok(f(f32_slice(cpu, layout, op)?)),
+        _ => Err(candle_core::Error::Msg(format!(
+            "{op}: expected a CPU tensor"
+        ))),
+    }
+}

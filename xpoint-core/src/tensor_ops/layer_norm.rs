@@ -1,0 +1,241 @@
+//! Layer normalisation with gradients for the input, the weight and the bias, as the Swin-V2
+//! (arXiv 2111.09883) and VMamba (arXiv 2401.10166) encoders use it: over the last dimension
+//! (`B×…×C`, channel-last tokens) and over dimension 1 (`B×C×…`, VMamba's `LayerNorm2d`).
+//! `weight` and `bias` are `C`; statistics are biased (divide by `C`), as PyTorch's.
+//!
+//! candle's fused `layer_norm` has no backward (it is applied with `apply_op3_no_bwd`), so a
+//! model built on it trains nothing before the norm. This custom op has an analytic backward:
+//! `dx = σ⁻¹·(g·w − mean(g·w) − x̂·mean(g·w·x̂))`, `dw = Σ g·x̂`, `db = Σ g`. The statistics are
+//! recomputed in the backward (one pass) rather than kept between the two calls. f32 CPU
+//! tensors take the kernels; others a composition of differentiable candle ops.
+
+mod channels_first;
+#[cfg(test)]
+mod tests;
+
+use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor};
+use rayon::prelude::*;
+
+use super::util::{f32_slice, with_f32};
+use crate::{Error, Result};
+
+/// How the normalised dimension sits in memory.
+#[derive(Clone, Copy, Debug)]
+enum Arrangement {
+    /// `rows × c`, each row normalised (last dimension).
+    Last { c: usize },
+    /// `outer × c × inner`, normalised over `c` at every (outer, inner) position.
+    ChannelsFirst {
+        outer: usize,
+        c: usize,
+        inner: usize,
+    },
+}
+
+struct LayerNormOp {
+    eps: f64,
+    arrangement: Arrangement,
+}
+
+/// Rows handled by one rayon task: enough work to amortise the scheduling.
+fn rows_per_task(c: usize) -> usize {
+    (8192 / c.max(1)).max(1)
+}
+
+/// Mean and `1/√(var + eps)` of one row, accumulated in f64.
+fn row_stats(x: &[f32], eps: f64) -> (f32, f32) {
+    let n = x.len().max(1) as f64;
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = x
+        .iter()
+        .map(|&v| {
+            let d = v as f64 - mean;
+            d * d
+        })
+        .sum::<f64>()
+        / n;
+    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+}
+
+fn last_forward(x: &[f32], w: &[f32], b: &[f32], c: usize, eps: f64) -> Vec<f32> {
+    let mut y = vec![0f32; x.len()];
+    let chunk = c * rows_per_task(c);
+    y.par_chunks_mut(chunk)
+        .zip(x.par_chunks(chunk))
+        .for_each(|(yc, xc)| {
+            for (yr, xr) in yc.chunks_mut(c).zip(xc.chunks(c)) {
+                let (mean, inv) = row_stats(xr, eps);
+                for (((o, &v), &wj), &bj) in yr.iter_mut().zip(xr).zip(w).zip(b) {
+                    *o = (v - mean) * inv * wj + bj;
+                }
+            }
+        });
+    y
+}
+
+type Grads = (Vec<f32>, Vec<f32>, Vec<f32>);
+
+fn last_backward(x: &[f32], w: &[f32], g: &[f32], c: usize, eps: f64) -> Grads {
+    let mut dx = vec![0f32; x.len()];
+    let chunk = c * rows_per_task(c);
+    let zero = || (vec![0f64; c], vec![0f64; c]);
+    let (dw, db) = dx
+        .par_chunks_mut(chunk)
+        .zip(x.par_chunks(chunk).zip(g.par_chunks(chunk)))
+        .fold(zero, |(mut dw, mut db), (dxc, (xc, gc))| {
+            for ((dxr, xr), gr) in dxc.chunks_mut(c).zip(xc.chunks(c)).zip(gc.chunks(c)) {
+                let (mean, inv) = row_stats(xr, eps);
+                let (mut s1, mut s2) = (0f64, 0f64);
+                for ((&v, &gv), &wj) in xr.iter().zip(gr).zip(w) {
+                    let gw = (gv * wj) as f64;
+                    s1 += gw;
+                    s2 += gw * ((v - mean) * inv) as f64;
+                }
+                let (a1, a2) = ((s1 / c as f64) as f32, (s2 / c as f64) as f32);
+                for (j, ((o, &v), &gv)) in dxr.iter_mut().zip(xr).zip(gr).enumerate() {
+                    let xhat = (v - mean) * inv;
+                    *o = inv * (gv * w[j] - a1 - xhat * a2);
+                    dw[j] += (gv * xhat) as f64;
+                    db[j] += gv as f64;
+                }
+            }
+            (dw, db)
+        })
+        .reduce(zero, |(mut w1, mut b1), (w2, b2)| {
+            w1.iter_mut().zip(&w2).for_each(|(a, b)| *a += b);
+            b1.iter_mut().zip(&b2).for_each(|(a, b)| *a += b);
+            (w1, b1)
+        });
+    let narrow = |v: Vec<f64>| v.into_iter().map(|a| a as f32).collect();
+    (dx, narrow(dw), narrow(db))
+}
+
+impl CustomOp3 for LayerNormOp {
+    fn name(&self) -> &'static str {
+        "layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, self.name())?;
+        let w = f32_slice(s2, l2, self.name())?;
+        let b = f32_slice(s3, l3, self.name())?;
+        let y = match self.arrangement {
+            Arrangement::Last { c } => last_forward(x, w, b, c, self.eps),
+            Arrangement::ChannelsFirst { outer, c, inner } => {
+                channels_first::forward(x, w, b, (outer, c, inner), self.eps)
+            }
+        };
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let (dx, dw, db) = with_f32(x, self.name(), |xs| {
+            with_f32(weight, self.name(), |w| {
+                with_f32(&grad, self.name(), |g| match self.arrangement {
+                    Arrangement::Last { c } => last_backward(xs, w, g, c, self.eps),
+                    Arrangement::ChannelsFirst { outer, c, inner } => {
+                        channels_first::backward(xs, w, g, (outer, c, inner), self.eps)
+                    }
+                })
+            })
+        })???;
+        let dev = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, x.shape(), dev)?),
+            Some(Tensor::from_vec(dw, weight.shape(), dev)?),
+            Some(Tensor::from_vec(db, weight.shape(), dev)?),
+        ))
+    }
+}
+
+fn check(x: &Tensor, weight: &Tensor, bias: &Tensor, dim: usize, op: &str) -> Result<()> {
+    let c = if dim < x.rank() { x.dims()[dim] } else { 0 };
+    if c == 0 || weight.dims() != [c] || bias.dims() != [c] {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "{op}: weight {:?} and bias {:?} must be [C] with C = dimension {dim} of input {:?}",
+                weight.dims(),
+                bias.dims(),
+                x.dims()
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn fused(ts: [&Tensor; 3]) -> bool {
+    ts.iter()
+        .all(|t| t.dtype() == DType::F32 && t.device().is_cpu())
+}
+
+/// Layer norm over the last dimension of `x` (`…×C`), PyTorch `F.layer_norm(x, [C], w, b, eps)`.
+/// Differentiable with respect to all three tensors.
+pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    let last = x.rank().saturating_sub(1);
+    check(x, weight, bias, last, "layer_norm")?;
+    if !fused([x, weight, bias]) {
+        return layer_norm_composed(x, weight, bias, eps, last);
+    }
+    let op = LayerNormOp {
+        eps,
+        arrangement: Arrangement::Last { c: x.dims()[last] },
+    };
+    Ok(x.contiguous()?
+        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?)
+}
+
+/// Layer norm over dimension 1 of `x` (`B×C×…`, e.g. NCHW), VMamba's `LayerNorm2d`: the same
+/// as permuting to channel-last, [`layer_norm`] and permuting back, without the copies.
+pub fn layer_norm2d(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    check(x, weight, bias, 1, "layer_norm2d")?;
+    if !fused([x, weight, bias]) {
+        return layer_norm_composed(x, weight, bias, eps, 1);
+    }
+    let dims = x.dims();
+    let op = LayerNormOp {
+        eps,
+        arrangement: Arrangement::ChannelsFirst {
+            outer: dims[0],
+            c: dims[1],
+            inner: dims[2..].iter().product(),
+        },
+    };
+    Ok(x.contiguous()?
+        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?)
+}
+
+/// Layer norm over `dim`, composed of differentiable candle ops (any dtype, any device).
+pub(crate) fn layer_norm_composed(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    dim: usize,
+) -> Result<Tensor> {
+    let c = x.dims()[dim] as f64;
+    let mean = (x.sum_keepdim(dim)? / c)?;
+    let centred = x.broadcast_sub(&mean)?;
+    let var = (centred.sqr()?.sum_keepdim(dim)? / c)?;
+    let normed = centred.broadcast_div(&(var + eps)?.sqrt()?)?;
+    let mut shape = vec![1usize; x.rank()];
+    shape[dim] = x.dims()[dim];
+    Ok(normed
+        .broadcast_mul(&weight.reshape(shape.clone())?)?
+        .broadcast_add(&bias.reshape(shape)?)?)
+}
