@@ -21,6 +21,7 @@ mod optim;
 mod pad;
 mod params;
 mod pool;
+mod selective_scan;
 mod shuffle;
 mod util;
 
@@ -34,4 +35,8 @@ pub use optim::{Adam, AdamConfig, LrSchedule};
 pub use pad::reflection_pad2d;
 pub use params::{ParamInit, ParamStore, Scope};
 pub use pool::{max_pool2d, max_pool_nms};
+pub use selective_scan::{
+    cross_merge, cross_merge_channel_last, cross_scan, cross_scan_channel_last, selective_scan,
+    selective_scan_reference,
+};
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};

@@ -78,6 +78,8 @@ pub(super) fn forward(
     y
 }
 
+// Index loops: one index addresses several parallel arrays at different offsets.
+#[allow(clippy::needless_range_loop)]
 pub(super) fn backward(
     x: &[f32],
     w: &[f32],

@@ -41,7 +41,7 @@ fn values_match_the_formula() {
             0.5 * 0.5 / s0,
             -1.5 / s0 + 1.,
         ],
-        [-3. / s1, 2. * -1. / s1 + 0.1, 0.5 * -1. / s1, -5. / s1 + 1.],
+        [-3. / s1, -2. / s1 + 0.1, -0.5 / s1, -5. / s1 + 1.],
     ];
     for (r, wr) in y.iter().zip(want) {
         for (v, e) in r.iter().zip(wr) {
