@@ -16,23 +16,30 @@ mod conv_block;
 mod conv_direct;
 pub mod gradcheck;
 mod grid_sample;
+mod layer_norm;
 mod layers;
 mod norm;
 mod optim;
 mod pad;
 mod params;
 mod pool;
+mod selective_scan;
 mod shuffle;
 mod util;
 
-pub use activation::{drop_path, dropout, relu, softplus};
+pub use activation::{drop_path, dropout, gelu, relu, silu, softmax, softplus};
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
+pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
 pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize};
 pub use optim::{Adam, AdamConfig, LrSchedule};
 pub use pad::reflection_pad2d;
 pub use params::{ParamInit, ParamStore, Scope};
 pub use pool::{max_pool2d, max_pool_nms};
+pub use selective_scan::{
+    cross_merge, cross_merge_channel_last, cross_scan, cross_scan_channel_last, selective_scan,
+    selective_scan_reference,
+};
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};
