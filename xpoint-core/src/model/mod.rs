@@ -16,6 +16,7 @@ use candle_core::Tensor;
 pub use detector::LearnedDetector;
 pub use extract::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
 
+use crate::checkpoint::{import_into, read_checkpoint, ImportReport, KeyTable};
 use crate::config::ModelConfig;
 use crate::registry::BuildContext;
 use crate::tensor_ops::ParamStore;
@@ -111,9 +112,23 @@ impl XPointModel {
         self.homography.as_deref()
     }
 
-    /// Loads the whole model from a safetensors checkpoint (our format: the reference's names).
-    pub fn load_weights(&self, path: &Path) -> Result<()> {
-        self.store.load(path)
+    /// Loads the whole model from a checkpoint: our safetensors, or a reference PyTorch
+    /// `.pth` (through the `xpoint` key table). Every variable must be present.
+    pub fn load_weights(&self, path: &Path) -> Result<ImportReport> {
+        let ckpt = read_checkpoint(path)?;
+        let report = import_into(&self.store, &ckpt, &KeyTable::preset("xpoint")?)?;
+        if !report.missing.is_empty() {
+            return Err(Error::Checkpoint {
+                path: path.to_path_buf(),
+                key: report.missing[0].clone(),
+                reason: format!(
+                    "the model needs {} tensor(s) the checkpoint lacks ({})",
+                    report.missing.len(),
+                    report.missing.join(", ")
+                ),
+            });
+        }
+        Ok(report)
     }
 
     /// Saves the whole model to a safetensors checkpoint, atomically.
