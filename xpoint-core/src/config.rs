@@ -167,6 +167,11 @@ pub struct EvalConfig {
     pub test_set: Option<PathBuf>,
     /// Pixel thresholds of the accuracy curves.
     pub thresholds_px: Vec<f64>,
+    /// Measure the homography accuracy at the reference's corners, including its `(H, H)`
+    /// typo for the last one (spec §7.5); identical on square crops.
+    pub reference_compat: bool,
+    /// Pairs (from the start of the test set) drawn as example images.
+    pub examples: usize,
 }
 
 impl Default for EvalConfig {
@@ -174,6 +179,8 @@ impl Default for EvalConfig {
         EvalConfig {
             test_set: None,
             thresholds_px: (1..=10).map(f64::from).collect(),
+            reference_compat: false,
+            examples: 3,
         }
     }
 }
@@ -373,12 +380,14 @@ impl ExperimentConfig {
         at("infer.matcher", i.matcher.validate(ctx))?;
         at("infer.rejector", i.rejector.validate(ctx))?;
         if let Some(e) = &self.eval {
-            if e.thresholds_px.iter().any(|t| !(t.is_finite() && *t > 0.0)) {
+            if e.thresholds_px.is_empty()
+                || e.thresholds_px.iter().any(|t| !(t.is_finite() && *t > 0.0))
+            {
                 return Err(keyed(
                     Error::invalid(
                         "thresholds_px",
                         format!("{:?}", e.thresholds_px),
-                        "must be positive",
+                        "must be a non-empty list of positive values",
                     ),
                     "eval.thresholds_px",
                 ));

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
 use crate::registry::BuildContext;
@@ -29,7 +29,7 @@ pub struct Pipeline {
 }
 
 /// Wall time of each stage in milliseconds.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Timings {
     /// Detection and description of both images.
     pub detect_ms: f64,
@@ -122,6 +122,16 @@ impl Pipeline {
         }
         let t0 = Instant::now();
         let (fa, fb) = self.detect_pair(first, second)?;
+        let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let mut reg = self.register_features(fa, fb)?;
+        reg.timings.detect_ms = detect_ms;
+        Ok(reg)
+    }
+
+    /// Matches given features and estimates the homography (the stages after detection), for
+    /// callers that filter keypoints first, such as the evaluation's valid masks. The
+    /// detection time in the result is 0.
+    pub fn register_features(&self, fa: Features, fb: Features) -> Result<Registration> {
         let t1 = Instant::now();
         let matches = self.matcher.match_features(&fa, &fb)?;
         let t2 = Instant::now();
@@ -157,7 +167,7 @@ impl Pipeline {
             matches,
             estimate,
             timings: Timings {
-                detect_ms: ms(t0, t1),
+                detect_ms: 0.0,
                 match_ms: ms(t1, t2),
                 estimate_ms: ms(t2, t3),
             },

@@ -1,0 +1,106 @@
+//! The per-pair result cache beside a report: JSON lines, a header line first, then one line
+//! per finished pair, synced as written. A killed run leaves at most a torn last line, which
+//! the next run cuts off; pairs already present are not evaluated again.
+
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::{Seek, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use xpoint_core::{Error, Result};
+
+use super::PairResult;
+
+#[derive(Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    xpoint_eval_cache: u32,
+    /// Hash of the config, test set and metric settings the results belong to.
+    fingerprint: String,
+}
+
+/// An open cache: the results read back and a handle to append new ones.
+pub struct ResultCache {
+    path: PathBuf,
+    file: File,
+}
+
+impl ResultCache {
+    /// Opens (or creates) the cache at `path` for runs with `fingerprint`, returning the
+    /// results already in it by pair name. A cache of other settings is an error, not
+    /// silently mixed in.
+    pub fn open(path: &Path, fingerprint: &str) -> Result<(Self, BTreeMap<String, PairResult>)> {
+        let header = Header {
+            xpoint_eval_cache: 1,
+            fingerprint: fingerprint.into(),
+        };
+        let mut done = BTreeMap::new();
+        let mut keep = 0usize;
+        if path.exists() {
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            let bad = |no: usize, e: serde_json::Error| {
+                Error::msg(format!("{}: line {}: {e}", path.display(), no + 1))
+            };
+            for (no, line) in bytes.split_inclusive(|&b| b == b'\n').enumerate() {
+                if !line.ends_with(b"\n") {
+                    // A torn last line: the pair in flight when a run was killed.
+                    break;
+                }
+                if no == 0 {
+                    let found: Header = serde_json::from_slice(line).map_err(|e| bad(no, e))?;
+                    if found != header {
+                        return Err(Error::msg(format!(
+                            "{}: cached results of another config, test set or metric settings; \
+                             delete the file (or choose another output folder) to start over",
+                            path.display()
+                        )));
+                    }
+                } else {
+                    let r: PairResult = serde_json::from_slice(line).map_err(|e| bad(no, e))?;
+                    done.insert(r.name.clone(), r);
+                }
+                keep += line.len();
+            }
+        }
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        file.set_len(keep as u64).map_err(|e| Error::io(path, e))?;
+        let mut cache = ResultCache {
+            path: path.to_path_buf(),
+            file,
+        };
+        cache
+            .file
+            .seek(std::io::SeekFrom::End(0))
+            .map_err(|e| Error::io(path, e))?;
+        if keep == 0 {
+            done.clear();
+            cache.append_json(&header)?;
+        }
+        Ok((cache, done))
+    }
+
+    /// Appends one pair's result and syncs it to disk.
+    pub fn append(&mut self, result: &PairResult) -> Result<()> {
+        self.append_json(result)
+    }
+
+    fn append_json<T: Serialize>(&mut self, value: &T) -> Result<()> {
+        let mut line = serde_json::to_vec(value)
+            .map_err(|e| Error::msg(format!("{}: cannot encode: {e}", self.path.display())))?;
+        line.push(b'\n');
+        self.file
+            .write_all(&line)
+            .and_then(|_| self.file.sync_data())
+            .map_err(|e| Error::io(&self.path, e))
+    }
+}

@@ -1,0 +1,18 @@
+//! Evaluation (stage C, spec §7.5–§7.6): persisted test sets of warped crops, the evaluator
+//! that runs any [`xpoint_core::pipeline::Pipeline`] over one with a resumable result cache,
+//! and the report it aggregates.
+
+mod cache;
+mod evaluate;
+mod report;
+mod test_set;
+
+#[cfg(test)]
+mod tests;
+
+pub use evaluate::{evaluate, evaluate_pair, EvalOptions};
+pub use report::{Means, PairResult, Report, ReportMeta, ThresholdRow, REPORT_FORMAT};
+pub use test_set::{
+    test_homography_params, Crop, MaterialisedPair, Slot, TestPair, TestSet, TestSetOptions,
+    TEST_SET_FORMAT, TEST_SET_VERSION,
+};
