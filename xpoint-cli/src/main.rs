@@ -31,6 +31,10 @@ enum Command {
     Label(commands::label::Args),
     /// Draw one pair's labels on both images side by side (PNG).
     ShowLabels(commands::show_labels::Args),
+    /// Draw a fixed test set of cropped, warped pairs from aligned pairs (JSON).
+    MakeTestSet(commands::make_test_set::Args),
+    /// Repeatability, matching score and homography accuracy on a test set (resumable).
+    Eval(commands::eval::Args),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +46,8 @@ fn main() -> ExitCode {
         Command::Register(a) => commands::register::run(a),
         Command::Label(a) => commands::label::run(a),
         Command::ShowLabels(a) => commands::show_labels::run(a),
+        Command::MakeTestSet(a) => commands::make_test_set::run(a),
+        Command::Eval(a) => commands::eval::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,8 +1,10 @@
 //! One module per subcommand.
 
 pub mod detect;
+pub mod eval;
 pub mod label;
 pub mod list;
+pub mod make_test_set;
 pub mod register;
 pub mod show_labels;
 pub mod validate;

@@ -5,6 +5,7 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
+use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -108,6 +109,8 @@ pub struct TestSetOptions {
     pub valid_border_margin: usize,
     /// Seed of the one random stream everything is drawn from.
     pub seed: u64,
+    /// Leave out pairs smaller than the crop instead of failing.
+    pub skip_small: bool,
 }
 
 impl Default for TestSetOptions {
@@ -118,6 +121,7 @@ impl Default for TestSetOptions {
             homography: test_homography_params(),
             valid_border_margin: 4,
             seed: 0,
+            skip_small: false,
         }
     }
 }
@@ -142,9 +146,10 @@ pub struct MaterialisedPair {
 
 impl TestSet {
     /// Draws a test set from `dataset` (recorded as `dataset_path`). One ChaCha8 stream
-    /// seeded by `opts.seed` draws, in order: the subset, then per pair the crop origin, the
-    /// warped slot and the homography, so the set depends only on the seed and the dataset.
-    /// A pair smaller than the crop is an error naming it.
+    /// seeded by `opts.seed` draws, in order: the order in which pairs are considered (for a
+    /// subset), then per chosen pair, in dataset order, the crop origin, the warped slot and
+    /// the homography; so the set depends only on the seed and the dataset. A pair smaller
+    /// than the crop is an error naming it, unless `skip_small` leaves it out.
     pub fn generate(
         dataset: &dyn PairDataset,
         dataset_path: &str,
@@ -161,38 +166,46 @@ impl TestSet {
         opts.homography.validate()?;
         let names = dataset.names();
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-        let chosen: Vec<usize> = match opts.count {
-            None => (0..names.len()).collect(),
-            Some(n) if n > names.len() => {
-                return Err(Error::invalid(
-                    "count",
-                    n,
-                    format!("{dataset_path} holds only {} pairs", names.len()),
-                ))
-            }
-            Some(n) => {
-                let mut idx = rand::seq::index::sample(&mut rng, names.len(), n).into_vec();
-                idx.sort_unstable();
-                idx
-            }
-        };
-        if chosen.is_empty() {
-            return Err(Error::msg(format!(
-                "{dataset_path}: no pairs to draw a test set from"
-            )));
+        let want = opts.count.unwrap_or(names.len());
+        if want > names.len() {
+            return Err(Error::invalid(
+                "count",
+                want,
+                format!("{dataset_path} holds only {} pairs", names.len()),
+            ));
         }
-        let mut pairs = Vec::with_capacity(chosen.len());
-        for i in chosen {
+        // Candidates in a seeded random order (dataset order when taking every pair).
+        let mut order: Vec<usize> = (0..names.len()).collect();
+        if opts.count.is_some() {
+            order.shuffle(&mut rng);
+        }
+        let mut chosen = Vec::with_capacity(want);
+        for i in order {
+            if chosen.len() == want {
+                break;
+            }
             let name = &names[i];
             let pair = dataset.load(name)?;
             let (w, h) = (pair.first.width(), pair.first.height());
-            if w < cw || h < ch {
+            if w >= cw && h >= ch {
+                chosen.push((i, w, h));
+            } else if !opts.skip_small {
                 return Err(Error::SizeMismatch {
                     what: format!(
                         "pair {name} of {dataset_path} is {w}x{h}, smaller than the {cw}x{ch} crop"
                     ),
                 });
             }
+        }
+        if chosen.len() < want || chosen.is_empty() {
+            return Err(Error::msg(format!(
+                "{dataset_path}: only {} pairs fit the {cw}x{ch} crop, {want} wanted",
+                chosen.len()
+            )));
+        }
+        chosen.sort_unstable();
+        let mut pairs = Vec::with_capacity(chosen.len());
+        for (i, w, h) in chosen {
             let x = rng.random_range(0..=w - cw);
             let y = rng.random_range(0..=h - ch);
             let warped = if rng.random_bool(0.5) {
@@ -202,7 +215,7 @@ impl TestSet {
             };
             let hom = sample_homography(cw, ch, &opts.homography, &mut rng)?;
             pairs.push(TestPair {
-                name: name.clone(),
+                name: names[i].clone(),
                 crop: Crop {
                     x,
                     y,

@@ -128,11 +128,49 @@ fn pairs_smaller_than_the_crop_are_an_error_naming_the_pair() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("p00.png") && e.contains("60x60") && e.contains("64x48"),
+        e.contains("pair p0") && e.contains("60x60") && e.contains("64x48"),
         "{e}"
     );
     let e = TestSet::generate(&Mem::new(2, (100, 100)), "mem", &opts(3, 0)).unwrap_err();
     assert!(e.to_string().contains("only 2 pairs"), "{e}");
+    // With skip_small the small pairs are left out, and too few left is an error.
+    #[derive(Debug)]
+    struct Mixed(Mem);
+    impl PairDataset for Mixed {
+        fn names(&self) -> &[String] {
+            self.0.names()
+        }
+        fn modalities(&self) -> [String; 2] {
+            self.0.modalities()
+        }
+        fn load(&self, name: &str) -> Result<ImagePair> {
+            // Every odd pair is too small.
+            let i: usize = name[1..3].parse().unwrap();
+            let size = if i % 2 == 1 { (30, 30) } else { (80, 60) };
+            Mem {
+                names: self.0.names.clone(),
+                size,
+            }
+            .load(name)
+        }
+    }
+    let ds = Mixed(Mem::new(8, (0, 0)));
+    let skip = TestSetOptions {
+        skip_small: true,
+        ..opts(4, 2)
+    };
+    let set = TestSet::generate(&ds, "mem", &skip).unwrap();
+    let names: Vec<&str> = set.pairs.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["p00.png", "p02.png", "p04.png", "p06.png"]);
+    let too_many = TestSetOptions {
+        skip_small: true,
+        ..opts(5, 2)
+    };
+    let e = TestSet::generate(&ds, "mem", &too_many)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("only 4 pairs fit"), "{e}");
+    assert!(TestSet::generate(&ds, "mem", &opts(4, 2)).is_err());
 }
 
 #[test]

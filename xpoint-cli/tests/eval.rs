@@ -1,0 +1,198 @@
+//! `xpoint make-test-set` and `xpoint eval` end to end on four RoadScene pairs with SURF:
+//! report, plot and examples exist, the numbers are fractions, a rerun resumes, and bad
+//! input fails with a message.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn xpoint(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_xpoint"))
+        .args(args)
+        .output()
+        .expect("run xpoint")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+fn config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/surf-magsac.yaml")
+}
+
+fn fraction(v: &serde_json::Value, what: &str) {
+    let x = v.as_f64().unwrap_or_else(|| panic!("{what} is {v}"));
+    assert!((0.0..=1.0).contains(&x), "{what} = {x}");
+}
+
+#[test]
+fn make_test_set_then_eval_and_compare() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("make_test_set_then_eval_and_compare")
+    else {
+        return;
+    };
+    let data = shared.join("data/roadscene/train");
+    let surf = config();
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("set.json");
+    let args = ["make-test-set", "--data", s(&data), "--out", s(&set)];
+    let more = ["--count", "4", "--seed", "1", "--skip-small"];
+    let o = xpoint(&[&args[..], &more[..]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let parsed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&set).unwrap()).unwrap();
+    assert_eq!(parsed["pairs"].as_array().unwrap().len(), 4);
+    assert_eq!(parsed["pairs"][0]["crop"]["width"], 256);
+
+    let out = dir.path().join("run");
+    let eval = [
+        "eval",
+        "--config",
+        s(&surf),
+        "--test-set",
+        s(&set),
+        "--out",
+        s(&out),
+    ];
+    let o = xpoint(&[&eval[..], &["--quiet", "--label", "surf"]].concat());
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    for needle in [
+        "repeatability@5",
+        "M-score@5",
+        "HE accuracy@3",
+        "keypoints",
+        "ms",
+        "surf",
+    ] {
+        assert!(t.contains(needle), "missing {needle} in:\n{t}");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["pairs"], 4);
+    let table = report["table"].as_array().unwrap();
+    assert_eq!(table.len(), 10);
+    for row in table {
+        for key in [
+            "matching_score",
+            "homography_accuracy",
+            "homography_accuracy_per_corner",
+        ] {
+            fraction(&row[key], key);
+        }
+        if !row["repeatability"].is_null() {
+            fraction(&row["repeatability"], "repeatability");
+        }
+    }
+    assert!(report["means"]["keypoints_first"].as_f64().unwrap() > 0.0);
+    for f in ["accuracy.png", "config.yaml", "report.pairs.jsonl"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let examples: Vec<String> = std::fs::read_dir(out.join("examples"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        examples
+            .iter()
+            .filter(|n| n.ends_with("_matches.png"))
+            .count(),
+        3,
+        "{examples:?}"
+    );
+    let png = image::open(out.join("accuracy.png")).unwrap();
+    assert!(png.width() > 200 && png.height() > 150);
+
+    // A rerun takes every pair from the cache and reports the same numbers.
+    let o = xpoint(&[&eval[..], &["--quiet", "--label", "surf"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(again["table"], report["table"]);
+    let lines = std::fs::read_to_string(out.join("report.pairs.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 5, "header + 4 pairs");
+
+    // Compare against the first run: two columns and two curves.
+    let out2 = dir.path().join("cmp");
+    let first = out.join("report.json");
+    let cmp = [
+        "--quiet",
+        "--label",
+        "again",
+        "--examples",
+        "0",
+        "--compare",
+        s(&first),
+    ];
+    let eval2 = [
+        "eval",
+        "--config",
+        s(&surf),
+        "--test-set",
+        s(&set),
+        "--out",
+        s(&out2),
+    ];
+    let o = xpoint(&[&eval2[..], &cmp[..]].concat());
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("again") && t.contains("surf"), "{t}");
+    assert!(out2.join("accuracy.png").is_file());
+}
+
+#[test]
+fn bad_input_fails_with_a_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let surf = config();
+    let missing = dir.path().join("nope.json");
+    let out = dir.path().join("out");
+    let eval = [
+        "eval",
+        "--config",
+        s(&surf),
+        "--test-set",
+        s(&missing),
+        "--out",
+        s(&out),
+    ];
+    let o = xpoint(&eval);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("nope.json"), "{}", text(&o));
+    // A config without a classical detector gets the pipeline's own error.
+    let cfg = dir.path().join("model.yaml");
+    let model = "model:\n  encoder: { type: cnn }\n  heads:\n    interest_point: { type: cell65 }\n    descriptor: { type: dense }\ninfer:\n  detector: null\n";
+    std::fs::write(&cfg, model).unwrap();
+    let eval = [
+        "eval",
+        "--config",
+        s(&cfg),
+        "--test-set",
+        s(&missing),
+        "--out",
+        s(&out),
+    ];
+    let o = xpoint(&[&eval[..], &["--weights", "w.safetensors"]].concat());
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("infer.detector") && t.contains("classical"),
+        "{t}"
+    );
+    for cmd in ["make-test-set", "eval"] {
+        let o = xpoint(&[cmd, "--help"]);
+        assert!(
+            o.status.success() && text(&o).contains("Usage"),
+            "{}",
+            text(&o)
+        );
+    }
+}
