@@ -33,6 +33,10 @@ enum Command {
     ShowLabels(commands::show_labels::Args),
     /// Convert a reference checkpoint (.pth or .safetensors) to safetensors under our key names.
     Convert(commands::convert::Args),
+    /// Draw a fixed test set of cropped, warped pairs from aligned pairs (JSON).
+    MakeTestSet(commands::make_test_set::Args),
+    /// Repeatability, matching score and homography accuracy on a test set (resumable).
+    Eval(commands::eval::Args),
 }
 
 fn main() -> ExitCode {
@@ -45,6 +49,8 @@ fn main() -> ExitCode {
         Command::Label(a) => commands::label::run(a),
         Command::ShowLabels(a) => commands::show_labels::run(a),
         Command::Convert(a) => commands::convert::run(a),
+        Command::MakeTestSet(a) => commands::make_test_set::run(a),
+        Command::Eval(a) => commands::eval::run(a),
     };
     match result {
         Ok(code) => code,
