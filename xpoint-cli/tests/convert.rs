@@ -98,3 +98,51 @@ fn bad_arguments_fail_with_a_message() {
     );
     assert!(!out.exists());
 }
+
+#[test]
+fn converts_into_the_model_of_a_config() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("convert --config") else {
+        return;
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let cfg = root.join("configs/xpoint-cnn.yaml");
+    let weights = shared.join("fixtures/networks/xpoint_cnn/weights.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("cnn.safetensors");
+    let o = xpoint(&["convert", s(&weights), s(&out), "--config", s(&cfg)]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("missing 0") || text(&o).contains("0 missing"),
+        "{}",
+        text(&o)
+    );
+    // Exactly the model's variables, with the reference's values.
+    let got = read_checkpoint(&out).unwrap();
+    let want = read_checkpoint(&weights).unwrap();
+    let want_names: Vec<&String> = want
+        .tensors
+        .iter()
+        .map(|(n, _)| n)
+        .filter(|n| !n.ends_with("num_batches_tracked"))
+        .collect();
+    assert_eq!(
+        got.tensors.iter().map(|(n, _)| n).collect::<Vec<_>>(),
+        want_names
+    );
+    let a = got.get("encoder.1.weight").unwrap().flatten_all().unwrap();
+    let b = want.get("encoder.1.weight").unwrap().flatten_all().unwrap();
+    assert_eq!(a.to_vec1::<f32>().unwrap(), b.to_vec1::<f32>().unwrap());
+
+    // A partial checkpoint names what the model lacks and writes nothing.
+    let partial = dir.path().join("partial.safetensors");
+    let o = xpoint(&[
+        "convert",
+        s(&fixture("checkpoint.pth")),
+        s(&partial),
+        "--config",
+        s(&cfg),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("lacks"), "{}", text(&o));
+    assert!(!partial.exists());
+}

@@ -128,3 +128,46 @@ fn weights_errors_name_the_problem() {
     assert!(text(&o).contains("nope.safetensors"), "{}", text(&o));
     assert!(!text(&o).contains("panicked"), "{}", text(&o));
 }
+
+#[test]
+fn eval_runs_the_learned_pipeline() {
+    let Some(w) = weights("learned eval") else {
+        return;
+    };
+    let shared = xpoint_core::testutil::shared_dir("learned eval").unwrap();
+    let data = shared.join("data/roadscene/train");
+    let dir = tempfile::tempdir().unwrap();
+    let set = dir.path().join("set.json");
+    let o = xpoint(&[
+        "make-test-set",
+        "--data",
+        s(&data),
+        "--out",
+        s(&set),
+        "--count",
+        "2",
+        "--seed",
+        "3",
+        "--skip-small",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let cfg = root().join("configs/xpoint-cnn.yaml");
+    let out = dir.path().join("run");
+    let o = xpoint(&[
+        "eval",
+        "--config",
+        s(&cfg),
+        "--test-set",
+        s(&set),
+        "--out",
+        s(&out),
+        "--weights",
+        s(&w),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert!(r.to_string().contains("repeatability"), "{r}");
+    assert!(out.join("accuracy.png").is_file());
+}
