@@ -1,6 +1,11 @@
 //! Label counts per rule on the aligned thermal/optical sample, with RIFT2 and the shipped
 //! export settings (10 views). The paper's qualitative comparison orders them proposed window
-//! ≥ window ≥ Gaussian product; window ≥ Gaussian holds, proposed ≥ window does not (below).
+//! ≥ window ≥ Gaussian product; window ≥ Gaussian holds here, proposed ≥ window cannot with the
+//! rules as the reference writes them (spec §2.4): per view the binary rule scores 1 wherever
+//! the weighted rule scores A·S_B > 0, and A·S_B ≤ 1 almost everywhere, so the binary map
+//! dominates the weighted one pixel by pixel and keeps more peaks above the threshold. With the
+//! paper's 100 views the proposed rule gives 739/738 labels (python_compat RIFT2), close to the
+//! paper's 754/739 for it, while the binary window gives 1004/1022 (the paper: 546/544).
 
 // Tests may panic on failure, helpers included.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
