@@ -158,3 +158,48 @@ fn missing_weights_are_a_config_error() {
         .to_string();
     assert!(err.contains("infer.weights"), "{err}");
 }
+
+const SUPERPOINT: &str = "
+model:
+  encoder: { type: cnn, reflection_pad: false, batch_norm: false }
+  heads:
+    interest_point: { type: cell65, reflection_pad: false, batch_norm: false, final_batch_norm: false }
+    descriptor: { type: dense, reflection_pad: false, batch_norm: false, final_batch_norm: false }
+";
+
+#[test]
+fn superpoint_loads_through_its_key_table_and_matches() {
+    use xpoint_core::checkpoint::{import_into, read_checkpoint, KeyTable};
+    let cfg = ExperimentConfig::from_yaml_str(SUPERPOINT, "superpoint test").unwrap();
+    let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
+    let Some(shared) = xpoint_core::testutil::shared_dir("superpoint parity") else {
+        return;
+    };
+    let dir = shared.join("fixtures/encoders/superpoint");
+    let ckpt = read_checkpoint(&dir.join("weights.safetensors")).unwrap();
+    let report = import_into(
+        model.store(),
+        &ckpt,
+        &KeyTable::preset("superpoint").unwrap(),
+    )
+    .unwrap();
+    assert!(
+        report.missing.is_empty() && report.unused.is_empty(),
+        "{report}"
+    );
+    assert_eq!(report.loaded.len(), 24);
+    let io = load(dir.join("io.safetensors"));
+    for train in [false, true] {
+        let out = model.forward_t(&io["input"], train).unwrap();
+        let want = &io["output"];
+        let logits = want.narrow(1, 0, 65).unwrap();
+        let d = max_abs(&out.logits, &logits);
+        let raw = max_abs(&out.descriptors, &io["act.convDb"]);
+        let norm = max_abs(&out.descriptors, &want.narrow(1, 65, 256).unwrap());
+        println!(
+            "superpoint (train {train}): logits |Δ| {d:e}, descriptors |Δ| {norm:e} (raw {raw:e})"
+        );
+        assert!(d <= 1e-4, "logits {d}");
+        assert!(norm <= 1e-4, "descriptors {norm}");
+    }
+}

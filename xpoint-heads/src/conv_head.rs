@@ -3,7 +3,8 @@
 //! hidden→out → BN`, shapes `B×C×Hc×Wc → B×out×Hc×Wc`.
 //!
 //! Module indices follow the reference's `nn.Sequential` (`1` conv, `3` BN, `4` conv, `5` BN;
-//! with `bn_first` the first BN sits at `2`), so its checkpoints load by name.
+//! with `bn_first` the first BN sits at `2`), so its checkpoints load by name. Without batch
+//! norms it is SuperPoint's decoder (`convPa`/`convDa` → ReLU → `convPb`/`convDb`).
 
 use candle_core::Tensor;
 use xpoint_core::tensor_ops::{
@@ -18,6 +19,7 @@ pub(crate) struct ConvHeadLayout {
     pub hidden: usize,
     pub out_channels: usize,
     pub reflection_pad: bool,
+    pub batch_norm: bool,
     pub bn_first: bool,
     pub final_batch_norm: bool,
 }
@@ -25,7 +27,7 @@ pub(crate) struct ConvHeadLayout {
 #[derive(Debug)]
 pub(crate) struct ConvHead {
     conv1: Conv2d,
-    bn1: BatchNorm2d,
+    bn1: Option<BatchNorm2d>,
     conv2: Conv2d,
     bn2: Option<BatchNorm2d>,
     layout: ConvHeadLayout,
@@ -35,9 +37,15 @@ impl ConvHead {
     pub(crate) fn new(scope: &Scope, l: ConvHeadLayout) -> Result<Self> {
         let pad = usize::from(!l.reflection_pad);
         let conv1 = scope.pp(1).conv2d(l.in_channels, l.hidden, 3, pad, true)?;
-        let bn1 = scope
-            .pp(if l.bn_first { 2 } else { 3 })
-            .batch_norm(l.hidden)?;
+        let bn1 = if l.batch_norm {
+            Some(
+                scope
+                    .pp(if l.bn_first { 2 } else { 3 })
+                    .batch_norm(l.hidden)?,
+            )
+        } else {
+            None
+        };
         let conv2 = scope.pp(4).conv2d(l.hidden, l.out_channels, 1, 0, true)?;
         let bn2 = if l.final_batch_norm {
             Some(scope.pp(5).batch_norm(l.out_channels)?)
@@ -56,10 +64,10 @@ impl ConvHead {
     pub(crate) fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if !train {
             // Inference: fused passes (same values, no autograd graph).
-            let post = if self.layout.bn_first {
-                Post::BnRelu(&self.bn1)
-            } else {
-                Post::ReluBn(&self.bn1)
+            let post = match (&self.bn1, self.layout.bn_first) {
+                (Some(bn), true) => Post::BnRelu(bn),
+                (Some(bn), false) => Post::ReluBn(bn),
+                (None, _) => Post::Relu,
             };
             let pad = usize::from(self.layout.reflection_pad);
             let x = conv_block_eval(x, &self.conv1, pad, post)?;
@@ -75,10 +83,10 @@ impl ConvHead {
             x.clone()
         };
         let x = self.conv1.forward(&x)?;
-        let x = if self.layout.bn_first {
-            relu(&self.bn1.forward_t(&x, train)?)?
-        } else {
-            self.bn1.forward_t(&relu(&x)?, train)?
+        let x = match (&self.bn1, self.layout.bn_first) {
+            (Some(bn), true) => relu(&bn.forward_t(&x, train)?)?,
+            (Some(bn), false) => bn.forward_t(&relu(&x)?, train)?,
+            (None, _) => relu(&x)?,
         };
         let x = self.conv2.forward(&x)?;
         match &self.bn2 {

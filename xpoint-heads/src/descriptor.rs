@@ -32,6 +32,8 @@ pub struct DenseDescriptorHeadConfig {
     pub hidden: usize,
     /// Reflection (true) or zero (false) padding before the 3×3 convolution.
     pub reflection_pad: bool,
+    /// Batch norm after the 3×3 convolution (false: SuperPoint's plain ReLU).
+    pub batch_norm: bool,
     /// Batch norm before the ReLU instead of after it.
     pub bn_first: bool,
     /// Batch norm before the L2 normalisation.
@@ -56,6 +58,7 @@ impl Default for DenseDescriptorHeadConfig {
             dim: 256,
             hidden: 256,
             reflection_pad: true,
+            batch_norm: true,
             bn_first: false,
             final_batch_norm: true,
             lambda_d: 250.0,
@@ -141,6 +144,7 @@ impl DenseDescriptorHead {
             hidden: cfg.hidden,
             out_channels: cfg.dim,
             reflection_pad: cfg.reflection_pad,
+            batch_norm: cfg.batch_norm,
             bn_first: cfg.bn_first,
             final_batch_norm: cfg.final_batch_norm,
         };

@@ -39,6 +39,8 @@ pub struct Cell65HeadConfig {
     pub hidden: usize,
     /// Reflection (true) or zero (false) padding before the 3×3 convolution.
     pub reflection_pad: bool,
+    /// Batch norm after the 3×3 convolution (false: SuperPoint's plain ReLU).
+    pub batch_norm: bool,
     /// Batch norm before the ReLU instead of after it.
     pub bn_first: bool,
     /// Batch norm on the logits.
@@ -56,6 +58,7 @@ impl Default for Cell65HeadConfig {
         Cell65HeadConfig {
             hidden: 256,
             reflection_pad: true,
+            batch_norm: true,
             bn_first: false,
             final_batch_norm: true,
             dustbin_weight: 0.025,
@@ -137,6 +140,7 @@ impl Cell65Head {
             hidden: cfg.hidden,
             out_channels: cell * cell + 1,
             reflection_pad: cfg.reflection_pad,
+            batch_norm: cfg.batch_norm,
             bn_first: cfg.bn_first,
             final_batch_norm: cfg.final_batch_norm,
         };

@@ -41,6 +41,13 @@ const fn segment(from: &'static str, to: &'static str) -> KeyRule {
     }
 }
 
+const fn rename(from: &'static str, to: &'static str) -> KeyRule {
+    KeyRule::RenamePrefix {
+        from: Cow::Borrowed(from),
+        to: Cow::Borrowed(to),
+    }
+}
+
 const fn drop_keys(p: &'static str) -> KeyRule {
     KeyRule::Drop(Cow::Borrowed(p))
 }
@@ -51,6 +58,28 @@ const PRESETS: &[(&str, &str, &[KeyRule])] = &[
         "xpoint",
         "the reference XPoint module (`torch.save(model.state_dict())`, training checkpoints)",
         &[strip("module."), drop_keys("*.num_batches_tracked")],
+    ),
+    (
+        // MagicLeap's names onto the `cnn` encoder and `cell65` / `dense` heads built without
+        // batch norms and with zero padding (encoder modules: pad, conv, ReLU per unit, a pool
+        // after each stage but the last).
+        "superpoint",
+        "MagicLeap's SuperPoint (`conv1a` … `convDb`) as the no-batch-norm CNN model",
+        &[
+            strip("module."),
+            rename("conv1a.", "encoder.1."),
+            rename("conv1b.", "encoder.4."),
+            rename("conv2a.", "encoder.8."),
+            rename("conv2b.", "encoder.11."),
+            rename("conv3a.", "encoder.15."),
+            rename("conv3b.", "encoder.18."),
+            rename("conv4a.", "encoder.22."),
+            rename("conv4b.", "encoder.25."),
+            rename("convPa.", "detector_head_convolutions.1."),
+            rename("convPb.", "detector_head_convolutions.4."),
+            rename("convDa.", "descriptor_head_convolutions.1."),
+            rename("convDb.", "descriptor_head_convolutions.4."),
+        ],
     ),
     (
         // Spec 4.4: the VMamba ADE20K UperNet checkpoint, loaded into the encoder.
@@ -136,7 +165,7 @@ pub struct KeyTable {
 
 impl KeyTable {
     /// The preset names, in the order [`KeyTable::preset`] documents them.
-    pub const PRESETS: [&'static str; 3] = ["xpoint", "vmamba", "swinv2"];
+    pub const PRESETS: [&'static str; 4] = ["xpoint", "superpoint", "vmamba", "swinv2"];
 
     /// A table of your own.
     pub fn new(name: impl Into<String>, rules: Vec<KeyRule>) -> Self {
@@ -286,10 +315,25 @@ mod tests {
     }
 
     #[test]
+    fn superpoint_names_map_onto_the_cnn_model() {
+        let t = preset("superpoint");
+        assert_eq!(t.map("conv1a.weight").unwrap(), "encoder.1.weight");
+        assert_eq!(t.map("conv4b.bias").unwrap(), "encoder.25.bias");
+        assert_eq!(
+            t.map("module.convDb.weight").unwrap(),
+            "descriptor_head_convolutions.4.weight"
+        );
+        assert_eq!(
+            t.map("convPa.bias").unwrap(),
+            "detector_head_convolutions.1.bias"
+        );
+    }
+
+    #[test]
     fn unknown_preset_lists_choices() {
         let e = KeyTable::preset("resnet").unwrap_err().to_string();
         assert!(
-            e.contains("resnet") && e.contains("xpoint, vmamba, swinv2"),
+            e.contains("resnet") && e.contains("xpoint, superpoint, vmamba, swinv2"),
             "{e}"
         );
         for n in KeyTable::PRESETS {
