@@ -2,34 +2,14 @@
 //! `register` on the shipped thermal/visible pair, including bad input.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
+use common::{root, s, text, xpoint};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use xpoint_core::warp::{warp_perspective, Border, Interpolation};
 use xpoint_core::{Homography, Image};
-
-fn xpoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_xpoint"))
-        .args(args)
-        .output()
-        .expect("run xpoint")
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn path_str(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
 
 #[test]
 fn version_and_help_on_every_command() {
@@ -63,12 +43,12 @@ fn list_groups_components_by_kind() {
 #[test]
 fn validate_config_exit_codes() {
     let good = root().join("configs/default.yaml");
-    let o = xpoint(&["validate-config", path_str(&good)]);
+    let o = xpoint(&["validate-config", s(&good)]);
     assert!(o.status.success(), "{}", text(&o));
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.yaml");
     std::fs::write(&bad, "infer:\n  matcher: { type: nope }\n").unwrap();
-    let o = xpoint(&["validate-config", path_str(&bad)]);
+    let o = xpoint(&["validate-config", s(&bad)]);
     assert!(!o.status.success());
     let t = text(&o);
     assert!(
@@ -120,7 +100,7 @@ fn warped_visible(dir: &Path, h: &Homography, crop: Option<(usize, usize)>) -> P
 }
 
 fn register_ok(a: &Path, b: &Path, out: &Path) -> Homography {
-    let o = xpoint(&["register", path_str(a), path_str(b), "--out", path_str(out)]);
+    let o = xpoint(&["register", s(a), s(b), "--out", s(out)]);
     assert!(o.status.success(), "{}", text(&o));
     for f in [
         "homography.json",
@@ -187,10 +167,10 @@ fn register_runs_across_the_thermal_visible_gap() {
     let out = dir.path().join("out");
     let o = xpoint(&[
         "register",
-        path_str(&data.join("thermal.png")),
-        path_str(&data.join("visible_warped.png")),
+        s(&data.join("thermal.png")),
+        s(&data.join("visible_warped.png")),
         "--out",
-        path_str(&out),
+        s(&out),
     ]);
     assert!(!text(&o).contains("panicked"), "{}", text(&o));
     let v: serde_json::Value =
@@ -217,13 +197,7 @@ fn bad_inputs_give_clear_errors_without_panics() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     // Missing file.
-    let o = xpoint(&[
-        "register",
-        "no/such/image.png",
-        path_str(&good),
-        "--out",
-        path_str(&out),
-    ]);
+    let o = xpoint(&["register", "no/such/image.png", s(&good), "--out", s(&out)]);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("no/such/image.png") && !text(&o).contains("panicked"),
@@ -233,13 +207,7 @@ fn bad_inputs_give_clear_errors_without_panics() {
     // Corrupt file.
     let corrupt = dir.path().join("corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\n garbage").unwrap();
-    let o = xpoint(&[
-        "register",
-        path_str(&corrupt),
-        path_str(&good),
-        "--out",
-        path_str(&out),
-    ]);
+    let o = xpoint(&["register", s(&corrupt), s(&good), "--out", s(&out)]);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("corrupt.png") && !text(&o).contains("panicked"),
@@ -252,13 +220,7 @@ fn bad_inputs_give_clear_errors_without_panics() {
         .unwrap()
         .save_png(&blank)
         .unwrap();
-    let o = xpoint(&[
-        "register",
-        path_str(&blank),
-        path_str(&good),
-        "--out",
-        path_str(&out),
-    ]);
+    let o = xpoint(&["register", s(&blank), s(&good), "--out", s(&out)]);
     assert!(!o.status.success(), "{}", text(&o));
     assert!(!text(&o).contains("panicked"), "{}", text(&o));
     let v: serde_json::Value =
@@ -272,12 +234,7 @@ fn detect_writes_features_json() {
     let data = root().join("data/thermal-optical");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("f.json");
-    let o = xpoint(&[
-        "detect",
-        path_str(&data.join("thermal.png")),
-        "--out",
-        path_str(&out),
-    ]);
+    let o = xpoint(&["detect", s(&data.join("thermal.png")), "--out", s(&out)]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let kps = v["keypoints"].as_array().unwrap();
@@ -293,14 +250,7 @@ fn detect_with_a_surf_config() {
     let out = dir.path().join("surf.json");
     let cfg = root().join("configs/surf-magsac.yaml");
     let img = root().join("data/thermal-optical/thermal.png");
-    let o = xpoint(&[
-        "detect",
-        path_str(&img),
-        "--out",
-        path_str(&out),
-        "--config",
-        path_str(&cfg),
-    ]);
+    let o = xpoint(&["detect", s(&img), "--out", s(&out), "--config", s(&cfg)]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let kps = v["keypoints"].as_array().unwrap();

@@ -2,34 +2,18 @@
 //! reads back with our names and the same values; bad arguments fail with a message.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
+use common::{s, text, xpoint};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use xpoint_core::checkpoint::read_checkpoint;
-
-fn xpoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_xpoint"))
-        .args(args)
-        .output()
-        .expect("run xpoint")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../tests/fixtures/pth")
         .join(name)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
 }
 
 #[test]

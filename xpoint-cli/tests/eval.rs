@@ -3,27 +3,11 @@
 //! input fails with a message.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
+use common::{s, text, xpoint};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn xpoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_xpoint"))
-        .args(args)
-        .output()
-        .expect("run xpoint")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
-}
 
 fn config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/surf-magsac.yaml")
@@ -167,7 +151,7 @@ fn bad_input_fails_with_a_message() {
     let o = xpoint(&eval);
     assert!(!o.status.success());
     assert!(text(&o).contains("nope.json"), "{}", text(&o));
-    // A config without a classical detector gets the pipeline's own error.
+    // A learned config whose weights do not exist names the file.
     let cfg = dir.path().join("model.yaml");
     let model = "model:\n  encoder: { type: cnn }\n  heads:\n    interest_point: { type: cell65 }\n    descriptor: { type: dense }\ninfer:\n  detector: null\n";
     std::fs::write(&cfg, model).unwrap();
@@ -183,10 +167,7 @@ fn bad_input_fails_with_a_message() {
     let o = xpoint(&[&eval[..], &["--weights", "w.safetensors"]].concat());
     assert!(!o.status.success());
     let t = text(&o);
-    assert!(
-        t.contains("infer.detector") && t.contains("classical"),
-        "{t}"
-    );
+    assert!(t.contains("w.safetensors") && !t.contains("panicked"), "{t}");
     for cmd in ["make-test-set", "eval"] {
         let o = xpoint(&[cmd, "--help"]);
         assert!(

@@ -2,31 +2,11 @@
 //! (the reference CNN's fixture weights) in `detect` and `register`, and its errors.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn xpoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_xpoint"))
-        .args(args)
-        .output()
-        .expect("run xpoint")
-}
+use common::{root, s, text, xpoint};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+use std::path::PathBuf;
 
 fn weights(test: &str) -> Option<PathBuf> {
     Some(
