@@ -5,5 +5,7 @@
 //! component catalog (`xpoint list`).
 
 pub mod cnn;
+pub mod vmamba;
 
 pub use cnn::{CnnEncoder, CnnEncoderConfig};
+pub use vmamba::{VmambaEncoder, VmambaEncoderConfig};
