@@ -1,1 +1,52 @@
-fn main() {}
+//! CPU speed of the VMamba encoder (default sizes: EMBED_DIM 96, depths 2-2-2-2) against the
+//! PyTorch numbers of `../shared/fixtures/networks/README.md` (pure-torch selective scan,
+//! 2 threads: 1×3×256×256 forward 0.55–0.69 s idle; 3.76 s at 256² and 6.19 s at 512×640 under
+//! load):
+//!
+//! * `forward_256x256`, `forward_512x640`: eval forward of one 3-channel image;
+//! * `forward_backward_4x256x256`: train-mode forward of 4×3×256×256, a scalar loss, backward.
+//!
+//! Run: `cargo bench -p xpoint-encoders --bench vmamba -- --warm-up-time 1 --measurement-time 5`.
+
+#![allow(clippy::unwrap_used)] // a benchmark: a failure should stop it loudly
+
+use candle_core::{Device, Tensor};
+use criterion::{criterion_group, criterion_main, Criterion};
+use xpoint_core::tensor_ops::ParamStore;
+use xpoint_core::traits::Encoder;
+use xpoint_encoders::{VmambaEncoder, VmambaEncoderConfig};
+
+fn encoder() -> VmambaEncoder {
+    let store = ParamStore::new(0);
+    VmambaEncoder::new(&VmambaEncoderConfig::default(), &store, "encoder", 0).unwrap()
+}
+
+fn forward(c: &mut Criterion) {
+    let enc = encoder();
+    let mut g = c.benchmark_group("vmamba");
+    g.sample_size(10);
+    for (h, w) in [(256, 256), (512, 640)] {
+        let x = Tensor::rand(0f32, 1., (1, 3, h, w), &Device::Cpu).unwrap();
+        g.bench_function(format!("forward_{h}x{w}"), |b| {
+            b.iter(|| enc.forward_t(&x, false).unwrap())
+        });
+    }
+    g.finish();
+}
+
+fn forward_backward(c: &mut Criterion) {
+    let enc = encoder();
+    let x = Tensor::rand(0f32, 1., (4, 3, 256, 256), &Device::Cpu).unwrap();
+    let mut g = c.benchmark_group("vmamba");
+    g.sample_size(10);
+    g.bench_function("forward_backward_4x256x256", |b| {
+        b.iter(|| {
+            let y = enc.forward_t(&x, true).unwrap();
+            y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, forward, forward_backward);
+criterion_main!(benches);

@@ -28,7 +28,14 @@ fn load(path: &Path) -> HashMap<String, Tensor> {
 /// Max |a − b| and max |a − b| / max |b|.
 fn errors(a: &Tensor, b: &Tensor) -> (f32, f32) {
     assert_eq!(a.dims(), b.dims());
-    let d: f32 = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap();
+    let d: f32 = (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar()
+        .unwrap();
     let m: f32 = b.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
     (d, d / m.max(1e-12))
 }
@@ -79,7 +86,10 @@ fn encoder_matches_reference_fixture() {
     let (d, r) = errors(&out, &io["output"]);
     println!("output: max |Δ| = {d:e} (rel {r:e})");
     assert!(d <= 1e-4 && r <= 1e-4, "output: {d} {r}");
-    assert_eq!((enc.out_channels(), enc.stride(), enc.input_multiple()), (8, 8, 32));
+    assert_eq!(
+        (enc.out_channels(), enc.stride(), enc.input_multiple()),
+        (8, 8, 32)
+    );
     assert_eq!(enc.params().names().unwrap().len(), 164);
 }
 
@@ -99,7 +109,9 @@ fn whole_model_matches_reference_fixture() {
     // The `model:` section of an experiment file.
     let cfg: ModelConfig = serde_yaml_ng::from_str(MODEL).unwrap();
     let model = XPointModel::build(&cfg, &BuildContext::default()).unwrap();
-    model.load_weights(&dir.join("weights.safetensors")).unwrap();
+    model
+        .load_weights(&dir.join("weights.safetensors"))
+        .unwrap();
     let enc = small_encoder(&dir.join("weights.safetensors"));
     let io = load(&dir.join("io.safetensors"));
     for s in ["optical", "thermal"] {
@@ -110,10 +122,20 @@ fn whole_model_matches_reference_fixture() {
         let prob = model.probabilities(&out.logits).unwrap();
         let want_prob = &io[&format!("{s}.prob")];
         for (name, got, want, tol) in [
-            ("encoder_output", &out.features, &io[&format!("{s}.encoder_output")], 1e-4),
+            (
+                "encoder_output",
+                &out.features,
+                &io[&format!("{s}.encoder_output")],
+                1e-4,
+            ),
             ("logits", &out.logits, &io[&format!("{s}.logits")], 1e-4),
             ("desc", &out.descriptors, &io[&format!("{s}.desc")], 2e-5),
-            ("prob", &prob.reshape(want_prob.shape()).unwrap(), want_prob, 1e-6),
+            (
+                "prob",
+                &prob.reshape(want_prob.shape()).unwrap(),
+                want_prob,
+                1e-6,
+            ),
         ] {
             let (d, r) = errors(got, want);
             println!("{s}.{name}: max |Δ| = {d:e} (rel {r:e})");
@@ -140,7 +162,9 @@ fn every_variable_gets_a_gradient_in_training() {
     let vars = store.trainable().unwrap();
     assert_eq!(vars.len(), 164);
     for (name, var) in vars {
-        let g = grads.get(var.as_tensor()).unwrap_or_else(|| panic!("{name}: no gradient"));
+        let g = grads
+            .get(var.as_tensor())
+            .unwrap_or_else(|| panic!("{name}: no gradient"));
         let m: f32 = g.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
         assert!(m > 0.0 && m.is_finite(), "{name}: gradient max {m}");
     }
@@ -174,13 +198,22 @@ fn pretrained_import_reports_loaded_missing_and_unused() {
     assert_eq!(report.loaded.len(), 163);
     assert_eq!(report.missing, ["encoder.layers.0.blocks.0.op.Ds"]);
     assert_eq!(report.unused, ["encoder.layers.3.blocks.2.norm.weight"]);
-    assert_eq!(report.skipped, ["backbone.outnorm3.weight", "decode_head.conv_seg.weight"]);
+    assert_eq!(
+        report.skipped,
+        ["backbone.outnorm3.weight", "decode_head.conv_seg.weight"]
+    );
     assert_eq!(enc.import_report(), Some(&report));
-    let got = store.tensor("encoder.patch_embed.5.weight").unwrap().unwrap();
+    let got = store
+        .tensor("encoder.patch_embed.5.weight")
+        .unwrap()
+        .unwrap();
     assert_eq!(errors(&got, &weights["patch_embed.5.weight"]).0, 0.0);
 
     // Through the config: `pretrained` is imported at build time.
-    let yaml = format!("type: vmamba\nembed_dim: 16\npretrained: {}\n", path.display());
+    let yaml = format!(
+        "type: vmamba\nembed_dim: 16\npretrained: {}\n",
+        path.display()
+    );
     let cfg: Box<dyn EncoderConfig> = serde_yaml_ng::from_str(&yaml).unwrap();
     let built = cfg.build(&BuildContext::default()).unwrap();
     assert_eq!(built.out_channels(), 8);
@@ -198,13 +231,22 @@ fn config_validation_and_registry() {
     assert_eq!(enc.forward_t(&x, false).unwrap().dims(), &[1, 8, 4, 8]);
     let bad = Tensor::zeros((1, 3, 48, 64), DType::F32, &Device::Cpu).unwrap();
     assert!(enc.forward_t(&bad, false).is_err());
-    for bad in ["embed_dim: 7", "depths: [2]", "d_state: 0", "dt_rank: fast", "drop_path_rate: 1.0"] {
-        let r = serde_yaml_ng::from_str::<Box<dyn EncoderConfig>>(&format!("type: vmamba\n{bad}\n"))
-            .map_err(|e| e.to_string())
-            .and_then(|c| c.validate(&ctx).map_err(|e| e.to_string()));
+    for bad in [
+        "embed_dim: 7",
+        "depths: [2]",
+        "d_state: 0",
+        "dt_rank: fast",
+        "drop_path_rate: 1.0",
+    ] {
+        let r =
+            serde_yaml_ng::from_str::<Box<dyn EncoderConfig>>(&format!("type: vmamba\n{bad}\n"))
+                .map_err(|e| e.to_string())
+                .and_then(|c| c.validate(&ctx).map_err(|e| e.to_string()));
         assert!(r.is_err(), "{bad} accepted");
     }
-    assert!(serde_yaml_ng::from_str::<Box<dyn EncoderConfig>>("type: vmamba\ndepth: [2]\n").is_err());
+    assert!(
+        serde_yaml_ng::from_str::<Box<dyn EncoderConfig>>("type: vmamba\ndepth: [2]\n").is_err()
+    );
     let info = xpoint_core::registry::catalog()
         .into_iter()
         .find(|i| i.name == "vmamba")

@@ -66,7 +66,9 @@ impl VssBlock {
                 .map_err(|_| Error::msg("vmamba: drop-path generator lock poisoned"))?;
             drop_path(t, self.drop_path, train, &mut *rng)
         };
-        let op = self.op.forward(&layer_norm(x, &self.norm.0, &self.norm.1, EPS)?)?;
+        let op = self
+            .op
+            .forward(&layer_norm(x, &self.norm.0, &self.norm.1, EPS)?)?;
         let x = (x + dp(&op)?)?;
         let h = layer_norm(&x, &self.norm2.0, &self.norm2.1, EPS)?;
         let h = linear_last(&self.fc2, &gelu(&linear_last(&self.fc1, &h)?)?)?;

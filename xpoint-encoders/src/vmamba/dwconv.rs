@@ -177,7 +177,10 @@ pub fn depthwise_conv2d(x: &Tensor, kernel: &Tensor) -> Result<Tensor> {
         what: format!("depthwise conv: input must be B×C×H×W, got {:?}", x.dims()),
     })?;
     let (kc, one, k, k2) = kernel.dims4().map_err(|_| Error::SizeMismatch {
-        what: format!("depthwise conv: kernel must be C×1×k×k, got {:?}", kernel.dims()),
+        what: format!(
+            "depthwise conv: kernel must be C×1×k×k, got {:?}",
+            kernel.dims()
+        ),
     })?;
     if kc != c || one != 1 || k != k2 || k % 2 == 0 {
         return Err(Error::SizeMismatch {

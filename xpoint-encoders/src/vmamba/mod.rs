@@ -119,7 +119,11 @@ impl EncoderConfig for VmambaEncoderConfig {
     fn validate(&self, _ctx: &BuildContext) -> Result<()> {
         let depths = format!("{:?}", self.depths);
         if self.depths.len() < 2 || self.depths.len() > 6 {
-            return Err(Error::invalid("depths", depths, "need between 2 and 6 stages"));
+            return Err(Error::invalid(
+                "depths",
+                depths,
+                "need between 2 and 6 stages",
+            ));
         }
         if self.embed_dim < 2 || self.embed_dim % 2 != 0 || self.last_dim() % 16 != 0 {
             return Err(Error::invalid(
@@ -134,13 +138,21 @@ impl EncoderConfig for VmambaEncoderConfig {
         if !(self.ssm_ratio > 0.0 && self.ssm_ratio.is_finite())
             || (self.embed_dim as f64 * self.ssm_ratio) < 1.0
         {
-            return Err(Error::invalid("ssm_ratio", self.ssm_ratio, "must be positive"));
+            return Err(Error::invalid(
+                "ssm_ratio",
+                self.ssm_ratio,
+                "must be positive",
+            ));
         }
         if self.dt_rank == DtRank::Fixed(0) {
             return Err(Error::invalid("dt_rank", 0, "must be positive or `auto`"));
         }
         if !(self.mlp_ratio > 0.0 && self.mlp_ratio.is_finite()) {
-            return Err(Error::invalid("mlp_ratio", self.mlp_ratio, "must be positive"));
+            return Err(Error::invalid(
+                "mlp_ratio",
+                self.mlp_ratio,
+                "must be positive",
+            ));
         }
         if !(0.0..1.0).contains(&self.drop_path_rate) {
             return Err(Error::invalid(
@@ -196,7 +208,12 @@ pub struct VmambaEncoder {
 impl VmambaEncoder {
     /// Creates the variables under `prefix` (normally `encoder`) in `store`, initialised as the
     /// reference's v0 (spec §4.4); `seed` drives drop path in training.
-    pub fn new(cfg: &VmambaEncoderConfig, store: &ParamStore, prefix: &str, seed: u64) -> Result<Self> {
+    pub fn new(
+        cfg: &VmambaEncoderConfig,
+        store: &ParamStore,
+        prefix: &str,
+        seed: u64,
+    ) -> Result<Self> {
         cfg.validate(&BuildContext::default())?;
         let names = Names::new(store.clone(), prefix);
         let patch_embed = PatchEmbed::new(&names.pp("patch_embed"), 3, cfg.embed_dim)?;
@@ -277,9 +294,16 @@ impl VmambaEncoder {
     /// The forward pass with the intermediate activations, named as the reference's modules:
     /// `patch_embed`, `layers.0.blocks.0.op` (the first SS2D output) and `layers.i` (stage
     /// outputs after their downsample), all channel-last.
-    pub fn forward_traced(&self, images: &Tensor, train: bool) -> Result<(Tensor, Vec<(String, Tensor)>)> {
+    pub fn forward_traced(
+        &self,
+        images: &Tensor,
+        train: bool,
+    ) -> Result<(Tensor, Vec<(String, Tensor)>)> {
         let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
-            what: format!("vmamba encoder: images must be B×C×H×W, got {:?}", images.dims()),
+            what: format!(
+                "vmamba encoder: images must be B×C×H×W, got {:?}",
+                images.dims()
+            ),
         })?;
         let m = self.multiple;
         if (c != 1 && c != 3) || h % m != 0 || w % m != 0 || h == 0 || w == 0 {
@@ -291,7 +315,11 @@ impl VmambaEncoder {
                 ),
             });
         }
-        let x = if c == 1 { images.repeat((1, 3, 1, 1))? } else { images.clone() };
+        let x = if c == 1 {
+            images.repeat((1, 3, 1, 1))?
+        } else {
+            images.clone()
+        };
         let mut acts = Vec::new();
         let mut x = self.patch_embed.forward(&x)?;
         acts.push(("patch_embed".to_string(), x.clone()));

@@ -84,7 +84,11 @@ impl Ss2d {
                     .pp("conv2d")
                     .get("weight", &[d, 1, 3, 3], ParamInit::Uniform(-b, b))?
             },
-            x_proj: names.get("x_proj_weight", &[K, r + 2 * n, d], ParamInit::Uniform(-xb, xb))?,
+            x_proj: names.get(
+                "x_proj_weight",
+                &[K, r + 2 * n, d],
+                ParamInit::Uniform(-xb, xb),
+            )?,
             dt_proj: names.get("dt_projs_weight", &[K, d, r], ParamInit::Uniform(-dtb, dtb))?,
             dt_bias: names.get_mapped("dt_projs_bias", &[K, d], dt_bias_from_uniform)?,
             a_logs,
@@ -116,7 +120,7 @@ impl Ss2d {
         let bs = z.narrow(2, r, n)?.contiguous()?;
         let cs = z.narrow(2, r + n, n)?.contiguous()?;
         let delta = self.dt_proj.unsqueeze(0)?.broadcast_matmul(&dts)?; // B×K×D×L
-        // Step 5: the scan with A = −exp(A_logs), Δ = softplus(delta + bias).
+                                                                        // Step 5: the scan with A = −exp(A_logs), Δ = softplus(delta + bias).
         let a = self.a_logs.exp()?.neg()?;
         let y = selective_scan(
             &xs.reshape((b, K * d, l))?,
