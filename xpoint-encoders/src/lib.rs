@@ -5,5 +5,7 @@
 //! component catalog (`xpoint list`).
 
 pub mod cnn;
+pub mod swin;
 
 pub use cnn::{CnnEncoder, CnnEncoderConfig};
+pub use swin::{SwinEncoder, SwinEncoderConfig, SwinV2EncoderConfig};

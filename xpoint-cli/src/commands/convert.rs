@@ -82,7 +82,11 @@ fn into_model(
     };
     let model = XPointModel::build(model_cfg, &ctx)?;
     let report = import_into(model.store(), ckpt, table)?;
-    println!("{} -> model of {}", args.input.display(), cfg_path.display());
+    println!(
+        "{} -> model of {}",
+        args.input.display(),
+        cfg_path.display()
+    );
     println!("{report}");
     if !report.missing.is_empty() {
         bail!(

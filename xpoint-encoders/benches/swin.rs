@@ -1,0 +1,39 @@
+//! SwinV2-T encoder (arXiv 2111.09883) timings: forward at 1×3×256×256 and 1×3×512×640, and
+//! forward + backward at 4×3×256×256 (reference numbers in the networks fixtures' README).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use candle_core::{Device, Tensor};
+use criterion::{criterion_group, criterion_main, Criterion};
+use xpoint_core::tensor_ops::ParamStore;
+use xpoint_core::traits::Encoder;
+use xpoint_encoders::{SwinEncoder, SwinV2EncoderConfig};
+
+fn encoder() -> SwinEncoder {
+    let store = ParamStore::new(0);
+    let spec = SwinV2EncoderConfig::default().spec();
+    SwinEncoder::new(&spec, &store.scope("encoder"), store.clone(), 0).unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let enc = encoder();
+    let mut g = c.benchmark_group("swin_v2_t");
+    g.sample_size(10);
+    for (h, w) in [(256, 256), (512, 640)] {
+        let x = Tensor::rand(0f32, 1., (1, 3, h, w), &Device::Cpu).unwrap();
+        g.bench_function(format!("forward_1x3x{h}x{w}"), |b| {
+            b.iter(|| enc.forward_t(&x, false).unwrap())
+        });
+    }
+    let x = Tensor::rand(0f32, 1., (4, 3, 256, 256), &Device::Cpu).unwrap();
+    g.bench_function("forward_backward_4x3x256x256", |b| {
+        b.iter(|| {
+            let y = enc.forward_t(&x, true).unwrap();
+            y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

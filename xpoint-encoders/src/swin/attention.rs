@@ -1,0 +1,248 @@
+//! Window multi-head self-attention of Swin (Liu et al., "Swin Transformer: Hierarchical Vision
+//! Transformer using Shifted Windows", arXiv 2103.14030) and Swin V2 (Liu et al., "Swin
+//! Transformer V2: Scaling Up Capacity and Resolution", arXiv 2111.09883), spec §4.3.
+//!
+//! Shapes: windows `B'×N×C` (`B' = B·windows`, `N = w²` tokens of one `w×w` window) →
+//! `B'×N×C`; per head `h` the logits are `B'×h×N×N`.
+//! * v2: scaled cosine attention `(q̂·k̂ᵀ)·exp(min(τ, ln 100))` with a learnable per-head `τ`
+//!   (`logit_scale`, `h×1×1`), plus `16·sigmoid` of a continuous position bias: an MLP
+//!   `2 → 512 → h` (`cpb_mlp.0`, `cpb_mlp.2`) on the log-spaced relative offsets table
+//!   (`(2w−1)²×2`). The qkv projection has no bias of its own; its bias is `(q_bias, 0, v_bias)`.
+//! * v1: dot-product attention `q·kᵀ/√d` plus a learned relative position bias table
+//!   (`relative_position_bias_table`, `(2W−1)²×h` for the configured window `W`).
+//!
+//! The index and offset tables are recomputed from the window size on every call (the
+//! reference's `relative_position_index` and `relative_coords_table` buffers are not parameters).
+
+use candle_core::Tensor;
+use xpoint_core::tensor_ops::{l2_normalize, relu, softmax, ParamInit, Scope};
+use xpoint_core::Result;
+
+/// Hidden width of the v2 continuous position bias MLP.
+const CPB_HIDDEN: usize = 512;
+
+/// Std of the reference's truncated-normal init for linear weights, matched by a uniform law.
+pub(crate) const INIT_STD: f64 = 0.02;
+
+/// A uniform initialiser with the reference's weight std (trunc-normal 0.02).
+pub(crate) fn init_weight() -> ParamInit {
+    let b = INIT_STD * 3f64.sqrt();
+    ParamInit::Uniform(-b, b)
+}
+
+/// Applies `x (n×in) · wᵀ (+ b)`.
+pub(crate) fn linear2d(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
+    let y = x.matmul(&w.t()?)?;
+    Ok(match b {
+        Some(b) => y.broadcast_add(b)?,
+        None => y,
+    })
+}
+
+/// A linear layer's weight `out×in` (and bias `out`, zero) under `scope`.
+pub(crate) fn linear_params(
+    scope: &Scope,
+    fin: usize,
+    fout: usize,
+    bias: bool,
+) -> Result<(Tensor, Option<Tensor>)> {
+    let w = scope.get("weight", &[fout, fin], init_weight())?;
+    let b = if bias {
+        Some(scope.get("bias", &[fout], ParamInit::Const(0.0))?)
+    } else {
+        None
+    };
+    Ok((w, b))
+}
+
+/// Relative position index of a `w×w` window into a `(2t−1)²` table (`t ≥ w`): entry
+/// `i·N + j` is `(Δy + t − 1)·(2t − 1) + (Δx + t − 1)` with `Δ = pos(i) − pos(j)`.
+pub(crate) fn relative_index(w: usize, t: usize) -> Vec<u32> {
+    let n = w * w;
+    let side = 2 * t - 1;
+    let mut idx = Vec::with_capacity(n * n);
+    for i in 0..n {
+        let (yi, xi) = (i / w, i % w);
+        for j in 0..n {
+            let (yj, xj) = (j / w, j % w);
+            let dy = yi + t - 1 - yj;
+            let dx = xi + t - 1 - xj;
+            idx.push((dy * side + dx) as u32);
+        }
+    }
+    idx
+}
+
+/// The v2 log-spaced offsets table `(2w−1)²×2` (row-major over `(Δy, Δx)`, columns `Δy, Δx`):
+/// `t = Δ/(w−1)·8`, then `sign(t)·log2(|t|+1)/log2(8)`.
+pub(crate) fn relative_coords_table(w: usize) -> Vec<f32> {
+    let r = w as i64 - 1;
+    let norm = |d: i64| -> f32 {
+        if r == 0 {
+            return 0.0;
+        }
+        let t = d as f64 / r as f64 * 8.0;
+        (t.signum() * (t.abs() + 1.0).log2() / 8f64.log2()) as f32
+    };
+    let mut out = Vec::with_capacity(((2 * r + 1) * (2 * r + 1) * 2) as usize);
+    for dy in -r..=r {
+        for dx in -r..=r {
+            out.push(norm(dy));
+            out.push(norm(dx));
+        }
+    }
+    out
+}
+
+/// How attention logits get their position information.
+#[derive(Debug)]
+enum PositionBias {
+    /// v2: continuous position bias MLP (`2 → 512` with bias, ReLU, `512 → h` without).
+    Continuous {
+        fc1_w: Tensor,
+        fc1_b: Tensor,
+        fc2_w: Tensor,
+    },
+    /// v1: a learned table for windows up to `window`.
+    Table { table: Tensor, window: usize },
+}
+
+/// Window attention (see the module docs).
+#[derive(Debug)]
+pub(crate) struct WindowAttention {
+    qkv_w: Tensor,
+    /// v1: the qkv bias; v2: `None` (built from `q_bias`, `v_bias`).
+    qkv_b: Option<Tensor>,
+    /// v2: `(q_bias, v_bias)`.
+    qv_bias: Option<(Tensor, Tensor)>,
+    /// v2: per-head log temperature `h×1×1`.
+    logit_scale: Option<Tensor>,
+    proj_w: Tensor,
+    proj_b: Tensor,
+    bias: PositionBias,
+    heads: usize,
+    dim: usize,
+}
+
+impl WindowAttention {
+    /// Creates the parameters under `scope` (`…attn`); `v2` selects cosine attention.
+    pub(crate) fn new(
+        scope: &Scope,
+        dim: usize,
+        heads: usize,
+        window: usize,
+        v2: bool,
+    ) -> Result<Self> {
+        let (qkv_w, qkv_b) = linear_params(&scope.pp("qkv"), dim, 3 * dim, !v2)?;
+        let (proj_w, proj_b) = linear_params(&scope.pp("proj"), dim, dim, true)?;
+        let proj_b = proj_b.ok_or_else(|| xpoint_core::Error::msg("proj bias"))?;
+        let (qv_bias, logit_scale, bias) = if v2 {
+            let q = scope.get("q_bias", &[dim], ParamInit::Const(0.0))?;
+            let v = scope.get("v_bias", &[dim], ParamInit::Const(0.0))?;
+            let ls = scope.get("logit_scale", &[heads, 1, 1], ParamInit::Const(10f64.ln()))?;
+            let cpb = scope.pp("cpb_mlp");
+            let (fc1_w, fc1_b) = linear_params(&cpb.pp(0), 2, CPB_HIDDEN, true)?;
+            let (fc2_w, _) = linear_params(&cpb.pp(2), CPB_HIDDEN, heads, false)?;
+            let fc1_b = fc1_b.ok_or_else(|| xpoint_core::Error::msg("cpb bias"))?;
+            let bias = PositionBias::Continuous {
+                fc1_w,
+                fc1_b,
+                fc2_w,
+            };
+            (Some((q, v)), Some(ls), bias)
+        } else {
+            let side = 2 * window - 1;
+            let table = scope.get(
+                "relative_position_bias_table",
+                &[side * side, heads],
+                init_weight(),
+            )?;
+            (None, None, PositionBias::Table { table, window })
+        };
+        Ok(WindowAttention {
+            qkv_w,
+            qkv_b,
+            qv_bias,
+            logit_scale,
+            proj_w,
+            proj_b,
+            bias,
+            heads,
+            dim,
+        })
+    }
+
+    /// The per-head bias `h×N×N` for a `w×w` window.
+    fn position_bias(&self, w: usize) -> Result<Tensor> {
+        let n = w * w;
+        let dev = self.qkv_w.device();
+        let (table, t) = match &self.bias {
+            PositionBias::Continuous {
+                fc1_w,
+                fc1_b,
+                fc2_w,
+            } => {
+                let side = 2 * w - 1;
+                let coords = Tensor::from_vec(relative_coords_table(w), (side * side, 2), dev)?;
+                let hdn = relu(&linear2d(&coords, fc1_w, Some(fc1_b))?)?;
+                let t = linear2d(&hdn, fc2_w, None)?;
+                // 16·sigmoid, composed of differentiable ops.
+                let sig = (t.neg()?.exp()? + 1.0)?.recip()?;
+                ((sig * 16.0)?, w)
+            }
+            PositionBias::Table { table, window } => {
+                if w > *window {
+                    return Err(xpoint_core::Error::msg(format!(
+                        "swin attention: window {w} exceeds the bias table's window {window}"
+                    )));
+                }
+                (table.clone(), *window)
+            }
+        };
+        let idx = Tensor::from_vec(relative_index(w, t), n * n, dev)?;
+        let b = table.index_select(&idx, 0)?.reshape((n, n, self.heads))?;
+        Ok(b.permute((2, 0, 1))?.contiguous()?)
+    }
+
+    /// Attends within windows `x` (`B'×N×C`, `N = w²`); `mask` (`nW×N×N`, 0 or −100) separates
+    /// the regions of shifted windows, `B'` being a multiple of `nW`.
+    pub(crate) fn forward(&self, x: &Tensor, w: usize, mask: Option<&Tensor>) -> Result<Tensor> {
+        let (bw, n, c) = x.dims3()?;
+        let (h, d) = (self.heads, self.dim / self.heads);
+        let x2 = x.reshape((bw * n, c))?;
+        let qkv = match (&self.qkv_b, &self.qv_bias) {
+            (Some(b), _) => linear2d(&x2, &self.qkv_w, Some(b))?,
+            (None, Some((q, v))) => {
+                let b = Tensor::cat(&[q, &q.zeros_like()?, v], 0)?;
+                linear2d(&x2, &self.qkv_w, Some(&b))?
+            }
+            (None, None) => linear2d(&x2, &self.qkv_w, None)?,
+        };
+        // B'·N × 3C → 3 × B' × h × N × d.
+        let qkv = qkv.reshape((bw, n, 3, h, d))?.permute((2, 0, 3, 1, 4))?;
+        let q = qkv.get(0)?.contiguous()?;
+        let k = qkv.get(1)?.contiguous()?;
+        let v = qkv.get(2)?.contiguous()?;
+        let mut attn = match &self.logit_scale {
+            Some(ls) => {
+                let qn = l2_normalize(&q, 3, 1e-12)?;
+                let kn = l2_normalize(&k, 3, 1e-12)?;
+                let scale = ls.minimum(100f64.ln())?.exp()?;
+                qn.matmul(&kn.t()?.contiguous()?)?
+                    .broadcast_mul(&scale.unsqueeze(0)?)?
+            }
+            None => (q * (d as f64).powf(-0.5))?.matmul(&k.t()?.contiguous()?)?,
+        };
+        attn = attn.broadcast_add(&self.position_bias(w)?.unsqueeze(0)?)?;
+        if let Some(m) = mask {
+            let nw = m.dim(0)?;
+            attn = attn
+                .reshape((bw / nw, nw, h, n, n))?
+                .broadcast_add(&m.unsqueeze(1)?.unsqueeze(0)?)?
+                .reshape((bw, h, n, n))?;
+        }
+        let attn = softmax(&attn, 3)?;
+        let out = attn.matmul(&v)?.transpose(1, 2)?.reshape((bw * n, c))?;
+        Ok(linear2d(&out, &self.proj_w, Some(&self.proj_b))?.reshape((bw, n, c))?)
+    }
+}

@@ -1,0 +1,231 @@
+//! The (shifted-)window transformer block of Swin (arXiv 2103.14030) and Swin V2 (arXiv
+//! 2111.09883), spec §4.3.
+//!
+//! Shapes: `B×H×W×C → B×H×W×C` (channel-last tokens).
+//! * v2 (res-post-norm): `x ← x + DropPath(LN1(WA(x)))`, `x ← x + DropPath(LN2(MLP(x)))`.
+//! * v1 (pre-norm): `x ← x + DropPath(WA(LN1(x)))`, `x ← x + DropPath(MLP(LN2(x)))`.
+//!
+//! `WA`: zero-pad bottom/right to a multiple of the window (the original Swin's padding; the
+//! reference SwinV2 needs no padding at its sizes), cyclic shift by `−s` on odd blocks,
+//! partition into `w×w` windows, attention with the 9-region mask (−100 across regions), and
+//! back. When `min(H, W) ≤ window` the window shrinks to `min(H, W)` and nothing shifts.
+
+use std::sync::Mutex;
+
+use candle_core::{Device, Tensor};
+use rand::rngs::StdRng;
+use xpoint_core::tensor_ops::{drop_path, gelu, layer_norm, ParamInit, Scope};
+use xpoint_core::Result;
+
+use super::attention::{linear2d, linear_params, WindowAttention};
+
+/// LayerNorm epsilon of the reference.
+pub(crate) const LN_EPS: f64 = 1e-5;
+
+/// LayerNorm weight and bias (`C`) under `scope`, initialised to `(init_w, 0)`.
+pub(crate) fn norm_params(scope: &Scope, c: usize, init_w: f64) -> Result<(Tensor, Tensor)> {
+    Ok((
+        scope.get("weight", &[c], ParamInit::Const(init_w))?,
+        scope.get("bias", &[c], ParamInit::Const(0.0))?,
+    ))
+}
+
+/// The shifted-window mask `nW×N×N` for a padded `hp×wp` grid, window `w`, shift `s`.
+fn window_mask(hp: usize, wp: usize, w: usize, s: usize) -> Result<Tensor> {
+    let region = |i: usize, len: usize| -> usize {
+        if i < len - w {
+            0
+        } else if i < len - s {
+            1
+        } else {
+            2
+        }
+    };
+    let (nh, nw) = (hp / w, wp / w);
+    let n = w * w;
+    let mut out = Vec::with_capacity(nh * nw * n * n);
+    let mut ids = vec![0usize; n];
+    for wy in 0..nh {
+        for wx in 0..nw {
+            for (t, id) in ids.iter_mut().enumerate() {
+                let (y, x) = (wy * w + t / w, wx * w + t % w);
+                *id = 3 * region(y, hp) + region(x, wp);
+            }
+            for a in &ids {
+                out.extend(ids.iter().map(|b| if a == b { 0f32 } else { -100f32 }));
+            }
+        }
+    }
+    Ok(Tensor::from_vec(out, (nh * nw, n, n), &Device::Cpu)?)
+}
+
+/// `B×Hp×Wp×C → (B·nW)×w²×C`.
+fn partition(x: &Tensor, w: usize) -> Result<Tensor> {
+    let (b, hp, wp, c) = x.dims4()?;
+    Ok(x.reshape(vec![b, hp / w, w, wp / w, w, c])?
+        .permute(vec![0, 1, 3, 2, 4, 5])?
+        .contiguous()?
+        .reshape((b * (hp / w) * (wp / w), w * w, c))?)
+}
+
+/// Inverse of [`partition`].
+fn reverse(x: &Tensor, w: usize, b: usize, hp: usize, wp: usize) -> Result<Tensor> {
+    let c = x.dim(2)?;
+    Ok(x.reshape(vec![b, hp / w, wp / w, w, w, c])?
+        .permute(vec![0, 1, 3, 2, 4, 5])?
+        .contiguous()?
+        .reshape((b, hp, wp, c))?)
+}
+
+/// One Swin block (see the module docs).
+#[derive(Debug)]
+pub(crate) struct SwinBlock {
+    norm1: (Tensor, Tensor),
+    attn: WindowAttention,
+    norm2: (Tensor, Tensor),
+    fc1: (Tensor, Option<Tensor>),
+    fc2: (Tensor, Option<Tensor>),
+    post_norm: bool,
+    window: usize,
+    shifted: bool,
+    drop_path: f64,
+    /// The last mask built, keyed by `(Hp, Wp, w, s)`.
+    mask_cache: Mutex<Option<((usize, usize, usize, usize), Tensor)>>,
+}
+
+/// Sizes of one block.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BlockSpec {
+    pub dim: usize,
+    pub heads: usize,
+    pub window: usize,
+    pub mlp_hidden: usize,
+    /// Odd blocks use shifted windows.
+    pub shifted: bool,
+    pub drop_path: f64,
+    pub v2: bool,
+}
+
+impl SwinBlock {
+    /// Creates the parameters under `scope` (`layers.i.blocks.j`).
+    pub(crate) fn new(scope: &Scope, s: BlockSpec) -> Result<Self> {
+        // v2's res-post-norm init zeroes the block norms (spec §4.3).
+        let nw = if s.v2 { 0.0 } else { 1.0 };
+        let attn = WindowAttention::new(&scope.pp("attn"), s.dim, s.heads, s.window, s.v2)?;
+        let mlp = scope.pp("mlp");
+        Ok(SwinBlock {
+            norm1: norm_params(&scope.pp("norm1"), s.dim, nw)?,
+            attn,
+            norm2: norm_params(&scope.pp("norm2"), s.dim, nw)?,
+            fc1: linear_params(&mlp.pp("fc1"), s.dim, s.mlp_hidden, true)?,
+            fc2: linear_params(&mlp.pp("fc2"), s.mlp_hidden, s.dim, true)?,
+            post_norm: s.v2,
+            window: s.window,
+            shifted: s.shifted,
+            drop_path: s.drop_path,
+            mask_cache: Mutex::new(None),
+        })
+    }
+
+    fn mask(&self, key: (usize, usize, usize, usize)) -> Result<Tensor> {
+        let mut cache = self
+            .mask_cache
+            .lock()
+            .map_err(|_| xpoint_core::Error::msg("swin mask cache poisoned"))?;
+        if let Some((k, m)) = cache.as_ref() {
+            if *k == key {
+                return Ok(m.clone());
+            }
+        }
+        let m = window_mask(key.0, key.1, key.2, key.3)?;
+        *cache = Some((key, m.clone()));
+        Ok(m)
+    }
+
+    /// Window attention over `x` (`B×H×W×C`), padding, shifting and masking as needed.
+    fn window_attention(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, h, w, _) = x.dims4()?;
+        let (ws, shift) = if h.min(w) <= self.window {
+            (h.min(w), 0)
+        } else {
+            (self.window, if self.shifted { self.window / 2 } else { 0 })
+        };
+        let (hp, wp) = (h.div_ceil(ws) * ws, w.div_ceil(ws) * ws);
+        let mut t = x
+            .pad_with_zeros(1, 0, hp - h)?
+            .pad_with_zeros(2, 0, wp - w)?;
+        if shift > 0 {
+            t = t.roll(-(shift as i32), 1)?.roll(-(shift as i32), 2)?;
+        }
+        let mask = if shift > 0 {
+            Some(self.mask((hp, wp, ws, shift))?)
+        } else {
+            None
+        };
+        let win = self.attn.forward(&partition(&t, ws)?, ws, mask.as_ref())?;
+        let mut t = reverse(&win, ws, b, hp, wp)?;
+        if shift > 0 {
+            t = t.roll(shift as i32, 1)?.roll(shift as i32, 2)?;
+        }
+        if hp != h || wp != w {
+            t = t.narrow(1, 0, h)?.narrow(2, 0, w)?;
+        }
+        Ok(t)
+    }
+
+    fn mlp(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let c = dims[dims.len() - 1];
+        let x2 = x.reshape((x.elem_count() / c, c))?;
+        let hdn = gelu(&linear2d(&x2, &self.fc1.0, self.fc1.1.as_ref())?)?;
+        Ok(linear2d(&hdn, &self.fc2.0, self.fc2.1.as_ref())?.reshape(dims)?)
+    }
+
+    /// Runs the block on `x` (`B×H×W×C`).
+    pub(crate) fn forward(&self, x: &Tensor, train: bool, rng: &mut StdRng) -> Result<Tensor> {
+        let ln = |t: &Tensor, n: &(Tensor, Tensor)| layer_norm(t, &n.0, &n.1, LN_EPS);
+        let x = if self.post_norm {
+            let y = ln(&self.window_attention(x)?, &self.norm1)?;
+            let x = (x + drop_path(&y, self.drop_path, train, rng)?)?;
+            let y = ln(&self.mlp(&x)?, &self.norm2)?;
+            (&x + drop_path(&y, self.drop_path, train, rng)?)?
+        } else {
+            let y = self.window_attention(&ln(x, &self.norm1)?)?;
+            let x = (x + drop_path(&y, self.drop_path, train, rng)?)?;
+            let y = self.mlp(&ln(&x, &self.norm2)?)?;
+            (&x + drop_path(&y, self.drop_path, train, rng)?)?
+        };
+        Ok(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn mask_separates_regions_of_the_last_window() {
+        // 8×8 grid, window 4, shift 2: window 0 is one region, window 3 has four.
+        let m = window_mask(8, 8, 4, 2).unwrap();
+        assert_eq!(m.dims(), &[4, 16, 16]);
+        let v: Vec<Vec<Vec<f32>>> = m.to_vec3().unwrap();
+        assert!(v[0].iter().flatten().all(|&x| x == 0.0));
+        // Token 0 (region 0,0) and token 3 (row 0, col 3: region 0,1) of window 3.
+        assert_eq!(v[3][0][3], -100.0);
+        assert_eq!(v[3][0][1], 0.0);
+    }
+
+    #[test]
+    fn partition_round_trips() {
+        let x = Tensor::arange(0f32, 2. * 8. * 12. * 3., &Device::Cpu)
+            .unwrap()
+            .reshape((2, 8, 12, 3))
+            .unwrap();
+        let p = partition(&x, 4).unwrap();
+        assert_eq!(p.dims(), &[12, 16, 3]);
+        let back = reverse(&p, 4, 2, 8, 12).unwrap();
+        let d = (back - x).unwrap().abs().unwrap().sum_all().unwrap();
+        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0);
+    }
+}
