@@ -246,3 +246,142 @@ impl WindowAttention {
         Ok(linear2d(&out, &self.proj_w, Some(&self.proj_b))?.reshape((bw, n, c))?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use candle_core::Device;
+    use xpoint_core::tensor_ops::ParamStore;
+
+    #[test]
+    fn tables_match_the_reference_buffers() {
+        let Some(dir) = xpoint_core::testutil::shared_dir("tables_match_the_reference_buffers")
+        else {
+            return;
+        };
+        let path = dir.join("fixtures/encoders/swinv2_xpoint/weights.safetensors");
+        let w = candle_core::safetensors::load(path, &Device::Cpu).unwrap();
+        let key = "layers.0.blocks.0.attn.";
+        let coords: Vec<f32> = w[&format!("{key}relative_coords_table")]
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let ours = relative_coords_table(8);
+        assert_eq!(coords.len(), ours.len());
+        let d = coords.iter().zip(&ours).map(|(a, b)| (a - b).abs());
+        assert!(d.fold(0f32, f32::max) < 1e-6);
+        let index: Vec<i64> = w[&format!("{key}relative_position_index")]
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let ours: Vec<i64> = relative_index(8, 8).into_iter().map(i64::from).collect();
+        assert_eq!(index, ours);
+    }
+
+    /// The v2 attention against a scalar transcription of the paper's formulas (one window of
+    /// 2×2 tokens, two heads, random parameters).
+    #[test]
+    fn v2_attention_matches_scalar_formula() {
+        let (c, h, w) = (4usize, 2usize, 2usize);
+        let n = w * w;
+        let store = ParamStore::new(7);
+        let att = WindowAttention::new(&store.scope("a"), c, h, w, true).unwrap();
+        for (name, v) in store.trainable().unwrap() {
+            let r = Tensor::rand(-0.7f32, 0.7, v.dims(), &Device::Cpu).unwrap();
+            store.set(&name, &r).unwrap();
+        }
+        let ls = Tensor::new(&[[[1.5f32]], [[5.0]]], &Device::Cpu).unwrap();
+        store.set("a.logit_scale", &ls).unwrap();
+        let get = |k: &str| -> Vec<f32> {
+            let t = store.tensor(&format!("a.{k}")).unwrap().unwrap();
+            t.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        let x = Tensor::rand(-1f32, 1., (1, n, c), &Device::Cpu).unwrap();
+        let y: Vec<f32> = att
+            .forward(&x, w, None)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let xv: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+        let (qkv_w, qb, vb) = (get("qkv.weight"), get("q_bias"), get("v_bias"));
+        let (f1w, f1b, f2w) = (
+            get("cpb_mlp.0.weight"),
+            get("cpb_mlp.0.bias"),
+            get("cpb_mlp.2.weight"),
+        );
+        let (pw, pb) = (get("proj.weight"), get("proj.bias"));
+        let d = c / h;
+        // qkv[t][o] for o in 0..3C.
+        let qkv: Vec<Vec<f32>> = (0..n)
+            .map(|t| {
+                (0..3 * c)
+                    .map(|o| {
+                        let b = if o < c {
+                            qb[o]
+                        } else if o >= 2 * c {
+                            vb[o - 2 * c]
+                        } else {
+                            0.0
+                        };
+                        b + (0..c)
+                            .map(|i| qkv_w[o * c + i] * xv[t * c + i])
+                            .sum::<f32>()
+                    })
+                    .collect()
+            })
+            .collect();
+        let coords = relative_coords_table(w);
+        let side = 2 * w - 1;
+        let mut out = vec![0f32; n * c];
+        for head in 0..h {
+            let unit = |t: usize, off: usize| -> Vec<f32> {
+                let v: Vec<f32> = (0..d).map(|j| qkv[t][off + head * d + j]).collect();
+                let nrm = v.iter().map(|a| a * a).sum::<f32>().sqrt().max(1e-12);
+                v.iter().map(|a| a / nrm).collect()
+            };
+            let scale = [1.5f32, 5.0][head].min(100f32.ln()).exp();
+            for i in 0..n {
+                let qi = unit(i, 0);
+                let mut logits = vec![0f32; n];
+                for (j, l) in logits.iter_mut().enumerate() {
+                    let kj = unit(j, c);
+                    let cos: f32 = qi.iter().zip(&kj).map(|(a, b)| a * b).sum();
+                    let dy = (i / w) as i64 - (j / w) as i64 + w as i64 - 1;
+                    let dx = (i % w) as i64 - (j % w) as i64 + w as i64 - 1;
+                    let row = (dy as usize) * side + dx as usize;
+                    let (cy, cx) = (coords[2 * row], coords[2 * row + 1]);
+                    let mut bias = 0f32;
+                    for u in 0..CPB_HIDDEN {
+                        let hid = (f1w[2 * u] * cy + f1w[2 * u + 1] * cx + f1b[u]).max(0.0);
+                        bias += f2w[head * CPB_HIDDEN + u] * hid;
+                    }
+                    *l = cos * scale + 16.0 / (1.0 + (-bias).exp());
+                }
+                let m = logits.iter().cloned().fold(f32::MIN, f32::max);
+                let e: Vec<f32> = logits.iter().map(|l| (l - m).exp()).collect();
+                let s: f32 = e.iter().sum();
+                for j in 0..d {
+                    let v: f32 = (0..n)
+                        .map(|t| e[t] / s * qkv[t][2 * c + head * d + j])
+                        .sum();
+                    out[i * c + head * d + j] = v;
+                }
+            }
+        }
+        for t in 0..n {
+            for o in 0..c {
+                let r = pb[o] + (0..c).map(|i| pw[o * c + i] * out[t * c + i]).sum::<f32>();
+                assert!(
+                    (r - y[t * c + o]).abs() < 1e-4,
+                    "{t},{o}: {r} vs {}",
+                    y[t * c + o]
+                );
+            }
+        }
+    }
+}
