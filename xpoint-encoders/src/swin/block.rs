@@ -77,6 +77,9 @@ fn reverse(x: &Tensor, w: usize, b: usize, hp: usize, wp: usize) -> Result<Tenso
         .reshape((b, hp, wp, c))?)
 }
 
+/// A shifted-window mask keyed by `(Hp, Wp, w, s)`.
+type MaskCache = Mutex<Option<((usize, usize, usize, usize), Tensor)>>;
+
 /// One Swin block (see the module docs).
 #[derive(Debug)]
 pub(crate) struct SwinBlock {
@@ -90,7 +93,7 @@ pub(crate) struct SwinBlock {
     shifted: bool,
     drop_path: f64,
     /// The last mask built, keyed by `(Hp, Wp, w, s)`.
-    mask_cache: Mutex<Option<((usize, usize, usize, usize), Tensor)>>,
+    mask_cache: MaskCache,
 }
 
 /// Sizes of one block.
