@@ -5,7 +5,9 @@
 //! component catalog (`xpoint list`).
 
 pub mod cnn;
+pub mod swin;
 pub mod vmamba;
 
 pub use cnn::{CnnEncoder, CnnEncoderConfig};
+pub use swin::{SwinEncoder, SwinEncoderConfig, SwinV2EncoderConfig};
 pub use vmamba::{VmambaEncoder, VmambaEncoderConfig};
