@@ -1,5 +1,5 @@
-//! Network encoders for xpoint on candle: the MultiPoint/SuperPoint CNN (Swin-T and VMamba-T
-//! follow).
+//! Network encoders for xpoint on candle: the MultiPoint/SuperPoint CNN (`cnn`), Swin-T
+//! (`swin`), SwinV2-T (`swin_v2`) and VMamba-T (`vmamba`).
 //!
 //! Every encoder maps `B×C_in×H×W` images to `B×C×H/8×W/8` features and is registered in the
 //! component catalog (`xpoint list`).
