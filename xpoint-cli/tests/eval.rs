@@ -167,7 +167,10 @@ fn bad_input_fails_with_a_message() {
     let o = xpoint(&[&eval[..], &["--weights", "w.safetensors"]].concat());
     assert!(!o.status.success());
     let t = text(&o);
-    assert!(t.contains("w.safetensors") && !t.contains("panicked"), "{t}");
+    assert!(
+        t.contains("w.safetensors") && !t.contains("panicked"),
+        "{t}"
+    );
     for cmd in ["make-test-set", "eval"] {
         let o = xpoint(&[cmd, "--help"]);
         assert!(

@@ -106,7 +106,10 @@ impl SwinSpec {
                  of 16 and the total downsampling a multiple of 4",
             ));
         }
-        if self.mlp_ratio.is_nan() || self.mlp_ratio <= 0.0 || !(0.0..1.0).contains(&self.drop_path_rate) {
+        if self.mlp_ratio.is_nan()
+            || self.mlp_ratio <= 0.0
+            || !(0.0..1.0).contains(&self.drop_path_rate)
+        {
             return Err(Error::invalid(
                 "mlp_ratio / drop_path_rate",
                 format!("{} / {}", self.mlp_ratio, self.drop_path_rate),
