@@ -16,6 +16,10 @@ use crate::registry::{
 };
 use crate::{Error, Result};
 
+#[path = "train_config.rs"]
+mod train_config;
+pub use train_config::{LrScheduleConfig, PhotometricConfig, TrainConfig};
+
 /// The embedded defaults: the classical pipeline that `xpoint register` runs with no config.
 /// This is the one place where the default components are named.
 pub const DEFAULTS_YAML: &str = include_str!("defaults.yaml");
@@ -111,31 +115,6 @@ pub struct HeadsConfig {
     /// Homography regression; omitted to disable.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub homography: Option<Box<dyn HomographyHeadConfig>>,
-}
-
-/// Training settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrainConfig {
-    /// Passes over the training set.
-    pub epochs: usize,
-    /// Pairs per step.
-    pub batch_size: usize,
-    /// Learning rate.
-    pub lr: f64,
-    /// Crop size `[height, width]`.
-    pub crop: [usize; 2],
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            epochs: 3000,
-            batch_size: 16,
-            lr: 1.0e-4,
-            crop: [256, 256],
-        }
-    }
 }
 
 /// Inference: a base detector (classical pipeline) or a model, then matcher and rejector.
@@ -343,16 +322,7 @@ impl ExperimentConfig {
             }
         }
         if let Some(t) = &self.train {
-            if t.batch_size == 0 || !(t.lr.is_finite() && t.lr > 0.0) || t.crop.contains(&0) {
-                return Err(keyed(
-                    Error::invalid(
-                        "train",
-                        format!("{t:?}"),
-                        "batch_size, lr and crop must be positive",
-                    ),
-                    "train",
-                ));
-            }
+            t.validate().map_err(|e| keyed(e, "train"))?;
         }
         let i = &self.infer;
         if let Some(d) = &i.detector {

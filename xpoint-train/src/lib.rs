@@ -10,3 +10,4 @@
 pub mod data;
 pub mod eval;
 pub mod labels;
+pub mod train;

@@ -117,6 +117,31 @@ impl Adam {
     }
 }
 
+// Optimiser state for checkpoints: exact resumption needs the moments and the step count.
+impl Adam {
+    /// The `(first, second)` moments of each variable, in the order given to [`Adam::new`].
+    pub fn moments(&self) -> &[(Tensor, Tensor)] {
+        &self.moments
+    }
+
+    /// Restores a saved step count and moments (same order and shapes as the variables).
+    pub fn restore(&mut self, step: usize, moments: Vec<(Tensor, Tensor)>) -> Result<()> {
+        let ok = moments.len() == self.vars.len()
+            && moments
+                .iter()
+                .zip(&self.vars)
+                .all(|((m, v), var)| m.dims() == var.dims() && v.dims() == var.dims());
+        if !ok {
+            return Err(Error::SizeMismatch {
+                what: "adam state: moments do not match the variables".into(),
+            });
+        }
+        self.step = step;
+        self.moments = moments;
+        Ok(())
+    }
+}
+
 /// A learning-rate schedule: `lr(step)` from the base rate, after an optional linear warm-up.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum LrSchedule {

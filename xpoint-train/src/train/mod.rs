@@ -1,0 +1,14 @@
+//! Stage B: training samples ([`sample`]), the trainer with checkpoints and exact resumption
+//! ([`trainer`]), and its metrics log and plot.
+
+pub mod augment;
+pub mod checkpoint;
+pub mod metrics;
+pub mod sample;
+pub mod trainer;
+
+pub use sample::{collate, Batch, Sample, SampleBuilder, SlotBatch};
+// TRAINER_EXPORTS
+
+#[cfg(test)]
+mod tests;
