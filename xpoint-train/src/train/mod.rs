@@ -8,7 +8,7 @@ pub mod sample;
 pub mod trainer;
 
 pub use sample::{collate, Batch, Sample, SampleBuilder, SlotBatch};
-// TRAINER_EXPORTS
+pub use trainer::{TrainOptions, TrainSummary, Trainer};
 
 #[cfg(test)]
 mod tests;
