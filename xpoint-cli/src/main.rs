@@ -31,6 +31,8 @@ enum Command {
     Label(commands::label::Args),
     /// Draw one pair's labels on both images side by side (PNG).
     ShowLabels(commands::show_labels::Args),
+    /// Train the config's model on aligned pairs and their labels (checkpoints, resumable).
+    Train(commands::train::Args),
     /// Convert a reference checkpoint (.pth or .safetensors) to safetensors under our key names.
     Convert(commands::convert::Args),
     /// Draw a fixed test set of cropped, warped pairs from aligned pairs (JSON).
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::Register(a) => commands::register::run(a),
         Command::Label(a) => commands::label::run(a),
         Command::ShowLabels(a) => commands::show_labels::run(a),
+        Command::Train(a) => commands::train::run(a),
         Command::Convert(a) => commands::convert::run(a),
         Command::MakeTestSet(a) => commands::make_test_set::run(a),
         Command::Eval(a) => commands::eval::run(a),

@@ -8,6 +8,7 @@ pub mod list;
 pub mod make_test_set;
 pub mod register;
 pub mod show_labels;
+pub mod train;
 pub mod validate;
 
 use std::path::Path;

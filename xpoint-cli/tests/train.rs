@@ -1,0 +1,106 @@
+//! `xpoint train` end to end on four roadscene pairs and a tiny CNN: a run stopped after N
+//! steps resumes to 2N, continuing the step counter and the metrics log.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::Command;
+
+const CONFIG: &str = "
+model:
+  encoder: { type: cnn, channels: [1, 8, 8, 16, 16] }
+  heads:
+    interest_point: { type: cell65, hidden: 16 }
+    descriptor: { type: dense, hidden: 16, dim: 16 }
+train: { batch_size: 2, crop: [64, 64], lr: 0.001, checkpoint_every: 2, keep_checkpoints: 2 }
+";
+
+fn train(dir: &Path, extra: &[&str]) -> String {
+    let p = |s: &str| dir.join(s).to_str().unwrap().to_string();
+    let mut args = vec![
+        "train".to_string(),
+        "--config".into(),
+        p("config.yaml"),
+        "--labels".into(),
+        p("labels.jsonl"),
+        "--data".into(),
+        p("data"),
+        "--out".into(),
+        p("run"),
+        "--quiet".into(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let o = Command::new(env!("CARGO_BIN_EXE_xpoint"))
+        .args(&args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "xpoint train failed: {text}");
+    text
+}
+
+fn steps_logged(run: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["step"].as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("train CLI") else {
+        return;
+    };
+    let src = shared.join("data/roadscene/train");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let mut names: Vec<String> = std::fs::read_dir(src.join("vis"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names.truncate(4);
+    let mut lines = vec![
+        r#"{"format":"xpoint-labels","version":1,"modalities":["vis","ir"],"config":null}"#
+            .to_string(),
+    ];
+    for m in ["vis", "ir"] {
+        std::fs::create_dir_all(dir.join("data").join(m)).unwrap();
+        for n in &names {
+            std::fs::copy(src.join(m).join(n), dir.join("data").join(m).join(n)).unwrap();
+        }
+    }
+    for (k, n) in names.iter().enumerate() {
+        let img = image::open(src.join("vis").join(n)).unwrap();
+        let (w, h) = (img.width(), img.height());
+        let pts: Vec<[u32; 2]> = (0..80u32)
+            .map(|i| [(i * 37 + k as u32 * 5) % w, (i * 53 + k as u32 * 3) % h])
+            .collect();
+        let p = serde_json::to_string(&pts).unwrap();
+        lines.push(format!(
+            r#"{{"name":"{n}","width":{w},"height":{h},"shared":true,"first":{p},"second":{p}}}"#
+        ));
+    }
+    std::fs::write(dir.join("labels.jsonl"), lines.join("\n") + "\n").unwrap();
+    std::fs::write(dir.join("config.yaml"), CONFIG).unwrap();
+    let run = dir.join("run");
+
+    let out = train(dir, &["--steps", "3"]);
+    assert!(out.contains("step 3 of 3"), "{out}");
+    assert_eq!(steps_logged(&run), vec![1, 2, 3]);
+    assert!(run.join("config.yaml").is_file() && run.join("final.safetensors").is_file());
+    assert!(run.join("checkpoints/step-00000003/state.json").is_file());
+
+    let out = train(dir, &["--steps", "6", "--resume"]);
+    assert!(out.contains("step 6 of 6 (from 3)"), "{out}");
+    assert_eq!(steps_logged(&run), vec![1, 2, 3, 4, 5, 6]);
+    assert!(run.join("loss.png").is_file());
+    let kept: Vec<_> = std::fs::read_dir(run.join("checkpoints")).unwrap().collect();
+    assert_eq!(kept.len(), 2);
+    let resolved = std::fs::read_to_string(run.join("config.yaml")).unwrap();
+    assert!(resolved.contains("steps: 6"), "{resolved}");
+}
