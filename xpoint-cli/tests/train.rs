@@ -46,7 +46,11 @@ fn steps_logged(run: &Path) -> Vec<u64> {
     std::fs::read_to_string(run.join("metrics.jsonl"))
         .unwrap()
         .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["step"].as_u64().unwrap())
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["step"]
+                .as_u64()
+                .unwrap()
+        })
         .collect()
 }
 
@@ -99,7 +103,9 @@ fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
     assert!(out.contains("step 6 of 6 (from 3)"), "{out}");
     assert_eq!(steps_logged(&run), vec![1, 2, 3, 4, 5, 6]);
     assert!(run.join("loss.png").is_file());
-    let kept: Vec<_> = std::fs::read_dir(run.join("checkpoints")).unwrap().collect();
+    let kept: Vec<_> = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .collect();
     assert_eq!(kept.len(), 2);
     let resolved = std::fs::read_to_string(run.join("config.yaml")).unwrap();
     assert!(resolved.contains("steps: 6"), "{resolved}");

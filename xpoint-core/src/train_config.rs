@@ -117,7 +117,11 @@ impl TrainConfig {
             return Err(Error::invalid("lr", self.lr, "must be positive"));
         }
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return Err(Error::invalid("weight_decay", self.weight_decay, "must be >= 0"));
+            return Err(Error::invalid(
+                "weight_decay",
+                self.weight_decay,
+                "must be >= 0",
+            ));
         }
         if !(0.0..1.0).contains(&self.validation_fraction) {
             return Err(Error::invalid(

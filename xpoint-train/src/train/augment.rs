@@ -81,7 +81,10 @@ fn shade(d: &mut [f32], w: usize, h: usize, cfg: &PhotometricConfig, rng: &mut C
         }
     }
     let t = rng.random_range(cfg.shade_transparency[0]..=cfg.shade_transparency[1]) as f32;
-    let (lo, hi) = (cfg.shade_kernel[0], cfg.shade_kernel[1].max(cfg.shade_kernel[0] + 1));
+    let (lo, hi) = (
+        cfg.shade_kernel[0],
+        cfg.shade_kernel[1].max(cfg.shade_kernel[0] + 1),
+    );
     let k = rng.random_range(lo..hi) | 1;
     // OpenCV's sigma for a kernel size with sigma 0.
     let sigma = 0.3 * ((k as f64 - 1.0) * 0.5 - 1.0) + 0.8;

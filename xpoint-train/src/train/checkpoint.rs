@@ -133,11 +133,16 @@ pub fn list(run: &Path) -> Result<Vec<(usize, PathBuf)>> {
 
 /// Loads the checkpoint in `dir` into the model's store and the optimiser (whose variables
 /// are `names`, in order); returns its state.
-pub fn load(dir: &Path, store: &ParamStore, names: &[String], opt: &mut Adam) -> Result<TrainState> {
+pub fn load(
+    dir: &Path,
+    store: &ParamStore,
+    names: &[String],
+    opt: &mut Adam,
+) -> Result<TrainState> {
     let path = dir.join(STATE);
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let state: TrainState = serde_json::from_str(&text)
-        .map_err(|e| Error::msg(format!("{}: {e}", path.display())))?;
+    let state: TrainState =
+        serde_json::from_str(&text).map_err(|e| Error::msg(format!("{}: {e}", path.display())))?;
     store.load(&dir.join(WEIGHTS))?;
     let path = dir.join(OPTIM);
     let t = candle_core::safetensors::load(&path, &Device::Cpu)

@@ -101,8 +101,14 @@ impl MetricsLog {
         }
         let mut chart = LineChart::new("training loss", "step", "loss")
             .series("total", &train)
-            .series("detector (first)", &series("train", |r| Some(r.detector_first)))
-            .series("detector (second)", &series("train", |r| Some(r.detector_second)))
+            .series(
+                "detector (first)",
+                &series("train", |r| Some(r.detector_first)),
+            )
+            .series(
+                "detector (second)",
+                &series("train", |r| Some(r.detector_second)),
+            )
             .series("descriptor", &series("train", |r| Some(r.descriptor)));
         let hom = series("train", |r| r.homography);
         if !hom.is_empty() {

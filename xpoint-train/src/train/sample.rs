@@ -185,7 +185,12 @@ fn shift_points(p: &[[u32; 2]], x0: usize, y0: usize, w: usize, h: usize) -> Vec
 }
 
 /// Labels moved by `h` to the nearest pixel, keeping those that land inside the image.
-pub fn warp_labels(h: &Homography, p: &[(usize, usize)], w: usize, ht: usize) -> Vec<(usize, usize)> {
+pub fn warp_labels(
+    h: &Homography,
+    p: &[(usize, usize)],
+    w: usize,
+    ht: usize,
+) -> Vec<(usize, usize)> {
     p.iter()
         .filter_map(|&(x, y)| {
             let q = h.try_apply(Point::new(x as f64, y as f64))?;
@@ -212,10 +217,16 @@ fn hom_target(hs: &[Homography; 2], w: usize, h: usize, reference: bool) -> Resu
     let mut out = [0f32; 8];
     if reference {
         let (a, b) = (hs[0].to_rows(), hs[1].to_rows());
-        let m: [[f64; 3]; 3] =
-            std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()));
+        let m: [[f64; 3]; 3] = std::array::from_fn(|i| {
+            std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum())
+        });
         let (tx, ty) = ((h / 2) as f64 - 64.0, (w / 2) as f64 - 64.0);
-        let corners = [(tx, ty), (tx + 128.0, ty), (tx + 128.0, ty + 128.0), (tx, ty + 128.0)];
+        let corners = [
+            (tx, ty),
+            (tx + 128.0, ty),
+            (tx + 128.0, ty + 128.0),
+            (tx, ty + 128.0),
+        ];
         for (i, &(x, y)) in corners.iter().enumerate() {
             let v: [f64; 3] = std::array::from_fn(|r| m[r][0] * x + m[r][1] * y + m[r][2]);
             out[2 * i] = (v[0].trunc() - x) as f32;

@@ -54,7 +54,9 @@ fn warped_labels_land_where_h_maps_them() {
     let b = SampleBuilder::new(&cfg, 8, false).unwrap();
     let mut warped_seen = 0;
     for seed in 0..8 {
-        let s = b.build(&p, &l, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+        let s = b
+            .build(&p, &l, &mut ChaCha8Rng::seed_from_u64(seed))
+            .unwrap();
         let slot = usize::from(s.homographies[0] == xpoint_core::Homography::identity());
         let other = 1 - slot;
         let unwarped = points_of(&s.keypoints[other], 64);
@@ -101,7 +103,9 @@ fn reference_compat_gives_both_slots_unwarped_labels() {
         true,
     )
     .unwrap();
-    let s2 = correct.build(&p, &l, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+    let s2 = correct
+        .build(&p, &l, &mut ChaCha8Rng::seed_from_u64(3))
+        .unwrap();
     assert_ne!(s2.keypoints[0], s2.keypoints[1]);
     // Same draws: the same crop, homography and image content.
     assert_eq!(s.homographies, s2.homographies);

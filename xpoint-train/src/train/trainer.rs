@@ -90,7 +90,9 @@ impl<'a> Trainer<'a> {
         let n_val = (all.len() as f64 * cfg.validation_fraction).round() as usize;
         let train = all.split_off(n_val);
         if train.is_empty() {
-            return Err(Error::msg("no training pairs (empty dataset or all held out)"));
+            return Err(Error::msg(
+                "no training pairs (empty dataset or all held out)",
+            ));
         }
         let (names, vars): (Vec<String>, Vec<Var>) = model.store().trainable()?.into_iter().unzip();
         let opt = Adam::new(
@@ -159,7 +161,10 @@ impl<'a> Trainer<'a> {
         };
         let resumed_from = state.step;
         let mut rng = state.rng.restore()?;
-        let mut log = MetricsLog::open(&out.join("metrics.jsonl"), opts.resume.then_some(state.step))?;
+        let mut log = MetricsLog::open(
+            &out.join("metrics.jsonl"),
+            opts.resume.then_some(state.step),
+        )?;
         let total = self.total_steps();
         let bar = progress_bar(opts.progress, total, state.step);
         let stop_file = out.join("STOP");
@@ -172,14 +177,18 @@ impl<'a> Trainer<'a> {
                 let _ = std::fs::remove_file(&stop_file);
                 break;
             }
-            let lr = self.schedule().lr_at(self.cfg.lr, state.step, self.cfg.warmup_steps);
+            let lr = self
+                .schedule()
+                .lr_at(self.cfg.lr, state.step, self.cfg.warmup_steps);
             self.opt.set_lr(lr);
             let mut grads: Option<GradStore> = None;
             let mut sums = ([0f64; 6], None::<f64>);
             for _ in 0..self.cfg.accumulate {
                 let names = self.next_names(&mut state);
                 let batch = self.batch(&names, &mut rng)?;
-                let out = self.model.forward_pair(&batch.first.images, &batch.second.images, true)?;
+                let out =
+                    self.model
+                        .forward_pair(&batch.first.images, &batch.second.images, true)?;
                 let l = self.losses(&out, &batch)?;
                 let g = (l.total / self.cfg.accumulate as f64)?.backward()?;
                 grads = Some(match grads {
@@ -206,7 +215,14 @@ impl<'a> Trainer<'a> {
             state.step += 1;
             state.seconds = base_seconds + started.elapsed().as_secs_f64();
             last_loss = Some(sums.0[0]);
-            log.push(record("train", state.step, lr, sums.0, sums.1, state.seconds))?;
+            log.push(record(
+                "train",
+                state.step,
+                lr,
+                sums.0,
+                sums.1,
+                state.seconds,
+            ))?;
             bar.set_position(state.step as u64);
             bar.set_message(format!("loss {:.4}", sums.0[0]));
             let val_due = self.cfg.validate_every > 0 && state.step % self.cfg.validate_every == 0;
@@ -273,7 +289,8 @@ impl<'a> Trainer<'a> {
                     .labels
                     .get(n)
                     .ok_or_else(|| Error::msg(format!("pair {n} has no labels")))?;
-                self.builder.build(&pair, labels, &mut ChaCha8Rng::seed_from_u64(s))
+                self.builder
+                    .build(&pair, labels, &mut ChaCha8Rng::seed_from_u64(s))
             })
             .collect::<Result<Vec<_>>>()?;
         collate(&samples)
@@ -317,7 +334,9 @@ impl<'a> Trainer<'a> {
         let (mut sum, mut hom, mut n) = ([0f64; 6], None::<f64>, 0usize);
         for names in self.val.chunks(self.cfg.batch_size) {
             let batch = self.batch(names, &mut rng)?;
-            let out = self.model.forward_pair(&batch.first.images, &batch.second.images, false)?;
+            let out = self
+                .model
+                .forward_pair(&batch.first.images, &batch.second.images, false)?;
             let l = self.losses(&out, &batch)?;
             let k = names.len() as f64;
             for (s, v) in sum.iter_mut().zip(l.parts) {
@@ -364,10 +383,19 @@ fn epoch_order(names: &[String], seed: u64, epoch: usize) -> Vec<String> {
 }
 
 fn scalar(t: &Tensor) -> Result<f64> {
-    Ok(f64::from(t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?))
+    Ok(f64::from(
+        t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?,
+    ))
 }
 
-fn record(kind: &str, step: usize, lr: f64, p: [f64; 6], hom: Option<f64>, s: f64) -> MetricsRecord {
+fn record(
+    kind: &str,
+    step: usize,
+    lr: f64,
+    p: [f64; 6],
+    hom: Option<f64>,
+    s: f64,
+) -> MetricsRecord {
     MetricsRecord {
         kind: kind.into(),
         step,

@@ -64,7 +64,10 @@ impl PairDataset for Synthetic {
 
 fn synthetic_labels(names: &[String], w: usize, h: usize) -> LabelSet {
     let pairs = names.iter().map(|n| {
-        let k = n.bytes().fold(0u32, |a, b| a.wrapping_mul(31).wrapping_add(u32::from(b))) % 1000;
+        let k = n
+            .bytes()
+            .fold(0u32, |a, b| a.wrapping_mul(31).wrapping_add(u32::from(b)))
+            % 1000;
         let pts: Vec<[u32; 2]> = (0..60u32)
             .map(|i| [(i * 37 + k * 11) % w as u32, (i * 53 + k * 7) % h as u32])
             .collect();
@@ -131,7 +134,11 @@ fn resuming_gives_the_same_steps_as_an_uninterrupted_run() {
     let resumed = model(99);
     let s = run(&resumed, &tiny_cfg(4), &b, true);
     assert_eq!((s.resumed_from, s.steps), (2, 4));
-    assert_eq!(weights(&whole), weights(&resumed), "weights after step 4 differ");
+    assert_eq!(
+        weights(&whole),
+        weights(&resumed),
+        "weights after step 4 differ"
+    );
     let log = |p: &Path| std::fs::read_to_string(p.join("metrics.jsonl")).unwrap();
     let strip = |t: String| -> Vec<(usize, f64)> {
         t.lines()
@@ -159,7 +166,9 @@ fn every_trainable_parameter_gets_a_gradient() {
         .unwrap();
     let g = t.losses(&out, &batch).unwrap().total.backward().unwrap();
     for (n, v) in t.names.iter().zip(&t.vars) {
-        let grad = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{n}: no gradient"));
+        let grad = g
+            .get(v.as_tensor())
+            .unwrap_or_else(|| panic!("{n}: no gradient"));
         let s: f32 = grad.abs().unwrap().sum_all().unwrap().to_scalar().unwrap();
         assert!(s > 0.0 && s.is_finite(), "{n}: gradient sum {s}");
     }
