@@ -34,6 +34,26 @@ pub struct MetricsRecord {
     pub seconds: f64,
 }
 
+impl MetricsRecord {
+    /// A record from the parts `[total, detector 1, detector 2, descriptor, positive,
+    /// negative]` and the homography loss.
+    pub fn new(kind: &str, step: usize, lr: f64, p: [f64; 6], hom: Option<f64>, s: f64) -> Self {
+        MetricsRecord {
+            kind: kind.into(),
+            step,
+            lr,
+            loss: p[0],
+            detector_first: p[1],
+            detector_second: p[2],
+            descriptor: p[3],
+            descriptor_positive: p[4],
+            descriptor_negative: p[5],
+            homography: hom,
+            seconds: s,
+        }
+    }
+}
+
 /// The append-only log of a run.
 #[derive(Debug)]
 pub struct MetricsLog {

@@ -215,7 +215,7 @@ impl<'a> Trainer<'a> {
             state.step += 1;
             state.seconds = base_seconds + started.elapsed().as_secs_f64();
             last_loss = Some(sums.0[0]);
-            log.push(record(
+            log.push(MetricsRecord::new(
                 "train",
                 state.step,
                 lr,
@@ -228,7 +228,14 @@ impl<'a> Trainer<'a> {
             let val_due = self.cfg.validate_every > 0 && state.step % self.cfg.validate_every == 0;
             if !self.val.is_empty() && (val_due || state.step == total) {
                 let (p, h) = self.validate()?;
-                log.push(record("val", state.step, lr, p, h, state.seconds))?;
+                log.push(MetricsRecord::new(
+                    "val",
+                    state.step,
+                    lr,
+                    p,
+                    h,
+                    state.seconds,
+                ))?;
             }
             if state.step % self.cfg.checkpoint_every == 0 && state.step < total {
                 self.checkpoint(out, &mut state, &rng, &log)?;
@@ -365,20 +372,18 @@ impl<'a> Trainer<'a> {
     }
 }
 
-/// A ChaCha stream of the run's seed (0: samples, 1: data order, 2: split, 3: validation).
+/// A ChaCha stream of the run's seed (0: samples, 2: split, 3: validation, 2³² + e: the
+/// order of epoch e).
 fn stream(seed: u64, id: u64) -> ChaCha8Rng {
     let mut r = ChaCha8Rng::seed_from_u64(seed);
     r.set_stream(id);
     r
 }
 
+/// Epoch `e`'s order: its own stream, so it is recomputed without replaying earlier epochs.
 fn epoch_order(names: &[String], seed: u64, epoch: usize) -> Vec<String> {
-    let mut r = stream(seed, 1);
-    r.set_word_pos(0);
-    // A distinct seed per epoch, so an order is recomputed without replaying earlier ones.
-    let mut r = ChaCha8Rng::seed_from_u64(r.random::<u64>() ^ epoch as u64);
     let mut v = names.to_vec();
-    v.shuffle(&mut r);
+    v.shuffle(&mut stream(seed, (1 << 32) + epoch as u64));
     v
 }
 
@@ -386,29 +391,6 @@ fn scalar(t: &Tensor) -> Result<f64> {
     Ok(f64::from(
         t.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?,
     ))
-}
-
-fn record(
-    kind: &str,
-    step: usize,
-    lr: f64,
-    p: [f64; 6],
-    hom: Option<f64>,
-    s: f64,
-) -> MetricsRecord {
-    MetricsRecord {
-        kind: kind.into(),
-        step,
-        lr,
-        loss: p[0],
-        detector_first: p[1],
-        detector_second: p[2],
-        descriptor: p[3],
-        descriptor_positive: p[4],
-        descriptor_negative: p[5],
-        homography: hom,
-        seconds: s,
-    }
 }
 
 fn progress_bar(show: bool, total: usize, at: usize) -> ProgressBar {
