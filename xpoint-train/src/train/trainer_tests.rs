@@ -223,3 +223,50 @@ impl PairDataset for Subset<'_> {
         self.0.load(name)
     }
 }
+
+#[test]
+fn the_homography_head_trains_in_both_target_modes() {
+    let yaml = format!(
+        "{TINY}  homography: {{ type: cost_volume, channels: [8, 8], hidden: 16, crop: [64, 64] }}\n"
+    );
+    for compat in [false, true] {
+        let cfg: ModelConfig = serde_yaml_ng::from_str(&yaml).unwrap();
+        let m = XPointModel::build(&cfg, &BuildContext::default()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let tc = TrainConfig {
+            reference_compat: compat,
+            ..tiny_cfg(2)
+        };
+        run(&m, &tc, dir.path(), false);
+        let text = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
+        for l in text.lines() {
+            let r: MetricsRecord = serde_json::from_str(l).unwrap();
+            assert!(r.homography.is_some_and(f64::is_finite) && r.loss.is_finite());
+        }
+    }
+}
+
+#[test]
+fn a_frozen_encoder_stays_put_and_validation_is_logged() {
+    let m = model(7);
+    let before = weights(&m);
+    let dir = tempfile::tempdir().unwrap();
+    let tc = TrainConfig {
+        freeze_encoder_steps: 1,
+        validation_fraction: 0.25,
+        accumulate: 2,
+        batch_size: 1,
+        ..tiny_cfg(1)
+    };
+    run(&m, &tc, dir.path(), false);
+    for ((n, a), (_, b)) in before.iter().zip(weights(&m)) {
+        // Batch-norm running statistics move in every train-mode forward pass.
+        if n.starts_with("encoder.") && (n.ends_with(".weight") || n.ends_with(".bias")) {
+            let is_bn_stat = n.contains("running");
+            assert!(is_bn_stat || *a == b, "{n} changed while frozen");
+        }
+    }
+    assert_ne!(before, weights(&m));
+    let text = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
+    assert!(text.lines().any(|l| l.contains("\"kind\":\"val\"")));
+}
