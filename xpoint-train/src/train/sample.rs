@@ -65,22 +65,12 @@ impl SampleBuilder {
         })
     }
 
-    /// The crop `(height, width)` for an image of `height × width`: the configured crop, no
-    /// larger than the image, floored to the input multiple.
-    pub fn crop_size(&self, height: usize, width: usize) -> Result<(usize, usize)> {
+    /// The crop `(height, width)`: the configured crop floored to the input multiple. Every
+    /// sample has this size, so that samples batch; an image smaller than the crop is padded
+    /// with zeros that are marked invalid.
+    pub fn crop_size(&self) -> (usize, usize) {
         let m = self.multiple;
-        let (h, w) = (
-            self.cfg.crop[0].min(height) / m * m,
-            self.cfg.crop[1].min(width) / m * m,
-        );
-        if h == 0 || w == 0 {
-            return Err(Error::invalid(
-                "image size",
-                format!("{width}x{height}"),
-                format!("too small for crops that are multiples of {m}"),
-            ));
-        }
-        Ok((h, w))
+        (self.cfg.crop[0] / m * m, self.cfg.crop[1] / m * m)
     }
 
     /// One sample; every random choice comes from `rng`.
@@ -96,10 +86,17 @@ impl SampleBuilder {
                 what: format!("pair {}: the two images differ in size", pair.name),
             });
         }
-        let (h, w) = self.crop_size(ih, iw)?;
+        let (h, w) = self.crop_size();
         // Inclusive top-left range, as Python's `random.randint`.
-        let y0 = rng.random_range(0..=ih - h);
-        let x0 = rng.random_range(0..=iw - w);
+        let y0 = rng.random_range(0..=ih.saturating_sub(h));
+        let x0 = rng.random_range(0..=iw.saturating_sub(w));
+        let inside = Mask::new(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| u8::from(i % w + x0 < iw && i / w + y0 < ih))
+                .collect(),
+        )?;
         let crops = [
             crop(&pair.first, x0, y0, w, h)?,
             crop(&pair.second, x0, y0, w, h)?,
@@ -131,7 +128,7 @@ impl SampleBuilder {
             }
         }
         let mut homographies = [Homography::identity(), Homography::identity()];
-        let mut valid = [Mask::filled(w, h, true)?, Mask::filled(w, h, true)?];
+        let mut valid = [inside.clone(), inside.clone()];
         if self.cfg.homographic {
             let slot = usize::from(!rng.random_bool(0.5));
             let hm = sample_homography(w, h, &self.cfg.homographies, rng)?;
@@ -142,7 +139,12 @@ impl SampleBuilder {
             };
             images[slot] =
                 warp_perspective(&images[slot], &hm, w, h, Interpolation::Bilinear, border)?;
-            valid[slot] = valid_mask(w, h, &hm, 2 * self.cfg.valid_border_margin, true)?;
+            let warped = valid_mask(w, h, &hm, 2 * self.cfg.valid_border_margin, true)?;
+            valid[slot] = if inside.count() == w * h {
+                warped
+            } else {
+                and_warped(&warped, &inside, &hm)?
+            };
             if !self.cfg.reference_compat {
                 points[slot] = warp_labels(&hm, &points[slot], w, h);
             }
@@ -165,13 +167,42 @@ impl SampleBuilder {
     }
 }
 
+/// The `w × h` window at `(x0, y0)`, zero beyond the image.
 fn crop(img: &Image, x0: usize, y0: usize, w: usize, h: usize) -> Result<Image> {
-    let iw = img.width();
+    let (iw, ih) = (img.width(), img.height());
     let src = img.to_gray();
-    let data = (y0..y0 + h)
-        .flat_map(|y| src.data()[y * iw + x0..y * iw + x0 + w].iter().copied())
+    let data = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w + x0, i / w + y0);
+            if x < iw && y < ih {
+                src.data()[y * iw + x]
+            } else {
+                0.0
+            }
+        })
         .collect();
     Image::from_gray(w, h, data)
+}
+
+/// `warped` restricted to where the warp of `inside` (the real image area) is valid.
+fn and_warped(warped: &Mask, inside: &Mask, h: &Homography) -> Result<Mask> {
+    let (w, ht) = (inside.width(), inside.height());
+    let img = Image::from_gray(w, ht, inside.data().iter().map(|&v| f32::from(v)).collect())?;
+    let moved = warp_perspective(
+        &img,
+        h,
+        w,
+        ht,
+        Interpolation::Nearest,
+        Border::Constant(0.0),
+    )?;
+    let data = warped
+        .data()
+        .iter()
+        .zip(moved.data())
+        .map(|(&a, &b)| u8::from(a != 0 && b > 0.5))
+        .collect();
+    Mask::new(w, ht, data)
 }
 
 /// Label positions `[x, y]` of the full image, moved into the crop and filtered to it.

@@ -152,7 +152,11 @@ fn crops_floor_to_the_input_multiple() {
         ..Default::default()
     };
     let b = SampleBuilder::new(&cfg, 32, false).unwrap();
-    assert_eq!(b.crop_size(500, 500).unwrap(), (64, 96));
-    assert_eq!(b.crop_size(40, 500).unwrap(), (32, 96));
-    assert!(b.crop_size(20, 500).is_err());
+    assert_eq!(b.crop_size(), (64, 96));
+    // A smaller image is padded; the padding is invalid.
+    let (p, l) = pair(90, 50);
+    let s = b.build(&p, &l, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+    assert_eq!((s.images[0].width(), s.images[0].height()), (96, 64));
+    let unwarped = usize::from(s.homographies[0] != xpoint_core::Homography::identity());
+    assert_eq!(s.valid[unwarped].count(), 90 * 50);
 }
