@@ -14,8 +14,7 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, EncoderConfig};
 use xpoint_core::tensor_ops::{
-    conv_block_eval, max_pool2d, reflection_pad2d, relu, BatchNorm2d, Conv2d, ParamStore, Post,
-    Scope,
+    conv_block_eval, max_pool2d, relu, BatchNorm2d, Conv2d, ParamStore, Post, Scope,
 };
 use xpoint_core::traits::Encoder;
 use xpoint_core::{Error, Result};
@@ -197,13 +196,13 @@ impl Encoder for CnnEncoder {
                 }
                 continue;
             }
-            if self.reflection_pad {
-                x = reflection_pad2d(&x, [1; 4])?;
-            }
-            x = unit.conv.forward(&x)?;
+            // Training: padding, bias and ReLU fused into the convolution and batch-norm ops.
+            x = unit
+                .conv
+                .forward_padded(&x, usize::from(self.reflection_pad))?;
             x = match (&unit.bn, self.bn_first) {
                 (Some(bn), true) => relu(&bn.forward_t(&x, train)?)?,
-                (Some(bn), false) => bn.forward_t(&relu(&x)?, train)?,
+                (Some(bn), false) => bn.forward_relu_t(&x, train)?,
                 (None, _) => relu(&x)?,
             };
             if unit.pool {

@@ -6,9 +6,7 @@
 //! with `bn_first` the first BN sits at `2`), so its checkpoints load by name.
 
 use candle_core::Tensor;
-use xpoint_core::tensor_ops::{
-    conv_block_eval, reflection_pad2d, relu, BatchNorm2d, Conv2d, Post, Scope,
-};
+use xpoint_core::tensor_ops::{conv_block_eval, relu, BatchNorm2d, Conv2d, Post, Scope};
 use xpoint_core::Result;
 
 /// Layout options of a [`ConvHead`].
@@ -69,18 +67,16 @@ impl ConvHead {
             };
             return conv_block_eval(&x, &self.conv2, 0, post);
         }
-        let x = if self.layout.reflection_pad {
-            reflection_pad2d(x, [1; 4])?
-        } else {
-            x.clone()
-        };
-        let x = self.conv1.forward(&x)?;
+        // Padding, bias and ReLU fused into the convolution and batch-norm ops.
+        let x = self
+            .conv1
+            .forward_padded(x, usize::from(self.layout.reflection_pad))?;
         let x = if self.layout.bn_first {
             relu(&self.bn1.forward_t(&x, train)?)?
         } else {
-            self.bn1.forward_t(&relu(&x)?, train)?
+            self.bn1.forward_relu_t(&x, train)?
         };
-        let x = self.conv2.forward(&x)?;
+        let x = self.conv2.forward_padded(&x, 0)?;
         match &self.bn2 {
             Some(bn) => bn.forward_t(&x, train),
             None => Ok(x),

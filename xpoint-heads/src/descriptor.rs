@@ -16,11 +16,12 @@ use std::path::PathBuf;
 use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DescriptorHeadConfig};
-use xpoint_core::tensor_ops::{l2_normalize, space_to_depth, ParamStore, Scope};
+use xpoint_core::tensor_ops::{l2_normalize, relu, space_to_depth, ParamStore, Scope};
 use xpoint_core::traits::{DescriptorHead, DescriptorLoss};
 use xpoint_core::{Error, Homography, Point, Result};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
+use crate::dense_hinge::DenseHinge;
 
 /// Configuration of the `dense` descriptor head.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -221,6 +222,41 @@ impl DenseDescriptorHead {
     }
 }
 
+impl DenseDescriptorHead {
+    /// The loss composed of candle ops on `B×N×N` tensors (devices without the fused op;
+    /// the reference for its tests): the positive and negative terms.
+    fn composed_loss(
+        &self,
+        dot: &Tensor,
+        c1: &[Vec<Point>],
+        c2: &[Vec<Point>],
+        v1: &Tensor,
+        v2: &Tensor,
+        norm: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let (b, n, _) = dot.dims3()?;
+        let thr2 = self.cfg.threshold * self.cfg.threshold;
+        let mut s = vec![0f32; b * n * n];
+        for bi in 0..b {
+            for (p, a) in c2[bi].iter().enumerate() {
+                for (q, c) in c1[bi].iter().enumerate() {
+                    let (dx, dy) = (c.x - a.x, c.y - a.y);
+                    if dx * dx + dy * dy <= thr2 {
+                        s[(bi * n + p) * n + q] = 1.0;
+                    }
+                }
+            }
+        }
+        let s = Tensor::from_vec(s, (b, n, n), dot.device())?;
+        let pos = ((&s * self.cfg.lambda_d)? * relu(&(self.cfg.positive_margin - dot)?)?)?;
+        let neg = ((1.0 - &s)? * relu(&(dot - self.cfg.negative_margin)?)?)?;
+        let w = v2.unsqueeze(2)?.broadcast_mul(&v1.unsqueeze(1)?)?;
+        let reduce =
+            |l: Tensor| -> Result<Tensor> { Ok(((l * &w)?.sum((1, 2))? / norm)?.mean_all()?) };
+        Ok((reduce(pos)?, reduce(neg)?))
+    }
+}
+
 impl DescriptorHead for DenseDescriptorHead {
     fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor> {
         let x = self.layers.forward_t(features, train)?;
@@ -253,43 +289,42 @@ impl DescriptorHead for DenseDescriptorHead {
         let n = hc * wc;
         let c1 = self.centres(first_homography, b, hc, wc)?;
         let c2 = self.centres(second_homography, b, hc, wc)?;
-        let thr2 = self.cfg.threshold * self.cfg.threshold;
-        let mut s = vec![0f32; b * n * n];
-        for bi in 0..b {
-            for (p, a) in c2[bi].iter().enumerate() {
-                for (q, c) in c1[bi].iter().enumerate() {
-                    let (dx, dy) = (c.x - a.x, c.y - a.y);
-                    if dx * dx + dy * dy <= thr2 {
-                        s[(bi * n + p) * n + q] = 1.0;
-                    }
-                }
-            }
-        }
-        let s = Tensor::from_vec(s, (b, n, n), first.device())?;
         let d1 = first.to_dtype(DType::F32)?.reshape((b, d, n))?;
         let d2 = second.to_dtype(DType::F32)?.reshape((b, d, n))?;
         // dot[p, q] = ⟨d²_p, d¹_q⟩
         let dot = d2.transpose(1, 2)?.contiguous()?.matmul(&d1)?;
-        let pos = ((&s * self.cfg.lambda_d)? * (self.cfg.positive_margin - &dot)?.relu()?)?;
-        let neg = ((1.0 - &s)? * (dot - self.cfg.negative_margin)?.relu()?)?;
-        let (weight, norm) = if self.cfg.use_mask {
-            let v1 = self.cell_validity(first_valid, b, hc, wc)?;
-            let v2 = self.cell_validity(second_valid, b, hc, wc)?;
-            let w = v2.unsqueeze(2)?.broadcast_mul(&v1.unsqueeze(1)?)?;
-            let norm = w.sum((1, 2))?.maximum(1.0)?;
-            (Some(w), norm)
+        let (v1, v2) = if self.cfg.use_mask {
+            (
+                self.cell_validity(first_valid, b, hc, wc)?,
+                self.cell_validity(second_valid, b, hc, wc)?,
+            )
         } else {
-            (None, Tensor::full((n * n) as f32, b, first.device())?)
+            let ones = Tensor::ones((b, n), DType::F32, first.device())?;
+            (ones.clone(), ones)
         };
-        let reduce = |l: Tensor| -> Result<Tensor> {
-            let l = match &weight {
-                Some(w) => (l * w)?,
-                None => l,
+        // Number of valid pairs per image (all pairs without a mask).
+        let norm = (v2.sum(1)? * v1.sum(1)?)?.maximum(1.0)?;
+        let (positive, negative) = if dot.device().is_cpu() {
+            let op = DenseHinge {
+                b,
+                n,
+                c1,
+                c2,
+                thr2: self.cfg.threshold * self.cfg.threshold,
+                v1: v1.flatten_all()?.to_vec1()?,
+                v2: v2.flatten_all()?.to_vec1()?,
+                lambda_d: self.cfg.lambda_d as f32,
+                positive_margin: self.cfg.positive_margin as f32,
+                negative_margin: self.cfg.negative_margin as f32,
             };
-            Ok((l.sum((1, 2))? / &norm)?.mean_all()?)
+            let sums = dot
+                .apply_op1(op)?
+                .broadcast_div(&norm.unsqueeze(1)?)?
+                .mean(0)?;
+            (sums.get(0)?, sums.get(1)?)
+        } else {
+            self.composed_loss(&dot, &c1, &c2, &v1, &v2, &norm)?
         };
-        let positive = reduce(pos)?;
-        let negative = reduce(neg)?;
         let total = (&positive + &negative)?;
         Ok(DescriptorLoss {
             total,

@@ -3,6 +3,7 @@
 //! (`cost_volume`), each owning its loss, plus keypoint extraction and descriptor sampling.
 
 mod conv_head;
+mod dense_hinge;
 pub mod descriptor;
 pub mod homography;
 pub mod interest_point;

@@ -48,7 +48,7 @@ impl Plane {
     }
 }
 
-fn reflect(i: isize, n: usize) -> usize {
+pub(crate) fn reflect(i: isize, n: usize) -> usize {
     let n = n as isize;
     let mut i = i;
     if i < 0 {

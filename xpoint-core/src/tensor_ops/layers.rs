@@ -4,8 +4,9 @@
 
 use candle_core::{Tensor, Var};
 
+use super::activation::relu;
 use super::conv::conv2d;
-use super::norm::{batch_norm_eval, batch_norm_train};
+use super::norm::{batch_norm_eval, batch_norm_train, relu_batch_norm_train};
 use crate::{Error, Result};
 
 /// Whether a parameter name is a batch-norm buffer (running statistics), not trained.
@@ -55,6 +56,12 @@ impl Conv2d {
             Some(b) => Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?),
             None => Ok(y),
         }
+    }
+
+    /// `forward(reflection_pad2d(x, [reflect_pad; 4]))` in one fused op (training path; with
+    /// `reflect_pad` 0 the convolution's own zero padding applies).
+    pub fn forward_padded(&self, x: &Tensor, reflect_pad: usize) -> Result<Tensor> {
+        super::conv_train::conv2d_train(x, self, reflect_pad)
     }
 
     /// The kernel `O×C×kh×kw`.
@@ -136,6 +143,22 @@ impl BatchNorm2d {
             );
         }
         let (y, mean, var) = batch_norm_train(x, &self.weight, &self.bias, self.eps)?;
+        self.update_running(x, &mean, &var)?;
+        Ok(y)
+    }
+
+    /// `forward_t(relu(x), train)`; in training one fused pass that never stores `relu(x)`.
+    pub fn forward_relu_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !train {
+            return self.forward_t(&relu(x)?, false);
+        }
+        let (y, mean, var) = relu_batch_norm_train(x, &self.weight, &self.bias, self.eps)?;
+        self.update_running(x, &mean, &var)?;
+        Ok(y)
+    }
+
+    /// PyTorch's running-statistics update from one batch's mean and biased variance.
+    fn update_running(&self, x: &Tensor, mean: &Tensor, var: &Tensor) -> Result<()> {
         let n = (x.elem_count() / x.dims()[1]) as f64;
         let unbiased = if n > 1.0 { n / (n - 1.0) } else { 1.0 };
         let m = self.momentum;
@@ -144,7 +167,7 @@ impl BatchNorm2d {
             + (var.detach() * (m * unbiased))?)?;
         self.running_mean.set(&rm)?;
         self.running_var.set(&rv)?;
-        Ok(y)
+        Ok(())
     }
 
     /// The eval-mode transform as `y = x·scale + shift` per channel.

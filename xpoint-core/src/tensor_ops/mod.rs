@@ -11,9 +11,11 @@
 //! to candle's ops where one exists, or are reported as errors).
 
 mod activation;
+mod bn_train;
 mod conv;
 mod conv_block;
 mod conv_direct;
+mod conv_train;
 pub mod gradcheck;
 mod grid_sample;
 mod layer_norm;
@@ -33,7 +35,7 @@ pub use conv_block::{conv_block_eval, Post};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
-pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize};
+pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize, relu_batch_norm_train};
 pub use optim::{Adam, AdamConfig, LrSchedule};
 pub use pad::reflection_pad2d;
 pub use params::{ParamInit, ParamStore, Scope};

@@ -4,12 +4,10 @@
 //! Shapes: `x` is `B×C×…` (the statistics are per channel, dimension 1); `weight`, `bias`,
 //! `mean` and `var` are `C`.
 
-use std::sync::{Arc, Mutex};
+use candle_core::{DType, Tensor};
 
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Storage, Tensor};
-use rayon::prelude::*;
-
-use super::util::f32_slice;
+use super::activation::relu;
+use super::bn_train::fused_batch_norm_train;
 use crate::{Error, Result};
 
 /// Shape `1×C×1×…` for broadcasting per-channel vectors against `x`.
@@ -32,160 +30,6 @@ fn check(x: &Tensor, v: &Tensor, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// Per-channel statistics of one training-mode batch norm call, shared between the forward,
-/// the backward and the caller (for the running statistics).
-#[derive(Debug, Default)]
-struct BnStats {
-    mean: Vec<f64>,
-    var: Vec<f64>,
-    invstd: Vec<f64>,
-}
-
-/// Fused training-mode batch norm: statistics accumulated in f64 (a plain f32 sum over the
-/// ~10⁵–10⁶ elements of a channel drifts by ~1e-5, which PyTorch's pairwise sums do not) and
-/// an analytic backward, in a few passes instead of the dozen of the composed form.
-struct BnTrain {
-    eps: f64,
-    /// Batch, channels and elements per (batch, channel) plane.
-    dims: (usize, usize, usize),
-    stats: Arc<Mutex<BnStats>>,
-}
-
-fn lock_err() -> candle_core::Error {
-    candle_core::Error::Msg("batch norm statistics lock poisoned".into())
-}
-
-impl BnTrain {
-    /// Sum over the batch and spatial positions of channel `c` of `f(plane, i)`.
-    fn channel_sum(&self, c: usize, f: impl Fn(usize, usize) -> f64) -> f64 {
-        let (b, ch, s) = self.dims;
-        let mut acc = 0.0f64;
-        for bi in 0..b {
-            let base = (bi * ch + c) * s;
-            let mut part = 0.0f64;
-            for i in base..base + s {
-                part += f(c, i);
-            }
-            acc += part;
-        }
-        acc
-    }
-}
-
-impl CustomOp3 for BnTrain {
-    fn name(&self) -> &'static str {
-        "batch-norm-train"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = f32_slice(s1, l1, self.name())?;
-        let w = f32_slice(s2, l2, self.name())?;
-        let bias = f32_slice(s3, l3, self.name())?;
-        let (b, ch, s) = self.dims;
-        let n = (b * s) as f64;
-        let moments: Vec<(f64, f64)> = (0..ch)
-            .into_par_iter()
-            .map(|c| {
-                let mean = self.channel_sum(c, |_, i| x[i] as f64) / n;
-                let var = self.channel_sum(c, |_, i| {
-                    let d = x[i] as f64 - mean;
-                    d * d
-                }) / n;
-                (mean, var)
-            })
-            .collect();
-        let mut st = self.stats.lock().map_err(|_| lock_err())?;
-        st.mean = moments.iter().map(|m| m.0).collect();
-        st.var = moments.iter().map(|m| m.1).collect();
-        st.invstd = st.var.iter().map(|v| 1.0 / (v + self.eps).sqrt()).collect();
-        let scale: Vec<f32> = (0..ch)
-            .map(|c| (w[c] as f64 * st.invstd[c]) as f32)
-            .collect();
-        let shift: Vec<f32> = (0..ch)
-            .map(|c| (bias[c] as f64 - w[c] as f64 * st.invstd[c] * st.mean[c]) as f32)
-            .collect();
-        let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(s.max(1))
-            .zip(x.par_chunks(s.max(1)))
-            .enumerate()
-            .for_each(|(p, (yp, xp))| {
-                let c = p % ch;
-                for (o, &v) in yp.iter_mut().zip(xp) {
-                    *o = v * scale[c] + shift[c];
-                }
-            });
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        _bias: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (b, ch, s) = self.dims;
-        let n = (b * s) as f64;
-        let st = self.stats.lock().map_err(|_| lock_err())?;
-        let grad = grad.contiguous()?;
-        let w = weight.to_dtype(DType::F64)?.to_vec1::<f64>()?;
-        let (dx, dw, db) = with_f32(x, |xs| {
-            with_f32(&grad, |g| {
-                let sums: Vec<(f64, f64)> = (0..ch)
-                    .into_par_iter()
-                    .map(|c| {
-                        let sg = self.channel_sum(c, |_, i| g[i] as f64);
-                        let sgx = self.channel_sum(c, |c, i| {
-                            g[i] as f64 * (xs[i] as f64 - st.mean[c]) * st.invstd[c]
-                        });
-                        (sg, sgx)
-                    })
-                    .collect();
-                let mut dx = vec![0f32; xs.len()];
-                dx.par_chunks_mut(s.max(1)).enumerate().for_each(|(p, dp)| {
-                    let c = p % ch;
-                    let (sg, sgx) = sums[c];
-                    let (m, is, k) = (st.mean[c], st.invstd[c], w[c] * st.invstd[c]);
-                    for (j, o) in dp.iter_mut().enumerate() {
-                        let i = p * s + j;
-                        let xhat = (xs[i] as f64 - m) * is;
-                        *o = (k * (g[i] as f64 - sg / n - xhat * sgx / n)) as f32;
-                    }
-                });
-                let dw: Vec<f32> = sums.iter().map(|v| v.1 as f32).collect();
-                let db: Vec<f32> = sums.iter().map(|v| v.0 as f32).collect();
-                (dx, dw, db)
-            })
-        })??;
-        let dev = x.device();
-        Ok((
-            Some(Tensor::from_vec(dx, x.shape(), dev)?),
-            Some(Tensor::from_vec(dw, ch, dev)?),
-            Some(Tensor::from_vec(db, ch, dev)?),
-        ))
-    }
-}
-
-/// Runs `f` on the contiguous f32 CPU data of `t`.
-fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
-    let (storage, layout) = t.storage_and_layout();
-    match &*storage {
-        Storage::Cpu(cpu) => Ok(f(f32_slice(cpu, layout, "batch norm")?)),
-        _ => Err(candle_core::Error::Msg(
-            "batch norm: expected a CPU tensor".into(),
-        )),
-    }
-}
-
 /// Training-mode batch norm: normalises with the batch statistics. Returns the output, the
 /// batch mean and the biased batch variance (both `C`, detached: callers update running
 /// statistics from them, with the unbiased correction `n/(n−1)` as PyTorch does). f32 CPU
@@ -204,31 +48,25 @@ pub fn batch_norm_train(
     if !fused {
         return batch_norm_train_composed(x, weight, bias, eps);
     }
-    let (b, c) = (x.dims()[0], x.dims()[1]);
-    let s = x.dims()[2..].iter().product();
-    let stats = Arc::new(Mutex::new(BnStats::default()));
-    let op = BnTrain {
-        eps,
-        dims: (b, c, s),
-        stats: stats.clone(),
-    };
-    let y = x
-        .contiguous()?
-        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?;
-    let st = stats
-        .lock()
-        .map_err(|_| crate::Error::msg("batch norm statistics lock poisoned"))?;
-    let mean = Tensor::from_vec(
-        st.mean.iter().map(|&v| v as f32).collect::<Vec<_>>(),
-        c,
-        x.device(),
-    )?;
-    let var = Tensor::from_vec(
-        st.var.iter().map(|&v| v as f32).collect::<Vec<_>>(),
-        c,
-        x.device(),
-    )?;
-    Ok((y, mean, var))
+    fused_batch_norm_train(x, weight, bias, eps, false)
+}
+
+/// `batch_norm_train(relu(x), …)` in one fused pass (the ReLU's output is never stored).
+pub fn relu_batch_norm_train(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    check(x, weight, "weight")?;
+    check(x, bias, "bias")?;
+    let fused = [x, weight, bias]
+        .iter()
+        .all(|t| t.dtype() == DType::F32 && t.device().is_cpu());
+    if !fused {
+        return batch_norm_train_composed(&relu(x)?, weight, bias, eps);
+    }
+    fused_batch_norm_train(x, weight, bias, eps, true)
 }
 
 /// The composed (any dtype, any device) form of [`batch_norm_train`].
@@ -392,6 +230,60 @@ mod tests {
                 .unwrap();
             assert!(d <= 1e-4 * scale.max(1e-3), "|Δ| {d} scale {scale}");
         }
+    }
+
+    #[test]
+    fn relu_fused_matches_composed() {
+        let dev = Device::Cpu;
+        let x = candle_core::Var::randn(0.2f32, 1.0, (2, 16, 6, 7), &dev).unwrap();
+        let w = candle_core::Var::randn(1f32, 0.3, 16, &dev).unwrap();
+        let b = candle_core::Var::randn(0f32, 0.1, 16, &dev).unwrap();
+        let r = Tensor::randn(0f32, 1., (2, 16, 6, 7), &dev).unwrap();
+        let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
+        let run = |fused: bool| {
+            let (y, m, v) = if fused {
+                relu_batch_norm_train(xt, wt, bt, 1e-5).unwrap()
+            } else {
+                batch_norm_train_composed(&relu(xt).unwrap(), wt, bt, 1e-5).unwrap()
+            };
+            let g = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let mut out = vec![y, m, v];
+            out.extend([xt, wt, bt].map(|t| g.get(t).unwrap().clone()));
+            out
+        };
+        for (p, q) in run(true).iter().zip(run(false).iter()) {
+            let scale: f32 = q.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
+            let d: f32 = (p - q)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap();
+            assert!(d <= 1e-4 * scale.max(1e-3), "|Δ| {d} scale {scale}");
+        }
+        // Values away from the ReLU's kink, so that the differences are smooth.
+        let vals: Vec<f32> = (0..2 * 3 * 4 * 5)
+            .map(|i| ((i * 37) % 120) as f32 / 40.0 - 1.0 + 0.0125)
+            .collect();
+        let x2 = Tensor::from_vec(vals, (2, 3, 4, 5), &dev).unwrap();
+        let (w2, b2) = (wt.narrow(0, 0, 3).unwrap(), bt.narrow(0, 0, 3).unwrap());
+        check_gradient(
+            |t| Ok(relu_batch_norm_train(t, &w2, &b2, 1e-5)?.0),
+            &x2,
+            1e-3,
+            5e-3,
+        )
+        .unwrap();
+        let xc = x2.clone();
+        check_gradient(
+            |t| Ok(relu_batch_norm_train(&xc, t, &b2, 1e-5)?.0),
+            &w2,
+            1e-2,
+            5e-3,
+        )
+        .unwrap();
     }
 
     #[test]

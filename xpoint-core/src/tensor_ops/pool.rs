@@ -4,7 +4,9 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 
-use super::util::{ensure_cpu_f32, f32_slice, planes_hw, to_f32_vec};
+use rayon::prelude::*;
+
+use super::util::{ensure_cpu_f32, f32_slice, planes_hw, with_f32};
 use crate::{Error, Result};
 
 #[derive(Clone, Copy, Debug)]
@@ -54,17 +56,18 @@ impl CustomOp1 for MaxPool {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let x = f32_slice(s, l, self.name())?;
         let (h, w, ho, wo) = self.hw;
-        let planes = x.len() / (h * w).max(1);
-        let mut out = vec![f32::NEG_INFINITY; planes * ho * wo];
-        for (plane, dst) in x.chunks_exact(h * w).zip(out.chunks_exact_mut(ho * wo)) {
-            for oy in 0..ho {
-                for ox in 0..wo {
-                    if let Some(i) = self.argmax(plane, oy, ox) {
-                        dst[oy * wo + ox] = plane[i];
+        let mut out = vec![f32::NEG_INFINITY; x.len() / (h * w).max(1) * ho * wo];
+        out.par_chunks_mut((ho * wo).max(1))
+            .zip(x.par_chunks((h * w).max(1)))
+            .for_each(|(dst, plane)| {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        if let Some(i) = self.argmax(plane, oy, ox) {
+                            dst[oy * wo + ox] = plane[i];
+                        }
                     }
                 }
-            }
-        }
+            });
         let mut dims = l.dims().to_vec();
         let n = dims.len();
         dims[n - 2] = ho;
@@ -78,19 +81,27 @@ impl CustomOp1 for MaxPool {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
-        let x = to_f32_vec(arg)?;
-        let g = to_f32_vec(grad)?;
         let (h, w, ho, wo) = self.hw;
-        let mut gin = vec![0f32; x.len()];
-        for (p, plane) in x.chunks_exact(h * w).enumerate() {
-            for oy in 0..ho {
-                for ox in 0..wo {
-                    if let Some(i) = self.argmax(plane, oy, ox) {
-                        gin[p * h * w + i] += g[(p * ho + oy) * wo + ox];
-                    }
-                }
-            }
-        }
+        let grad = grad.contiguous()?;
+        // Planes are independent: each routes its own outputs' gradients.
+        let gin = with_f32(&arg.contiguous()?, self.name(), |x| {
+            with_f32(&grad, self.name(), |g| {
+                let mut gin = vec![0f32; x.len()];
+                gin.par_chunks_mut((h * w).max(1))
+                    .zip(x.par_chunks((h * w).max(1)))
+                    .zip(g.par_chunks((ho * wo).max(1)))
+                    .for_each(|((gp, plane), gout)| {
+                        for oy in 0..ho {
+                            for ox in 0..wo {
+                                if let Some(i) = self.argmax(plane, oy, ox) {
+                                    gp[i] += gout[oy * wo + ox];
+                                }
+                            }
+                        }
+                    });
+                gin
+            })
+        })??;
         Ok(Some(Tensor::from_vec(gin, arg.shape(), arg.device())?))
     }
 }
