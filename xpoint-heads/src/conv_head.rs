@@ -7,9 +7,7 @@
 //! norms it is SuperPoint's decoder (`convPa`/`convDa` → ReLU → `convPb`/`convDb`).
 
 use candle_core::Tensor;
-use xpoint_core::tensor_ops::{
-    conv_block_eval, reflection_pad2d, relu, BatchNorm2d, Conv2d, Post, Scope,
-};
+use xpoint_core::tensor_ops::{conv_block_eval, relu, BatchNorm2d, Conv2d, Post, Scope};
 use xpoint_core::Result;
 
 /// Layout options of a [`ConvHead`].
@@ -77,18 +75,16 @@ impl ConvHead {
             };
             return conv_block_eval(&x, &self.conv2, 0, post);
         }
-        let x = if self.layout.reflection_pad {
-            reflection_pad2d(x, [1; 4])?
-        } else {
-            x.clone()
-        };
-        let x = self.conv1.forward(&x)?;
+        // Padding, bias and ReLU fused into the convolution and batch-norm ops.
+        let x = self
+            .conv1
+            .forward_padded(x, usize::from(self.layout.reflection_pad))?;
         let x = match (&self.bn1, self.layout.bn_first) {
             (Some(bn), true) => relu(&bn.forward_t(&x, train)?)?,
-            (Some(bn), false) => bn.forward_t(&relu(&x)?, train)?,
+            (Some(bn), false) => bn.forward_relu_t(&x, train)?,
             (None, _) => relu(&x)?,
         };
-        let x = self.conv2.forward(&x)?;
+        let x = self.conv2.forward_padded(&x, 0)?;
         match &self.bn2 {
             Some(bn) => bn.forward_t(&x, train),
             None => Ok(x),
