@@ -4,18 +4,7 @@ use super::*;
 use crate::tensor_ops::gradcheck::check_gradient;
 use candle_core::{Device, Var};
 
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
-}
+use crate::testutil::max_abs;
 
 fn params(c: usize) -> (Tensor, Tensor) {
     let dev = Device::Cpu;

@@ -7,19 +7,7 @@ use crate::tensor_ops::gradcheck::check_gradient;
 use crate::testutil::shared_dir;
 use candle_core::{Device, Var};
 
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
-}
+use crate::testutil::max_abs;
 
 fn max_of(a: &Tensor) -> f32 {
     a.abs()
