@@ -18,7 +18,7 @@ use xpoint_core::traits::{DescriptorHead, Encoder, InterestPointHead};
 use xpoint_heads::Cell65HeadConfig;
 
 // The same model the parity tests assemble.
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/integration/common/mod.rs"]
 mod common;
 use common::Model;
 

@@ -3,7 +3,7 @@
 //! input fails with a message.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::{s, text, xpoint};
 

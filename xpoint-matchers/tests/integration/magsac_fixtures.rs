@@ -2,7 +2,7 @@
 //! with the tolerances of its README.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::{fixture_set, precision};
 use xpoint_core::OutlierRejector;

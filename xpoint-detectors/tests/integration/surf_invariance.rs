@@ -8,7 +8,7 @@
 //! 30° 0.62/0.64/0.70, ×0.7 0.71/0.71/0.90, ×1.4 0.81/0.75/0.86; the bounds sit below.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod surf_common;
+use crate::surf_common;
 
 use xpoint_core::warp::{warp_perspective, Border, Interpolation};
 use xpoint_core::{Homography, Image, Point};

@@ -2,7 +2,7 @@
 //! reads back with our names and the same values; bad arguments fail with a message.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::{s, text, xpoint};
 

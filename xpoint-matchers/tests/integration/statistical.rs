@@ -1,7 +1,7 @@
 //! Seeded statistical and edge-case tests of both rejectors on synthetic data.
 #![allow(clippy::unwrap_used)]
 
-mod common;
+use crate::common;
 
 use common::synthetic;
 use xpoint_core::{Error, OutlierRejector, Point};

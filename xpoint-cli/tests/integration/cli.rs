@@ -2,7 +2,7 @@
 //! `register` on the shipped thermal/visible pair, including bad input.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::{root, s, text, xpoint};
 

@@ -2,7 +2,7 @@
 //! (the reference CNN's fixture weights) in `detect` and `register`, and its errors.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use common::{root, s, text, xpoint};
 

@@ -3,7 +3,7 @@
 //! (0.5 px, size 2 %, angle 2°), ≥ 97 % of matched descriptors with cosine ≥ 0.99.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod surf_common;
+use crate::surf_common;
 
 use surf_common::{fixture_configs, fixture_dir, run_parity, IMAGES};
 

@@ -6,7 +6,7 @@
 //! directions pooled.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod surf_common;
+use crate::surf_common;
 
 use xpoint_core::{Homography, Point};
 use xpoint_detectors::surf::{SurfConfig, SurfDetector};

@@ -2,7 +2,7 @@
 //! example target; here it is also run on the shipped pair and its result checked.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-#[path = "../examples/register_pair.rs"]
+#[path = "../../examples/register_pair.rs"]
 mod register_pair;
 
 #[test]

@@ -2,7 +2,7 @@
 //! catalog entry, the YAML config surface and the probability-map conversion.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod surf_common;
+use crate::surf_common;
 
 use xpoint_core::registry::{catalog, check_example, BuildContext, ComponentKind, DetectorConfig};
 use xpoint_core::{BaseDetector, Image};

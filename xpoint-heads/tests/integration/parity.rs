@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failure should stop the test
 
-mod common;
+use crate::common;
 
 use candle_core::{Tensor, Var};
 use common::{load, max_abs, max_of, networks, scalar, Model};

@@ -1,0 +1,7 @@
+//! The integration tests of `xpoint-tests`, linked into one test binary to keep the build small.
+
+mod checkpoint;
+mod config;
+mod example_program;
+mod model;
+mod plugin;

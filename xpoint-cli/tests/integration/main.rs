@@ -1,0 +1,9 @@
+//! The integration tests of `xpoint-cli`, linked into one test binary to keep the build small.
+
+mod common;
+
+mod cli;
+mod convert;
+mod eval;
+mod learned;
+mod train;
