@@ -39,6 +39,8 @@ enum Command {
     MakeTestSet(commands::make_test_set::Args),
     /// Repeatability, matching score and homography accuracy on a test set (resumable).
     Eval(commands::eval::Args),
+    /// Every row of an ablation table: labels, training and evaluation, then the table.
+    Ablate(commands::ablate::Args),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +56,7 @@ fn main() -> ExitCode {
         Command::Convert(a) => commands::convert::run(a),
         Command::MakeTestSet(a) => commands::make_test_set::run(a),
         Command::Eval(a) => commands::eval::run(a),
+        Command::Ablate(a) => commands::ablate::run(a),
     };
     match result {
         Ok(code) => code,

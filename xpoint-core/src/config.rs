@@ -168,6 +168,9 @@ impl Default for EvalConfig {
     }
 }
 
+/// Default of `labels.min_count`: views (identity included) a pixel must be valid in (spec §2.2).
+pub const DEFAULT_MIN_COUNT: usize = 5;
+
 mod defaults {
     pub fn num_homographies() -> usize {
         10
@@ -185,7 +188,7 @@ mod defaults {
         3
     }
     pub fn min_count() -> usize {
-        5
+        super::DEFAULT_MIN_COUNT
     }
     pub fn yes() -> bool {
         true
@@ -232,7 +235,14 @@ impl ExperimentConfig {
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let cfg = Self::parse(&text, path)?;
+        Self::from_yaml_str_at(&text, path)
+    }
+
+    /// Parses and validates YAML text standing for the file at `path` (for example a file
+    /// edited in memory): relative paths in it resolve against that file's folder.
+    pub fn from_yaml_str_at(text: &str, path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let cfg = Self::parse(text, path)?;
         let ctx = BuildContext {
             base_dir: path.parent().map(Path::to_path_buf),
             ..BuildContext::default()

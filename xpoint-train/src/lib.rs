@@ -5,8 +5,9 @@
 //! pair under random homographies, the two spectra's detections are combined by a
 //! [`xpoint_core::KeypointAcceptance`] rule, and the result is written to a resumable
 //! [`labels::LabelSet`] file. Pairs come from [`data`]. Evaluation on persisted test sets
-//! (spec §7.5–§7.6) lives in [`eval`].
+//! (spec §7.5–§7.6) lives in [`eval`], and [`ablation`] runs all three stages for every row of an ablation table.
 
+pub mod ablation;
 pub mod data;
 pub mod eval;
 pub mod labels;

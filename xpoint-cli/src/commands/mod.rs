@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod ablate;
 pub mod convert;
 pub mod detect;
 pub mod eval;
@@ -12,6 +13,8 @@ pub mod train;
 pub mod validate;
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 
 use anyhow::Context;
 use xpoint_core::{BuildContext, ExperimentConfig};
@@ -49,4 +52,27 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<(ExperimentConfig, Bui
             BuildContext::default(),
         )),
     }
+}
+
+/// A flag that the first Ctrl-C sets, so that a long job checkpoints and stops after the step
+/// in flight; a second Ctrl-C ends the process at once (exit status 130).
+pub fn interrupt_flag() -> Arc<AtomicBool> {
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let seen = flag.clone();
+        let installed = ctrlc::set_handler(move || {
+            if seen.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!(
+                "\ninterrupted: checkpointing after the step in flight (Ctrl-C again to quit now)"
+            );
+        });
+        if let Err(e) = installed {
+            eprintln!("warning: no Ctrl-C handler ({e}); create RUN/STOP to stop a run");
+        }
+        flag
+    })
+    .clone()
 }

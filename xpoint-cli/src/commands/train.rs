@@ -1,8 +1,8 @@
 //! `xpoint train --config FILE --labels LABELS --data DIR --out RUN`: trains the config's
 //! model on aligned pairs and their pseudo labels (stage B). The run folder gets the resolved
 //! config, checkpoints, `metrics.jsonl`, `loss.png` and `final.safetensors`; `--resume`
-//! continues from the newest checkpoint exactly. Creating `RUN/STOP` checkpoints and ends a
-//! run early (it is resumable).
+//! continues from the newest checkpoint exactly. Ctrl-C, or creating `RUN/STOP`, checkpoints
+//! and ends a run early (it is resumable).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -73,10 +73,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     cfg.save_resolved(args.out.join("config.yaml"))?;
     let mut trainer = Trainer::new(&model, &train, dataset.as_ref(), &labels)?;
+    let interrupt = super::interrupt_flag();
     let opts = TrainOptions {
         out: args.out.clone(),
         resume: args.resume,
         progress: !args.quiet,
+        interrupt: Some(interrupt.clone()),
     };
     let s = trainer.run(&opts)?;
     let how = if s.stopped { "stopped" } else { "done" };
@@ -88,5 +90,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         s.last_loss.map_or("-".into(), |l| format!("{l:.4}")),
         args.out.display()
     );
+    // 130, as for a shell's SIGINT, so that a script does not go on without final weights.
+    if interrupt.load(std::sync::atomic::Ordering::Relaxed) {
+        return Ok(ExitCode::from(130));
+    }
     Ok(ExitCode::SUCCESS)
 }

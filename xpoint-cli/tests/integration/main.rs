@@ -2,6 +2,7 @@
 
 mod common;
 
+mod ablate;
 mod cli;
 mod convert;
 mod eval;

@@ -54,14 +54,9 @@ fn steps_logged(run: &Path) -> Vec<u64> {
         .collect()
 }
 
-#[test]
-fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
-    let Some(shared) = xpoint_core::testutil::shared_dir("train CLI") else {
-        return;
-    };
+/// Four roadscene pairs with synthetic labels and the tiny config in `dir`.
+fn setup(shared: &Path, dir: &Path) {
     let src = shared.join("data/roadscene/train");
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
     let mut names: Vec<String> = std::fs::read_dir(src.join("vis"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -91,6 +86,16 @@ fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
     }
     std::fs::write(dir.join("labels.jsonl"), lines.join("\n") + "\n").unwrap();
     std::fs::write(dir.join("config.yaml"), CONFIG).unwrap();
+}
+
+#[test]
+fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("train CLI") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    setup(&shared, dir);
     let run = dir.join("run");
 
     let out = train(dir, &["--steps", "3"]);
@@ -109,4 +114,69 @@ fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
     assert_eq!(kept.len(), 2);
     let resolved = std::fs::read_to_string(run.join("config.yaml")).unwrap();
     assert!(resolved.contains("steps: 6"), "{resolved}");
+}
+
+#[test]
+fn ctrl_c_checkpoints_and_the_run_resumes_from_there() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("train CLI") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    setup(&shared, dir);
+    let run = dir.join("run");
+    let p = |s: &str| dir.join(s).to_str().unwrap().to_string();
+    let child = Command::new(env!("CARGO_BIN_EXE_xpoint"))
+        .args([
+            "train",
+            "--config",
+            &p("config.yaml"),
+            "--labels",
+            &p("labels.jsonl"),
+        ])
+        .args([
+            "--data",
+            &p("data"),
+            "--out",
+            &p("run"),
+            "--quiet",
+            "--steps",
+            "100000",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    // Complete lines only: the log may be mid-write.
+    let lines = || {
+        std::fs::read_to_string(run.join("metrics.jsonl")).map_or(0, |t| t.matches('\n').count())
+    };
+    while lines() < 2 {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "no training steps logged"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let o = child.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(o.status.code(), Some(130), "{text}");
+    assert!(
+        text.contains("interrupted") && text.contains("stopped: step"),
+        "{text}"
+    );
+    let done = steps_logged(&run).len();
+    let ckpt = run.join(format!("checkpoints/step-{done:08}/state.json"));
+    assert!(ckpt.is_file(), "no checkpoint at step {done}: {text}");
+    assert!(!run.join("final.safetensors").exists());
+
+    let out = train(dir, &["--steps", &(done + 1).to_string(), "--resume"]);
+    assert!(out.contains(&format!("(from {done})")), "{out}");
+    assert_eq!(steps_logged(&run).len(), done + 1);
 }

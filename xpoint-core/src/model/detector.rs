@@ -96,8 +96,6 @@ impl LearnedDetector {
         } else {
             x
         };
-        let c = self.model.encoder().in_channels();
-        let x = if c > 1 { x.repeat((1, c, 1, 1))? } else { x };
         let out = self.model.forward_t(&x, false)?;
         let prob = self.model.probabilities(&out.logits)?.squeeze(0)?;
         Ok((prob, out.descriptors.squeeze(0)?, hp, wp))

@@ -136,13 +136,24 @@ impl XPointModel {
         self.store.save(path)
     }
 
-    /// One spectrum's batch; `train` selects batch statistics and dropout.
+    /// One spectrum's batch; `train` selects batch statistics and dropout. Gray (1-channel)
+    /// batches are repeated to the encoder's channels, as the reference feeds its RGB
+    /// encoders.
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Result<Outputs> {
         let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
             what: format!("model input: expected B×C×H×W, got {:?}", images.dims()),
         })?;
+        let want = self.encoder.in_channels();
+        let repeated;
+        let images = if c == 1 && want > 1 {
+            repeated = images.repeat((1, want, 1, 1))?;
+            &repeated
+        } else {
+            images
+        };
+        let c = images.dim(1)?;
         let m = self.encoder.input_multiple();
-        if c != self.encoder.in_channels() || h % m != 0 || w % m != 0 || h == 0 || w == 0 {
+        if c != want || h % m != 0 || w % m != 0 || h == 0 || w == 0 {
             return Err(Error::SizeMismatch {
                 what: format!(
                     "model input {:?}: the encoder needs {} channel(s) and a non-empty size \

@@ -3,6 +3,7 @@
 
 mod folder;
 mod hdf5;
+mod subset;
 
 use std::path::Path;
 
@@ -10,6 +11,7 @@ use xpoint_core::{Image, Result};
 
 pub use folder::{FolderPairs, KNOWN_MODALITIES};
 pub use hdf5::Hdf5Pairs;
+pub use subset::{split_names, Subset};
 
 /// One aligned pair: the first and second modality's gray images, of the same size.
 #[derive(Clone, Debug, PartialEq)]

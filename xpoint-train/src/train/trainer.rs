@@ -4,6 +4,8 @@
 //! and plot, and a stop file (`RUN/STOP`) that checkpoints and ends the run.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::backprop::GradStore;
@@ -33,6 +35,9 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Show a progress bar.
     pub progress: bool,
+    /// Set (by a Ctrl-C handler) to checkpoint and stop after the step in flight, as the stop
+    /// file does.
+    pub interrupt: Option<Arc<AtomicBool>>,
 }
 
 /// What a run did.
@@ -172,7 +177,11 @@ impl<'a> Trainer<'a> {
         let started = Instant::now();
         let base_seconds = state.seconds;
         while state.step < total {
-            if stop_file.exists() {
+            let interrupted = opts
+                .interrupt
+                .as_ref()
+                .is_some_and(|f| f.load(Ordering::Relaxed));
+            if interrupted || stop_file.exists() {
                 stopped = true;
                 let _ = std::fs::remove_file(&stop_file);
                 break;

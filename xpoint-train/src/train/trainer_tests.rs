@@ -9,7 +9,7 @@ use xpoint_encoders as _;
 use xpoint_heads as _;
 
 use super::*;
-use crate::data::{FolderPairs, ImagePair};
+use crate::data::{FolderPairs, ImagePair, Subset};
 use crate::labels::{LabelHeader, PairLabels};
 
 /// The tiny CNN model of the tests.
@@ -116,9 +116,43 @@ fn run(m: &XPointModel, cfg: &TrainConfig, out: &Path, resume: bool) -> TrainSum
     let opts = TrainOptions {
         out: out.to_path_buf(),
         resume,
-        progress: false,
+        ..Default::default()
     };
     t.run(&opts).unwrap()
+}
+
+#[test]
+fn an_interrupt_checkpoints_and_stops_before_the_next_step() {
+    let names: Vec<String> = (0..4).map(|i| i.to_string()).collect();
+    let data = Synthetic(names.clone());
+    let labels = synthetic_labels(&names, 96, 80);
+    let m = model(3);
+    let dir = tempfile::tempdir().unwrap();
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut t = Trainer::new(&m, &tiny_cfg(4), &data, &labels).unwrap();
+    let opts = TrainOptions {
+        out: dir.path().to_path_buf(),
+        interrupt: Some(flag.clone()),
+        ..Default::default()
+    };
+    assert!(
+        !t.run(&TrainOptions {
+            resume: false,
+            ..opts.clone()
+        })
+        .unwrap()
+        .stopped
+    );
+    let mut t = Trainer::new(&m, &tiny_cfg(8), &data, &labels).unwrap();
+    flag.store(true, Ordering::Relaxed);
+    let s = t
+        .run(&TrainOptions {
+            resume: true,
+            ..opts
+        })
+        .unwrap();
+    assert!(s.stopped && s.steps == 4 && s.resumed_from == 4, "{s:?}");
+    assert!(dir.path().join("checkpoints/step-00000004").is_dir());
 }
 
 #[test]
@@ -181,7 +215,7 @@ fn the_loss_decreases_on_a_tiny_roadscene_set() {
     };
     let data = FolderPairs::open(root.join("data/roadscene/train"), None).unwrap();
     let names: Vec<String> = data.names()[..4].to_vec();
-    let sub = Subset(&data, names.clone());
+    let sub = Subset::new(&data, names.clone()).unwrap();
     let first = data.load(&names[0]).unwrap().first;
     let labels = synthetic_labels(&names, first.width(), first.height());
     let m = model(5);
@@ -206,22 +240,6 @@ fn the_loss_decreases_on_a_tiny_roadscene_set() {
     let (head, tail) = (mean(&losses[..5]), mean(&losses[25..]));
     println!("loss: first 5 steps {head:.4}, last 5 {tail:.4}");
     assert!(tail < head, "{head} -> {tail}");
-}
-
-/// The first few pairs of a dataset.
-#[derive(Debug)]
-struct Subset<'a>(&'a FolderPairs, Vec<String>);
-
-impl PairDataset for Subset<'_> {
-    fn names(&self) -> &[String] {
-        &self.1
-    }
-    fn modalities(&self) -> [String; 2] {
-        self.0.modalities()
-    }
-    fn load(&self, name: &str) -> Result<ImagePair> {
-        self.0.load(name)
-    }
 }
 
 #[test]
