@@ -88,15 +88,20 @@ fn setup(shared: &Path, dir: &Path) {
     std::fs::write(dir.join("config.yaml"), CONFIG).unwrap();
 }
 
+/// A temporary folder set up by [`setup`]; `None` (skip) without the shared data.
+fn prepared() -> Option<tempfile::TempDir> {
+    let shared = xpoint_core::testutil::shared_dir("train CLI")?;
+    let tmp = tempfile::tempdir().unwrap();
+    setup(&shared, tmp.path());
+    Some(tmp)
+}
+
 #[test]
 fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
-    let Some(shared) = xpoint_core::testutil::shared_dir("train CLI") else {
+    let Some(tmp) = prepared() else {
         return;
     };
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
-    setup(&shared, dir);
-    let run = dir.join("run");
+    let (dir, run) = (tmp.path(), tmp.path().join("run"));
 
     let out = train(dir, &["--steps", "3"]);
     assert!(out.contains("step 3 of 3"), "{out}");
@@ -118,13 +123,10 @@ fn a_stopped_run_resumes_and_continues_its_steps_and_metrics() {
 
 #[test]
 fn ctrl_c_checkpoints_and_the_run_resumes_from_there() {
-    let Some(shared) = xpoint_core::testutil::shared_dir("train CLI") else {
+    let Some(tmp) = prepared() else {
         return;
     };
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
-    setup(&shared, dir);
-    let run = dir.join("run");
+    let (dir, run) = (tmp.path(), tmp.path().join("run"));
     let p = |s: &str| dir.join(s).to_str().unwrap().to_string();
     let child = Command::new(env!("CARGO_BIN_EXE_xpoint"))
         .args([

@@ -9,9 +9,8 @@ use std::path::{Path, PathBuf};
 
 use xpoint_core::config::LabelsConfig;
 use xpoint_core::registry::BuildContext;
-use xpoint_core::Result;
 use xpoint_detectors as _;
-use xpoint_train::data::{open_pairs, ImagePair, PairDataset};
+use xpoint_train::data::{open_pairs, PairDataset, Subset};
 use xpoint_train::labels::{header_for, label_dataset, HomographicAdaptation, LabelSet};
 
 const PAIRS: [&str; 3] = ["FLIR_00006.jpg", "FLIR_00018.jpg", "FLIR_00060.jpg"];
@@ -23,25 +22,6 @@ num_homographies: 3
 min_count: 2
 seed: 11
 ";
-
-/// A dataset restricted to some names.
-#[derive(Debug)]
-struct Subset<'a> {
-    inner: &'a dyn PairDataset,
-    names: Vec<String>,
-}
-
-impl PairDataset for Subset<'_> {
-    fn names(&self) -> &[String] {
-        &self.names
-    }
-    fn modalities(&self) -> [String; 2] {
-        self.inner.modalities()
-    }
-    fn load(&self, name: &str) -> Result<ImagePair> {
-        self.inner.load(name)
-    }
-}
 
 fn small_roadscene(dir: &Path) -> Option<PathBuf> {
     let shared = xpoint_core::testutil::shared_dir("label_run")?;
@@ -94,10 +74,7 @@ fn deterministic_and_resumable() {
 
     // Two threads, interrupted after a subset, then resumed on the full set.
     let resumed = tmp.path().join("resumed.jsonl");
-    let subset = Subset {
-        inner: ds.as_ref(),
-        names: vec![PAIRS[1].to_string()],
-    };
+    let subset = Subset::new(ds.as_ref(), vec![PAIRS[1].to_string()]).unwrap();
     run(&subset, &resumed, 2);
     let s = run(ds.as_ref(), &resumed, 2);
     assert_eq!((s.skipped, s.labelled), (1, 2));
