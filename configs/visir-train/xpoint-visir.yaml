@@ -1,7 +1,7 @@
 # The CPU training preset for visible/infrared pairs: the reference's CNN model (VGG encoder,
 # 65-class interest-point head, 256-D descriptors) trained from scratch on RoadScene's training
 # pairs with RIFT2 pseudo labels (proposed windowing, the shipped export settings), sized for
-# about two hours on two cores: 128² crops, batch 8, 1800 steps at the paper's learning rate
+# about an hour and a half on two cores: 128² crops, batch 8, 1200 steps at the paper's learning rate
 # with a cosine decay. Labels and training resume where they stopped. Run with:
 #   xpoint ablate configs/visir-train --data ../shared/data/roadscene/train --out runs/visir --preset paper
 # which holds out 20 % of the pairs and compares the result with the classical default on them.
@@ -15,7 +15,7 @@ model:
     interest_point: { type: cell65, final_batch_norm: true, reflection_pad: true }
     descriptor: { type: dense, dim: 256 }
 train:
-  steps: 1800
+  steps: 1200
   batch_size: 8
   crop: [128, 128]
   lr: 1.0e-3

@@ -197,7 +197,9 @@ impl TestSet {
                 });
             }
         }
-        if chosen.len() < want || chosen.is_empty() {
+        // Without a count, `skip_small` takes every pair that fits.
+        let short = opts.count.is_some() && chosen.len() < want;
+        if short || chosen.is_empty() {
             return Err(Error::msg(format!(
                 "{dataset_path}: only {} pairs fit the {cw}x{ch} crop, {want} wanted",
                 chosen.len()

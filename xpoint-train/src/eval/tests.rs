@@ -171,6 +171,12 @@ fn pairs_smaller_than_the_crop_are_an_error_naming_the_pair() {
         .to_string();
     assert!(e.contains("only 4 pairs fit"), "{e}");
     assert!(TestSet::generate(&ds, "mem", &opts(4, 2)).is_err());
+    let every = TestSetOptions {
+        count: None,
+        ..skip
+    };
+    let set = TestSet::generate(&ds, "mem", &every).unwrap();
+    assert_eq!(set.pairs.len(), 4);
 }
 
 #[test]
