@@ -37,7 +37,8 @@ impl Default for ExtractConfig {
 
 /// Greedy box NMS (torchvision semantics): candidates above `min_prob`, in descending score
 /// order (ties: row-major index first, spec §9 item 28), each suppressing the later ones whose
-/// `size×size` box overlaps its own with IoU > `iou`. Returns the kept `(row, col, score)`.
+/// `size×size` box overlaps its own with IoU > `iou`. Returns the kept `(row, col, score)` in
+/// that order; `size == 0` keeps every candidate.
 pub fn box_nms(
     prob: &[f32],
     h: usize,
@@ -47,42 +48,44 @@ pub fn box_nms(
     iou: f32,
 ) -> Vec<(usize, usize, f32)> {
     let mut cand: Vec<usize> = (0..h * w).filter(|&i| prob[i] > min_prob).collect();
-    cand.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]).then(a.cmp(&b)));
+    // Row-major index ascending among equal scores: a stable sort of an ascending list.
+    cand.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]));
     if size == 0 {
         return cand.into_iter().map(|i| (i / w, i % w, prob[i])).collect();
     }
-    let s = size as f32;
-    let area = s * s;
+    let suppresses = overlap_table(size, iou);
+    let reach = size - 1;
     let mut kept_map = vec![false; h * w];
     let mut kept = Vec::new();
-    let reach = size as isize - 1;
     for i in cand {
-        let (r, c) = ((i / w) as isize, (i % w) as isize);
-        let mut suppressed = false;
-        'scan: for dy in -reach..=reach {
-            for dx in -reach..=reach {
-                let (rr, cc) = (r + dy, c + dx);
-                if rr < 0
-                    || cc < 0
-                    || rr >= h as isize
-                    || cc >= w as isize
-                    || !kept_map[rr as usize * w + cc as usize]
-                {
-                    continue;
-                }
-                let inter = (s - dx.abs() as f32) * (s - dy.abs() as f32);
-                if inter / (2.0 * area - inter) > iou {
-                    suppressed = true;
-                    break 'scan;
-                }
-            }
-        }
-        if !suppressed {
+        let (r, c) = (i / w, i % w);
+        let (c0, c1) = (c.saturating_sub(reach), (c + reach).min(w - 1));
+        let (r0, r1) = (r.saturating_sub(reach), (r + reach).min(h - 1));
+        let hit = (r0..=r1).any(|rr| {
+            (c0..=c1).any(|cc| {
+                kept_map[rr * w + cc] && suppresses[rr.abs_diff(r) * size + cc.abs_diff(c)]
+            })
+        });
+        if !hit {
             kept_map[i] = true;
-            kept.push((i / w, i % w, prob[i]));
+            kept.push((r, c, prob[i]));
         }
     }
     kept
+}
+
+/// `table[dy·size + dx]`: whether two boxes offset by `(dx, dy)` overlap with IoU > `iou`,
+/// computed in f32 as torchvision does.
+fn overlap_table(size: usize, iou: f32) -> Vec<bool> {
+    let s = size as f32;
+    let mut t = vec![false; size * size];
+    for dy in 0..size {
+        for dx in 0..size {
+            let inter = (s - dx as f32) * (s - dy as f32);
+            t[dy * size + dx] = inter / (s * s + s * s - inter) > iou;
+        }
+    }
+    t
 }
 
 /// Keypoints of one probability map `H×W` (multiply by a valid mask beforehand where needed).
@@ -141,4 +144,43 @@ pub fn sample_descriptors(
     )?;
     let s = s.squeeze(0)?.squeeze(1)?.t()?;
     l2_normalize(&s, 1, 1e-12)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn size_8_suppression_matches_the_spec_table() {
+        // (|dy|, largest suppressed |dx|), spec §2.5.
+        let t = overlap_table(8, 0.1);
+        for (dy, max_dx) in [(0, 6), (2, 6), (3, 5), (4, 5), (5, 4), (6, 2)] {
+            assert!(t[dy * 8 + max_dx], "dy {dy} dx {max_dx}");
+            assert!(
+                max_dx == 7 || !t[dy * 8 + max_dx + 1],
+                "dy {dy} dx {}",
+                max_dx + 1
+            );
+        }
+        assert!((0..8).all(|dx| !t[7 * 8 + dx]));
+    }
+
+    #[test]
+    fn ties_keep_the_first_pixel_in_row_major_order_and_edges_are_safe() {
+        let (w, h) = (20, 20);
+        let mut p = vec![0.0f32; w * h];
+        for (x, y, v) in [
+            (5, 5, 1.0),
+            (4, 5, 1.0),
+            (5, 4, 1.0),
+            (15, 15, 0.5),
+            (19, 19, 0.2),
+        ] {
+            p[y * w + x] = v;
+        }
+        let kept = box_nms(&p, h, w, 8, 0.015, 0.1);
+        assert_eq!(kept, vec![(4, 5, 1.0), (15, 15, 0.5)]);
+        assert_eq!(box_nms(&p, h, w, 0, 0.015, 0.1).len(), 5);
+        assert_eq!(box_nms(&p, h, w, 3, 0.015, 0.1).len(), 3);
+    }
 }
