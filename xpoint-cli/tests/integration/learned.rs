@@ -151,3 +151,43 @@ fn eval_runs_the_learned_pipeline() {
     assert!(r.to_string().contains("repeatability"), "{r}");
     assert!(out.join("accuracy.png").is_file());
 }
+
+#[test]
+fn the_shipped_visir_config_runs_the_learned_pipeline_with_no_other_argument() {
+    let dir = tempfile::tempdir().unwrap();
+    // 256² crops keep the debug-build forward passes short.
+    let crop = |name: &str| {
+        let p = dir.path().join(format!("{name}.png"));
+        image::open(
+            root()
+                .join("data/infrared-optical")
+                .join(format!("{name}.jpg")),
+        )
+        .unwrap()
+        .crop_imm(100, 60, 256, 256)
+        .save(&p)
+        .unwrap();
+        p
+    };
+    let (a, b) = (crop("infrared"), crop("optical"));
+    let out = dir.path().join("reg");
+    let cfg = root().join("configs/xpoint-visir.yaml");
+    let o = xpoint(&[
+        "register",
+        s(&a),
+        s(&b),
+        "--out",
+        s(&out),
+        "--config",
+        s(&cfg),
+    ]);
+    assert!(matches!(o.status.code(), Some(0 | 2)), "{}", text(&o));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
+    // The trained detector fires on structure, not on every cell (1024 cells here).
+    let kps = v["keypoints"][0].as_u64().unwrap();
+    assert!((50..1024).contains(&kps), "{v}");
+    assert!(v["matches"].as_u64().unwrap() > 20, "{v}");
+    let resolved = std::fs::read_to_string(out.join("config.yaml")).unwrap();
+    assert!(resolved.contains("xpoint-visir.safetensors"), "{resolved}");
+}

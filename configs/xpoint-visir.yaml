@@ -1,0 +1,15 @@
+# The learned pipeline for visible/infrared pairs: the CNN model trained by the CPU preset
+# (configs/visir-train/xpoint-visir.yaml: RIFT2 pseudo labels on RoadScene's training pairs),
+# with weights shipped in weights/. Run with:
+#   xpoint register A B --out DIR --config configs/xpoint-visir.yaml
+model:
+  encoder: { type: cnn, channels: [1, 64, 64, 128, 128], reflection_pad: true }
+  heads:
+    interest_point: { type: cell65, final_batch_norm: true, reflection_pad: true }
+    descriptor: { type: dense, dim: 256 }
+infer:
+  weights: ../weights/xpoint-visir.safetensors
+  threshold: 0.015
+  nms_radius: 8
+  matcher: { type: mnn, metric: l2, cross_check: true }
+  rejector: { type: magsac, threshold: 3.0 }
