@@ -16,33 +16,16 @@ use xpoint_core::traits::Encoder;
 use xpoint_encoders::swin::{import_pretrained, SwinKeyLayout, SwinSpec};
 use xpoint_encoders::{SwinEncoder, SwinV2EncoderConfig};
 
+use crate::common::{errors, load};
+
 const TOL: f32 = 1e-4;
 
 fn fixture(test: &str, name: &str) -> Option<PathBuf> {
     Some(shared_dir(test)?.join("fixtures/encoders").join(name))
 }
 
-fn load(path: PathBuf) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(&path, &Device::Cpu).unwrap()
-}
-
-/// Max |a − b| and that over max |b|.
-fn diff(a: &Tensor, b: &Tensor) -> (f32, f32) {
-    assert_eq!(a.dims(), b.dims());
-    let d: f32 = (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar()
-        .unwrap();
-    let m: f32 = b.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
-    (d, d / m.max(1e-12))
-}
-
 fn check(what: &str, a: &Tensor, b: &Tensor) {
-    let (d, r) = diff(a, b);
+    let (d, r) = errors(a, b);
     eprintln!("{what}: max |Δ| {d:.3e}, relative {r:.3e}");
     assert!(
         d <= TOL && r <= TOL,
@@ -78,8 +61,8 @@ fn swinv2_xpoint_output() {
     let Some(dir) = fixture("swinv2_xpoint_output", "swinv2_xpoint") else {
         return;
     };
-    let w = load(dir.join("weights.safetensors"));
-    let io = load(dir.join("io.safetensors"));
+    let w = load(&dir.join("weights.safetensors"));
+    let io = load(&dir.join("io.safetensors"));
     let enc = build(&spec(true, 96, &[2, 2], &[3, 6, 12, 24], 8), &w);
     assert_eq!((enc.out_channels(), enc.stride()), (12, 2));
     let y = enc.forward_t(&io["input"], false).unwrap();
@@ -89,7 +72,7 @@ fn swinv2_xpoint_output() {
     let rgb = grey.repeat((1, 3, 1, 1)).unwrap();
     let a = enc.forward_t(&grey, false).unwrap();
     let b = enc.forward_t(&rgb, false).unwrap();
-    assert_eq!(diff(&a, &b).0, 0.0);
+    assert_eq!(errors(&a, &b).0, 0.0);
 }
 
 /// timm's forward: features → final norm → mean over tokens → `head.fc`.
@@ -97,8 +80,8 @@ fn timm_parity(name: &str, v2: bool) {
     let Some(dir) = fixture(name, name) else {
         return;
     };
-    let w = load(dir.join("weights.safetensors"));
-    let io = load(dir.join("io.safetensors"));
+    let w = load(&dir.join("weights.safetensors"));
+    let io = load(&dir.join("io.safetensors"));
     let mut s = spec(v2, 24, &[2, 2, 2, 2], &[1, 2, 4, 8], 4);
     s.key_layout = SwinKeyLayout::Timm;
     let enc = build(&s, &w);
@@ -203,7 +186,7 @@ fn pretrained_import_report_and_config_build() {
     );
     let cfg: Box<dyn EncoderConfig> = serde_yaml_ng::from_str(&yaml).unwrap();
     let enc = cfg.build(&BuildContext::default()).unwrap();
-    let io = load(dir.join("io.safetensors"));
+    let io = load(&dir.join("io.safetensors"));
     let y = enc.forward_t(&io["input"], false).unwrap();
     check("swin_v2 config build output", &y, &io["output"]);
     assert!(import_pretrained(&ParamStore::new(0), "encoder", &path).is_err());

@@ -21,24 +21,7 @@ fn fixtures(what: &str) -> Option<PathBuf> {
     Some(shared_dir(what)?.join("fixtures"))
 }
 
-fn load(path: &Path) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(path, &Device::Cpu).unwrap()
-}
-
-/// Max |a − b| and max |a − b| / max |b|.
-fn errors(a: &Tensor, b: &Tensor) -> (f32, f32) {
-    assert_eq!(a.dims(), b.dims());
-    let d: f32 = (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar()
-        .unwrap();
-    let m: f32 = b.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
-    (d, d / m.max(1e-12))
-}
+use crate::common::{errors, load};
 
 fn small_config() -> VmambaEncoderConfig {
     VmambaEncoderConfig {

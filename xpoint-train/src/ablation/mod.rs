@@ -168,16 +168,16 @@ pub fn run_ablation(opts: &AblationOptions, log: &mut dyn FnMut(&str)) -> Result
         base_dir: Some(opts.config_dir.clone()),
         ..BuildContext::default()
     };
+    let env = row::RowEnv {
+        ctx: &ctx,
+        train: &train,
+        dataset: dataset.as_ref(),
+        set: &set,
+        set_path: &set_path,
+        opts,
+    };
     let mut summaries = Vec::new();
     for (k, (stem, cfg)) in configs.into_iter().enumerate() {
-        let env = row::RowEnv {
-            ctx: &ctx,
-            train: &train,
-            dataset: dataset.as_ref(),
-            set: &set,
-            set_path: &set_path,
-            opts,
-        };
         let prefix = format!("[{}/{}] {}", k + 1, rows.len(), display_name(&stem));
         let s = row::run_row(&stem, cfg, &env, &mut |m| log(&format!("{prefix}: {m}")))?;
         summaries.push(s);
