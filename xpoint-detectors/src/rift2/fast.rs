@@ -5,6 +5,8 @@
 //! `score` = the largest threshold at which the pixel is still a corner (OpenCV's
 //! `cornerScore<16>`). Candidates lie at rows `3..H−3` and columns `3..W−3` (exclusive ends).
 
+use rayon::prelude::*;
+
 /// Circle of 16 pixels at radius 3, as `(dx, dy)` in circular order (OpenCV's `offsets16`).
 pub const CIRCLE: [(isize, isize); 16] = [
     (0, 3),
@@ -38,19 +40,39 @@ pub struct FastCorner {
 
 /// The largest `min` over 9 contiguous circle pixels of `d` (circularly), i.e. how far the
 /// most uniform arc sits on one side of the centre.
+#[cfg(test)]
 fn best_arc(d: &[i32; 16]) -> i32 {
-    let mut best = i32::MIN;
-    for start in 0..16 {
-        let mut m = i32::MAX;
-        for k in 0..9 {
-            m = m.min(d[(start + k) & 15]);
-            if m <= best {
-                break;
-            }
-        }
-        best = best.max(m);
+    best_arcs(d).0
+}
+
+/// `(max over arcs of min d, max over arcs of min −d)`: the best 9-arcs of darker and of
+/// brighter neighbours at once. The windowed minima and maxima are built by doubling
+/// (2, 4, 8, then 9 wide) over the circle unrolled twice, which the compiler vectorises.
+fn best_arcs(d: &[i32; 16]) -> (i32, i32) {
+    let mut dd = [0i32; 32];
+    dd[..16].copy_from_slice(d);
+    dd[16..].copy_from_slice(d);
+    let mut mn2 = [0i32; 24];
+    let mut mx2 = [0i32; 24];
+    for i in 0..24 {
+        mn2[i] = dd[i].min(dd[i + 1]);
+        mx2[i] = dd[i].max(dd[i + 1]);
     }
-    best
+    let mut mn4 = [0i32; 20];
+    let mut mx4 = [0i32; 20];
+    for i in 0..20 {
+        mn4[i] = mn2[i].min(mn2[i + 2]);
+        mx4[i] = mx2[i].max(mx2[i + 2]);
+    }
+    let mut dark = i32::MIN;
+    let mut bright = i32::MIN;
+    for i in 0..16 {
+        let mn9 = mn4[i].min(mn4[i + 4]).min(dd[i + 8]);
+        let mx9 = mx4[i].max(mx4[i + 4]).max(dd[i + 8]);
+        dark = dark.max(mn9);
+        bright = bright.max(-mx9);
+    }
+    (dark, bright)
 }
 
 /// Score of the pixel at `(x, y)`: `max over arcs of min |I_q − I_p| (one sign) − 1`; a pixel
@@ -58,14 +80,12 @@ fn best_arc(d: &[i32; 16]) -> i32 {
 fn corner_score(map: &[u8], w: usize, x: usize, y: usize) -> i32 {
     let centre = i32::from(map[y * w + x]);
     let mut darker = [0i32; 16];
-    let mut brighter = [0i32; 16];
     for (k, &(dx, dy)) in CIRCLE.iter().enumerate() {
         let q = ((y as isize + dy) as usize) * w + (x as isize + dx) as usize;
-        let d = centre - i32::from(map[q]);
-        darker[k] = d;
-        brighter[k] = -d;
+        darker[k] = centre - i32::from(map[q]);
     }
-    best_arc(&darker).max(best_arc(&brighter)) - 1
+    let (dark, bright) = best_arcs(&darker);
+    dark.max(bright) - 1
 }
 
 /// A quick rejection used by OpenCV too: a 9-arc must contain one of each opposite pair
@@ -82,24 +102,30 @@ fn may_be_corner(map: &[u8], w: usize, x: usize, y: usize, t: i32) -> bool {
     bright >= 2 || dark >= 2
 }
 
-/// Scores of every pixel (0 where not a corner at threshold `t`), row-major `H × W`.
+/// Scores of every pixel (0 where not a corner at threshold `t`), row-major `H × W`; rows in
+/// parallel.
 pub fn score_map(map: &[u8], w: usize, h: usize, t: u8) -> Vec<i32> {
     let mut scores = vec![0i32; w * h];
     if w < 7 || h < 7 {
         return scores;
     }
     let t = i32::from(t);
-    for y in 3..h - 3 {
-        for x in 3..w - 3 {
-            if !may_be_corner(map, w, x, y, t) {
-                continue;
+    scores
+        .par_chunks_mut(w)
+        .enumerate()
+        .skip(3)
+        .take(h - 6)
+        .for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate().take(w - 3).skip(3) {
+                if !may_be_corner(map, w, x, y, t) {
+                    continue;
+                }
+                let s = corner_score(map, w, x, y);
+                if s >= t {
+                    *out = s;
+                }
             }
-            let s = corner_score(map, w, x, y);
-            if s >= t {
-                scores[y * w + x] = s;
-            }
-        }
-    }
+        });
     scores
 }
 
@@ -145,6 +171,28 @@ fn is_corner_at_zero(map: &[u8], w: usize, x: usize, y: usize) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// The definition, one arc at a time.
+    fn naive_best_arc(d: &[i32; 16]) -> i32 {
+        (0..16)
+            .map(|start| {
+                (0..9)
+                    .map(|k| d[(start + k) % 16])
+                    .min()
+                    .unwrap_or(i32::MAX)
+            })
+            .max()
+            .unwrap_or(i32::MIN)
+    }
+
+    proptest! {
+        #[test]
+        fn doubling_windows_match_the_definition(d in proptest::array::uniform16(-255i32..=255)) {
+            let neg: [i32; 16] = std::array::from_fn(|k| -d[k]);
+            prop_assert_eq!(best_arcs(&d), (naive_best_arc(&d), naive_best_arc(&neg)));
+        }
+    }
 
     #[test]
     fn arc_of_nine_is_needed() {

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use rayon::prelude::*;
 use rustfft::{Fft, FftPlanner};
 
-use super::phase_congruency::PcParams;
+use super::phase_congruency::{Cplx, PcParams};
 
 /// The angular part of one orientation, stored in the layout whose lines hold more zeros.
 pub(crate) struct OrientFilter {
@@ -36,6 +36,76 @@ pub(crate) struct FilterBank {
     pub(crate) fft_h: Arc<dyn Fft<f64>>,
     pub(crate) ifft_w: Arc<dyn Fft<f64>>,
     pub(crate) ifft_h: Arc<dyn Fft<f64>>,
+    /// Scratch length that serves every plan above.
+    pub(crate) fft_scratch_len: usize,
+    /// Work buffers of earlier runs on this size, reused so that a run neither allocates nor
+    /// touches fresh pages (each response is `H·W` complex values: 5 MB at 640×512).
+    pub(crate) pool: Mutex<Vec<Workspace>>,
+    /// `H·W` maps of earlier runs (per-orientation phase congruency and amplitude).
+    pub(crate) maps: Mutex<Vec<Vec<f64>>>,
+}
+
+/// The buffers of one orientation's phase congruency: the first-pass lines, the responses
+/// of every scale, the FFT scratch, the per-pixel sums and the median's copy.
+#[derive(Default)]
+pub(crate) struct Workspace {
+    pub(crate) lines: Vec<Cplx>,
+    pub(crate) eo: Vec<Vec<Cplx>>,
+    pub(crate) fft: Vec<Cplx>,
+    pub(crate) acc: Vec<Acc>,
+    pub(crate) median: Vec<f64>,
+    pub(crate) pc: Vec<f64>,
+}
+
+/// Per-pixel sums over the scales: amplitude, even and odd parts, and the largest amplitude.
+#[derive(Clone, Copy, Default)]
+pub(crate) struct Acc {
+    pub(crate) sum_a: f64,
+    pub(crate) sum_e: f64,
+    pub(crate) sum_o: f64,
+    pub(crate) max_a: f64,
+}
+
+impl FilterBank {
+    /// A workspace from the pool, or a new one.
+    pub(crate) fn take_workspace(&self) -> Workspace {
+        self.pool
+            .lock()
+            .ok()
+            .and_then(|mut p| p.pop())
+            .unwrap_or_default()
+    }
+
+    /// `k` maps of `n` values from the pool (contents unspecified), or new ones.
+    pub(crate) fn take_maps(&self, k: usize, n: usize) -> Vec<Vec<f64>> {
+        let mut out = self
+            .maps
+            .lock()
+            .map(|mut p| {
+                let at = p.len().saturating_sub(k);
+                p.split_off(at)
+            })
+            .unwrap_or_default();
+        out.resize_with(k, Vec::new);
+        for m in &mut out {
+            m.resize(n, 0.0);
+        }
+        out
+    }
+
+    /// Returns maps to the pool.
+    pub(crate) fn give_maps(&self, maps: Vec<Vec<f64>>) {
+        if let Ok(mut p) = self.maps.lock() {
+            p.extend(maps);
+        }
+    }
+
+    /// Returns a workspace to the pool.
+    pub(crate) fn give_workspace(&self, ws: Workspace) {
+        if let Ok(mut p) = self.pool.lock() {
+            p.push(ws);
+        }
+    }
 }
 
 type BankKey = (usize, usize, [u64; 3], usize, usize);
@@ -175,25 +245,44 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         })
         .collect();
     let mut planner = FftPlanner::<f64>::new();
+    let plans = [
+        planner.plan_fft_forward(w),
+        planner.plan_fft_forward(h),
+        planner.plan_fft_inverse(w),
+        planner.plan_fft_inverse(h),
+    ];
+    let fft_scratch_len = plans
+        .iter()
+        .map(|f| f.get_inplace_scratch_len())
+        .max()
+        .unwrap_or(0);
+    let [fft_w, fft_h, ifft_w, ifft_h] = plans;
     FilterBank {
         radial_n,
         radial_t,
         orient,
-        fft_w: planner.plan_fft_forward(w),
-        fft_h: planner.plan_fft_forward(h),
-        ifft_w: planner.plan_fft_inverse(w),
-        ifft_h: planner.plan_fft_inverse(h),
+        fft_w,
+        fft_h,
+        ifft_w,
+        ifft_h,
+        fft_scratch_len,
+        pool: Mutex::new(Vec::new()),
+        maps: Mutex::new(Vec::new()),
     }
 }
 
-/// Transposes a `rows × cols` row-major buffer into `cols × rows`, in cache-friendly tiles.
+/// Transposes a `rows × cols` row-major buffer into `cols × rows`, in cache-friendly tiles
+/// (each tile's source lines stay in L1 while its output runs are written in order).
 pub(crate) fn transpose<T: Copy>(src: &[T], dst: &mut [T], rows: usize, cols: usize) {
-    const TILE: usize = 32;
+    const TILE: usize = 16;
+    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
     for r0 in (0..rows).step_by(TILE) {
+        let r1 = (r0 + TILE).min(rows);
         for c0 in (0..cols).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                for c in c0..(c0 + TILE).min(cols) {
-                    dst[c * rows + r] = src[r * cols + c];
+            for c in c0..(c0 + TILE).min(cols) {
+                let out = &mut dst[c * rows + r0..c * rows + r1];
+                for (k, o) in out.iter_mut().enumerate() {
+                    *o = src[(r0 + k) * cols + c];
                 }
             }
         }

@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DetectorConfig};
 use xpoint_core::{BaseDetector, Descriptors, Error, Features, Image, Keypoint, Result};
 
-use descriptor::DescParams;
+use descriptor::{DescParams, Describer};
 use fast::FastCorner;
 use phase_congruency::PcParams;
 
@@ -256,13 +256,12 @@ pub fn compute_maps(image: &Image, cfg: &Rift2Config) -> Option<Rift2Maps> {
     let scale = 1.0 / (hi - lo);
     let pc_max: Vec<f64> = pc.max_moment.iter().map(|&v| (v - lo) * scale).collect();
     let pc_u8 = pc_max.iter().map(|&v| (v * 255.0) as u8).collect();
-    let mim = descriptor::maximum_index_map(&pc.amplitude, w * h);
     Some(Rift2Maps {
         width: w,
         height: h,
         pc_max,
         pc_u8,
-        mim,
+        mim: pc.mim,
     })
 }
 
@@ -332,16 +331,17 @@ impl Rift2Detector {
         } else {
             corners.iter().map(|c| (*c, 0.0)).collect()
         };
-        let mim: Vec<f64> = maps.mim.iter().map(|&v| f64::from(v)).collect();
-        let params = DescParams {
+        let describer = Describer::new(DescParams {
             radius: r,
             grid: cfg.grid,
             nbin: cfg.nbin,
             python_compat: cfg.python_compat,
-        };
+        });
         let rows: Vec<Vec<f32>> = oriented
             .par_iter()
-            .map(|(c, a)| descriptor::describe(&mim, w, h, c.x as f64, c.y as f64, *a, &params))
+            .map_init(Vec::new, |patch, (c, a)| {
+                describer.describe(&maps.mim, w, h, c.x as f64, c.y as f64, *a, patch)
+            })
             .collect();
         let mut desc = Descriptors::empty(cfg.descriptor_dim());
         let mut keypoints = Vec::with_capacity(oriented.len());

@@ -2,8 +2,8 @@
 //! (Li et al., "RIFT2: Speeding-up RIFT with a new rotation-invariance technique", 2023).
 //!
 //! Input: a gray image `H × W` (row-major f64, values 0..255). Output: the maximum moment of
-//! phase congruency `M` (`H × W`) and, per orientation `o`, the amplitude summed over the scales
-//! `Σ_s |EO[s][o]|` (`norient × H × W`), from which the maximum index map is built.
+//! phase congruency `M` (`H × W`) and the maximum index map: per pixel, the orientation whose
+//! amplitude summed over the scales `Σ_s |EO[s][o]|` is largest (`H × W`, u8).
 //!
 //! The image is transformed once; each of the `nscale × norient` filters needs one inverse
 //! 2-D FFT (f64). Spectra are kept transposed (`W × H`, one line per column frequency) so that
@@ -12,9 +12,12 @@
 use std::f64::consts::PI;
 
 use rayon::prelude::*;
-use rustfft::num_complex::Complex;
+use std::sync::Arc;
 
-use super::filter_bank::{filter_bank, transpose, FilterBank};
+use rustfft::num_complex::Complex;
+use rustfft::Fft;
+
+use super::filter_bank::{filter_bank, transpose, Acc, FilterBank, Workspace};
 
 /// The filter-bank parameters of phase congruency (spec §3.2.1).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -46,8 +49,9 @@ pub struct PhaseCongruency {
     pub height: usize,
     /// Maximum moment `M`, row-major `H × W` (not normalised).
     pub max_moment: Vec<f64>,
-    /// `Σ_s |EO[s][o]|` per orientation, `norient` maps of `H × W`.
-    pub amplitude: Vec<Vec<f64>>,
+    /// Maximum index map, row-major `H × W`: argmax over `o` of `Σ_s |EO[s][o]|` (ties →
+    /// lowest index), values `0..norient`.
+    pub mim: Vec<u8>,
 }
 
 const EPS: f64 = 1e-4;
@@ -60,10 +64,10 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
     let bank = filter_bank(w, h, p);
     // Forward 2-D FFT, kept in both layouts so each orientation can start from either.
     let mut rows: Vec<Cplx> = gray.iter().map(|&v| Cplx::new(v, 0.0)).collect();
-    bank.fft_w.process(&mut rows);
+    lines_fft(&bank, &bank.fft_w, &mut rows, w);
     let mut spec_t = vec![Cplx::default(); n];
     transpose(&rows, &mut spec_t, h, w);
-    bank.fft_h.process(&mut spec_t);
+    lines_fft(&bank, &bank.fft_h, &mut spec_t, h);
     let mut spec_n = rows;
     transpose(&spec_t, &mut spec_n, w, h);
     let spec = Spectrum {
@@ -71,42 +75,70 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         transposed: &spec_t,
     };
 
-    let per_orient: Vec<(Vec<f64>, Vec<f64>)> = (0..p.norient)
-        .into_par_iter()
-        .map(|o| orientation_pc(&spec, &bank, o, w, h, p))
-        .collect();
+    let mut maps = bank.take_maps(2 * p.norient, n);
+    let (pcs, amps) = maps.split_at_mut(p.norient);
+    pcs.par_iter_mut()
+        .zip(amps.par_iter_mut())
+        .enumerate()
+        .for_each(|(o, (pc, amp))| {
+            let mut ws = bank.take_workspace();
+            orientation_pc(&spec, &bank, o, w, h, p, &mut ws, pc, amp);
+            bank.give_workspace(ws);
+        });
 
-    let mut covx2 = vec![0.0; n];
-    let mut covy2 = vec![0.0; n];
-    let mut covxy = vec![0.0; n];
-    let mut amplitude = Vec::with_capacity(p.norient);
-    for (o, (pc, sum_a)) in per_orient.into_iter().enumerate() {
-        let (s, c) = (o as f64 * PI / p.norient as f64).sin_cos();
-        for i in 0..n {
-            let cx = pc[i] * c;
-            let cy = pc[i] * s;
-            covx2[i] += cx * cx;
-            covy2[i] += cy * cy;
-            covxy[i] += cx * cy;
-        }
-        amplitude.push(sum_a);
-    }
-    let half = p.norient as f64 / 2.0;
-    let max_moment = (0..n)
-        .map(|i| {
-            let x2 = covx2[i] / half;
-            let y2 = covy2[i] / half;
-            let xy = covxy[i] * 4.0 / p.norient as f64;
-            let denom = (xy * xy + (x2 - y2).powi(2)).sqrt() + EPS;
-            (x2 + y2 + denom) / 2.0
-        })
+    let angles: Vec<(f64, f64)> = (0..p.norient)
+        .map(|o| (o as f64 * PI / p.norient as f64).sin_cos())
         .collect();
+    let half = p.norient as f64 / 2.0;
+    let mut max_moment = vec![0.0; n];
+    let mut mim = vec![0u8; n];
+    const CHUNK: usize = 4096;
+    max_moment
+        .par_chunks_mut(CHUNK)
+        .zip(mim.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, (m_out, i_out))| {
+            let at = c * CHUNK;
+            for (j, (m, idx)) in m_out.iter_mut().zip(i_out.iter_mut()).enumerate() {
+                let i = at + j;
+                let (mut covx2, mut covy2, mut covxy) = (0.0, 0.0, 0.0);
+                let mut best = f64::NEG_INFINITY;
+                for (o, (&(s, c), (pc, amp))) in
+                    angles.iter().zip(pcs.iter().zip(amps.iter())).enumerate()
+                {
+                    let cx = pc[i] * c;
+                    let cy = pc[i] * s;
+                    covx2 += cx * cx;
+                    covy2 += cy * cy;
+                    covxy += cx * cy;
+                    if amp[i] > best {
+                        best = amp[i];
+                        *idx = o as u8;
+                    }
+                }
+                let x2 = covx2 / half;
+                let y2 = covy2 / half;
+                let xy = covxy * 4.0 / p.norient as f64;
+                let denom = (xy * xy + (x2 - y2).powi(2)).sqrt() + EPS;
+                *m = (x2 + y2 + denom) / 2.0;
+            }
+        });
+    bank.give_maps(maps);
     PhaseCongruency {
         width: w,
         height: h,
         max_moment,
-        amplitude,
+        mim,
     }
+}
+
+/// In-place FFT of every `len`-long line of `data`, lines in parallel.
+fn lines_fft(bank: &FilterBank, fft: &Arc<dyn Fft<f64>>, data: &mut [Cplx], len: usize) {
+    const LINES: usize = 32;
+    data.par_chunks_mut(len * LINES).for_each_init(
+        || vec![Cplx::default(); bank.fft_scratch_len],
+        |scratch, chunk| fft.process_with_scratch(chunk, scratch),
+    );
 }
 
 /// numpy's median (mean of the two middle values for even lengths), in O(n).
@@ -133,8 +165,9 @@ struct Spectrum<'a> {
     transposed: &'a [Cplx],
 }
 
-/// One inverse filter response `IFFT2(F · G_s · spread_o)`, in the layout opposite to the
-/// orientation's filter layout (natural `H × W` when the filter is transposed).
+/// One inverse filter response `IFFT2(F · G_s · spread_o)` into `out`, in the layout opposite
+/// to the orientation's filter layout (natural `H × W` when the filter is transposed).
+#[allow(clippy::too_many_arguments)]
 fn filter_response(
     spec: &Spectrum,
     bank: &FilterBank,
@@ -142,8 +175,11 @@ fn filter_response(
     s: usize,
     w: usize,
     h: usize,
-    scratch: &mut Vec<Cplx>,
-) -> Vec<Cplx> {
+    lines_buf: &mut Vec<Cplx>,
+    fft_scratch: &mut [Cplx],
+    out: &mut Vec<Cplx>,
+    mut visit: impl FnMut(usize, &[Cplx]),
+) {
     let of = &bank.orient[o];
     let (spectrum, radial, first, second, len, lines) = if of.transposed {
         (
@@ -164,27 +200,42 @@ fn filter_response(
             h,
         )
     };
-    scratch.resize(w * h, Cplx::default());
-    for l in 0..lines {
-        let line = &mut scratch[l * len..(l + 1) * len];
+    lines_buf.resize(w * h, Cplx::default());
+    for (l, line) in lines_buf.chunks_exact_mut(len).enumerate() {
         if of.zero_lines[l] {
             line.fill(Cplx::default());
             continue;
         }
-        let base = l * len;
-        for (k, v) in line.iter_mut().enumerate() {
-            let j = base + k;
-            *v = spectrum[j] * (radial[j] * of.spread[j]);
+        let j = l * len..(l + 1) * len;
+        for ((v, &f), (&g, &a)) in line
+            .iter_mut()
+            .zip(&spectrum[j.clone()])
+            .zip(radial[j.clone()].iter().zip(&of.spread[j]))
+        {
+            *v = f * (g * a);
         }
-        first.process(line);
+        first.process_with_scratch(line, fft_scratch);
     }
-    let mut out = vec![Cplx::default(); w * h];
-    transpose(scratch, &mut out, lines, len);
-    second.process(&mut out);
-    out
+    // The second pass runs on blocks of output lines, each gathered from the first pass's
+    // columns, transformed and handed to `visit` while it is still in cache.
+    const BLOCK: usize = 16;
+    out.resize(w * h, Cplx::default());
+    for b0 in (0..len).step_by(BLOCK) {
+        let b1 = (b0 + BLOCK).min(len);
+        let block = &mut out[b0 * lines..b1 * lines];
+        for (r, src) in lines_buf.chunks_exact(len).enumerate() {
+            for (c, &v) in src[b0..b1].iter().enumerate() {
+                block[c * lines + r] = v;
+            }
+        }
+        second.process_with_scratch(block, fft_scratch);
+        visit(b0 * lines, block);
+    }
 }
 
-/// Phase congruency of orientation `o` and the amplitude summed over scales (natural layout).
+/// Phase congruency of orientation `o` into `pc_out` and the amplitude summed over scales
+/// into `amp_out` (both natural layout).
+#[allow(clippy::too_many_arguments)]
 fn orientation_pc(
     spec: &Spectrum,
     bank: &FilterBank,
@@ -192,30 +243,51 @@ fn orientation_pc(
     w: usize,
     h: usize,
     p: &PcParams,
-) -> (Vec<f64>, Vec<f64>) {
+    ws: &mut Workspace,
+    pc_out: &mut [f64],
+    amp_out: &mut [f64],
+) {
     let n = w * h;
-    let mut scratch = Vec::new();
-    let mut sum_a = vec![0.0; n];
-    let mut sum_e = vec![0.0; n];
-    let mut sum_o = vec![0.0; n];
-    let mut max_a = vec![0.0f64; n];
+    let Workspace {
+        lines,
+        eo,
+        fft,
+        acc,
+        median: a0,
+        pc,
+    } = ws;
+    fft.resize(bank.fft_scratch_len, Cplx::default());
+    eo.resize_with(p.nscale, Vec::new);
+    acc.resize(n, Acc::default());
     let mut tau = 0.0;
-    let mut eo = Vec::with_capacity(p.nscale);
-    for s in 0..p.nscale {
-        let r = filter_response(spec, bank, o, s, w, h, &mut scratch);
-        for i in 0..n {
-            // √(re² + im²) rather than `hypot` (a slow libm call); same value within an ulp.
-            let a = (r[i].re * r[i].re + r[i].im * r[i].im).sqrt();
-            sum_a[i] += a;
-            sum_e[i] += r[i].re;
-            sum_o[i] += r[i].im;
-            max_a[i] = max_a[i].max(a);
-        }
+    for (s, r) in eo.iter_mut().enumerate() {
+        let visit = |at: usize, block: &[Cplx]| {
+            let sums = &mut acc[at..at + block.len()];
+            for (k, v) in sums.iter_mut().zip(block) {
+                // √(re² + im²) rather than `hypot` (a slow libm call); same value within an
+                // ulp.
+                let a = (v.re * v.re + v.im * v.im).sqrt();
+                if s == 0 {
+                    *k = Acc {
+                        sum_a: a,
+                        sum_e: v.re,
+                        sum_o: v.im,
+                        max_a: a,
+                    };
+                } else {
+                    k.sum_a += a;
+                    k.sum_e += v.re;
+                    k.sum_o += v.im;
+                    k.max_a = k.max_a.max(a);
+                }
+            }
+        };
+        filter_response(spec, bank, o, s, w, h, lines, fft, r, visit);
         if s == 0 {
-            let mut a0 = sum_a.clone();
-            tau = median(&mut a0) / 4f64.ln().sqrt();
+            a0.clear();
+            a0.extend(acc.iter().map(|k| k.sum_a));
+            tau = median(a0) / 4f64.ln().sqrt();
         }
-        eo.push(r);
     }
     // Noise model of the Rayleigh-distributed smallest-scale amplitude.
     let inv_mult = 1.0 / p.mult;
@@ -223,35 +295,38 @@ fn orientation_pc(
     let noise_mean = total_tau * (PI / 2.0).sqrt();
     let noise_sigma = total_tau * ((4.0 - PI) / 2.0).sqrt();
     let t = (noise_mean + p.k * noise_sigma).max(EPS);
-    let mut pc = vec![0.0; n];
-    for i in 0..n {
-        let x = (sum_e[i] * sum_e[i] + sum_o[i] * sum_o[i]).sqrt() + EPS;
-        let me = sum_e[i] / x;
-        let mo = sum_o[i] / x;
+    pc.resize(n, 0.0);
+    for (i, (out, k)) in pc.iter_mut().zip(acc.iter()).enumerate() {
+        let x = (k.sum_e * k.sum_e + k.sum_o * k.sum_o).sqrt() + EPS;
+        let me = k.sum_e / x;
+        let mo = k.sum_o / x;
         let mut energy = 0.0;
-        for r in &eo {
+        for r in eo.iter() {
             let (e, od) = (r[i].re, r[i].im);
             energy += e * me + od * mo - (e * mo - od * me).abs();
         }
         let energy = (energy - t).max(0.0);
-        let width = (sum_a[i] / (max_a[i] + EPS) - 1.0) / (p.nscale as f64 - 1.0);
+        let width = (k.sum_a / (k.max_a + EPS) - 1.0) / (p.nscale as f64 - 1.0);
         let weight = 1.0 / (1.0 + (p.g * (p.cut_off - width)).exp());
         // Kovesi divides without ε; a zero amplitude only occurs with zero energy.
-        pc[i] = if sum_a[i] > 0.0 {
-            weight * energy / sum_a[i]
+        *out = if k.sum_a > 0.0 {
+            weight * energy / k.sum_a
         } else {
             0.0
         };
     }
     if bank.orient[o].transposed {
-        (pc, sum_a)
+        pc_out.copy_from_slice(pc);
+        for (a, k) in amp_out.iter_mut().zip(acc.iter()) {
+            *a = k.sum_a;
+        }
     } else {
         // The response came out transposed (`W × H`): bring both maps back.
-        let mut pc_n = vec![0.0; n];
-        transpose(&pc, &mut pc_n, w, h);
-        let mut a_n = vec![0.0; n];
-        transpose(&sum_a, &mut a_n, w, h);
-        (pc_n, a_n)
+        transpose(pc, pc_out, w, h);
+        for (a, k) in a0.iter_mut().zip(acc.iter()) {
+            *a = k.sum_a;
+        }
+        transpose(a0, amp_out, w, h);
     }
 }
 
