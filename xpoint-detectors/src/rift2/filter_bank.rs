@@ -165,17 +165,14 @@ fn zero_lines(v: &[f64], len: usize) -> Vec<bool> {
 fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
     let n = w * h;
     let mut radius = vec![0.0; n];
-    let mut sin_t = vec![0.0; n];
-    let mut cos_t = vec![0.0; n];
+    let mut theta = vec![0.0; n];
     for iy in 0..h {
         let fy = freq(iy, h);
         for ix in 0..w {
             let fx = freq(ix, w);
             let j = iy * w + ix;
             radius[j] = (fx * fx + fy * fy).sqrt();
-            let (st, ct) = (-fy).atan2(fx).sin_cos();
-            sin_t[j] = st;
-            cos_t[j] = ct;
+            theta[j] = (-fy).atan2(fx);
         }
     }
     let lowpass: Vec<f64> = radius
@@ -183,17 +180,19 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         .map(|&r| 1.0 / (1.0 + (r / 0.45).powi(30)))
         .collect();
     radius[0] = 1.0;
+    // ln(r / f0) = ln r − ln f0: one logarithm per frequency serves every scale.
+    let ln_r: Vec<f64> = radius.iter().map(|&r| r.ln()).collect();
     let log_sigma2 = 2.0 * p.sigma_onf.ln().powi(2);
     // The inverse FFT's 1/(H·W) is folded into the radial part.
     let norm = 1.0 / n as f64;
     let radial_n: Vec<Vec<f64>> = (0..p.nscale)
         .into_par_iter()
         .map(|s| {
-            let f0 = 1.0 / (p.min_wavelength * p.mult.powi(s as i32));
-            let mut g: Vec<f64> = radius
+            let ln_f0 = (1.0 / (p.min_wavelength * p.mult.powi(s as i32))).ln();
+            let mut g: Vec<f64> = ln_r
                 .iter()
                 .zip(&lowpass)
-                .map(|(&r, &lp)| (-(r / f0).ln().powi(2) / log_sigma2).exp() * lp * norm)
+                .map(|(&lr, &lp)| (-(lr - ln_f0).powi(2) / log_sigma2).exp() * lp * norm)
                 .collect();
             g[0] = 0.0;
             g
@@ -211,15 +210,21 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         .into_par_iter()
         .map(|o| {
             let phi = o as f64 * PI / p.norient as f64;
-            let (sp, cp) = phi.sin_cos();
-            let spread: Vec<f64> = sin_t
+            let spread: Vec<f64> = theta
                 .iter()
-                .zip(&cos_t)
-                .map(|(&st, &ct)| {
-                    let ds = st * cp - ct * sp;
-                    let dc = ct * cp + st * sp;
-                    let dtheta = (ds.atan2(dc).abs() * p.norient as f64 / 2.0).min(PI);
-                    (dtheta.cos() + 1.0) / 2.0
+                .map(|&t| {
+                    // Angular distance to the orientation, wrapped to [0, π].
+                    let mut d = (t - phi).abs();
+                    if d > PI {
+                        d = 2.0 * PI - d;
+                    }
+                    let dtheta = d * p.norient as f64 / 2.0;
+                    // cos π + 1 = 0 exactly: the wedge's outside needs no cosine.
+                    if dtheta >= PI {
+                        0.0
+                    } else {
+                        (dtheta.cos() + 1.0) / 2.0
+                    }
                 })
                 .collect();
             let mut spread_t = vec![0.0; n];
