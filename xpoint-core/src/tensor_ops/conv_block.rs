@@ -8,8 +8,11 @@
 
 use candle_core::{Device, Tensor};
 
-use super::conv_direct::{conv_padded, crop_into, pad_plane, PadMode, Plane};
+use super::conv_direct::{
+    conv_padded_into, crop_into, give_scratch, pad_plane_into, take_scratch, PadMode, Plane,
+};
 use super::layers::{BatchNorm2d, Conv2d};
+use super::util::with_f32;
 use crate::{Error, Result};
 
 /// What follows the convolution (and its bias).
@@ -83,7 +86,6 @@ pub fn conv_block_eval(
     } else {
         PadMode::Zeros
     };
-    let xs = vec_of(x)?;
     let ws = vec_of(conv.weight())?;
     let bias = match conv.bias() {
         Some(t) => vec_of(t)?,
@@ -124,9 +126,23 @@ pub fn conv_block_eval(
     let (ho, wo) = p.out_hw();
     let mut out = vec![0f32; b * o * ho * wo];
     let chw = c * h * w;
-    for (bi, dst) in out.chunks_exact_mut(o * ho * wo).enumerate() {
-        let padded = pad_plane(&xs[bi * chw..(bi + 1) * chw], &p, mode);
-        crop_into(&conv_padded(&padded, &ws, &p), &p, dst, &f);
+    let (mut padded, mut wide) = (take_scratch(), take_scratch());
+    let mut run = |xs: &[f32]| {
+        for (bi, dst) in out.chunks_exact_mut(o * ho * wo).enumerate() {
+            pad_plane_into(&xs[bi * chw..(bi + 1) * chw], &p, mode, &mut padded);
+            conv_padded_into(&padded, &ws, &p, &mut wide);
+            crop_into(&wide, &p, dst, &f);
+        }
+    };
+    // The input is read in place when it is contiguous f32 on the CPU (the usual case).
+    let in_place = x.dtype() == candle_core::DType::F32
+        && x.device().is_cpu()
+        && x.is_contiguous()
+        && with_f32(x, "conv block", &mut run).is_ok();
+    if !in_place {
+        run(&vec_of(x)?);
     }
+    give_scratch(padded);
+    give_scratch(wide);
     Ok(Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?)
 }

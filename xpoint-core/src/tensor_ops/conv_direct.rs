@@ -8,6 +8,8 @@
 //! Shapes: input `C×H×W` per image, kernel `O×C×kh×kw`, padded plane `C×Hp×Wp` with
 //! `Hp = H + 2·ph`, `Wp = W + 2·pw`, output `O×Ho×Wo`.
 
+use std::sync::Mutex;
+
 use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
@@ -62,32 +64,82 @@ pub(crate) fn reflect(i: isize, n: usize) -> usize {
 
 /// The padded copy of one image `C×H×W` (see [`Plane::padded_len`]).
 pub(crate) fn pad_plane(x: &[f32], p: &Plane, mode: PadMode) -> Vec<f32> {
+    let mut out = Vec::new();
+    pad_plane_into(x, p, mode, &mut out);
+    out
+}
+
+/// [`pad_plane`] into `out`, whose earlier contents are all overwritten.
+pub(crate) fn pad_plane_into(x: &[f32], p: &Plane, mode: PadMode, out: &mut Vec<f32>) {
     let (hp, wp) = p.padded();
-    let mut out = vec![0f32; p.padded_len()];
-    out[..p.c * hp * wp]
+    resize_stale(out, p.padded_len());
+    let (planes, tail) = out.split_at_mut(p.c * hp * wp);
+    tail.fill(0.0);
+    planes
         .par_chunks_mut(hp * wp)
         .enumerate()
         .for_each(|(ci, dst)| {
             let src = &x[ci * p.h * p.w..(ci + 1) * p.h * p.w];
             for yp in 0..hp {
                 let y = yp as isize - p.ph as isize;
+                let d = &mut dst[yp * wp..(yp + 1) * wp];
                 let row = match mode {
-                    PadMode::Zeros if y < 0 || y >= p.h as isize => continue,
+                    PadMode::Zeros if y < 0 || y >= p.h as isize => {
+                        d.fill(0.0);
+                        continue;
+                    }
                     PadMode::Zeros => y as usize,
                     PadMode::Reflect => reflect(y, p.h),
                 };
                 let s = &src[row * p.w..(row + 1) * p.w];
-                let d = &mut dst[yp * wp..(yp + 1) * wp];
                 d[p.pw..p.pw + p.w].copy_from_slice(s);
-                if mode == PadMode::Reflect {
-                    for k in 0..p.pw {
-                        d[p.pw - 1 - k] = s[reflect(k as isize + 1, p.w)];
-                        d[p.pw + p.w + k] = s[reflect(p.w as isize - 2 - k as isize, p.w)];
-                    }
+                for k in 0..p.pw {
+                    let (left, right) = match mode {
+                        PadMode::Zeros => (0.0, 0.0),
+                        PadMode::Reflect => (
+                            s[reflect(k as isize + 1, p.w)],
+                            s[reflect(p.w as isize - 2 - k as isize, p.w)],
+                        ),
+                    };
+                    d[p.pw - 1 - k] = left;
+                    d[p.pw + p.w + k] = right;
                 }
             }
         });
-    out
+}
+
+/// Sets `v`'s length to `len` without clearing what it held (only new elements are zeroed):
+/// for buffers that are overwritten entirely.
+fn resize_stale(v: &mut Vec<f32>, len: usize) {
+    if v.len() >= len {
+        v.truncate(len);
+    } else {
+        v.resize(len, 0.0);
+    }
+}
+
+/// Scratch buffers of earlier eval convolutions (padded planes and padded-width outputs of up
+/// to 64×512×640 floats): reusing them spares the page faults and zeroing of fresh memory on
+/// every layer. At most [`SCRATCH_KEPT`] are kept.
+static SCRATCH: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+const SCRATCH_KEPT: usize = 2;
+
+/// A scratch buffer (contents unspecified) from the pool, or an empty one.
+pub(crate) fn take_scratch() -> Vec<f32> {
+    SCRATCH
+        .lock()
+        .ok()
+        .and_then(|mut p| p.pop())
+        .unwrap_or_default()
+}
+
+/// Returns a scratch buffer to the pool.
+pub(crate) fn give_scratch(v: Vec<f32>) {
+    if let Ok(mut p) = SCRATCH.lock() {
+        if p.len() < SCRATCH_KEPT {
+            p.push(v);
+        }
+    }
 }
 
 /// Output columns (on the padded width) per GEMM tile: a tile of the output and of each view
@@ -97,12 +149,20 @@ const TILE: usize = 2048;
 /// `O × Ho·Wp` (padded-width layout) convolution of one padded image with `kernel`
 /// (`O×C×kh×kw`, the PyTorch layout) — garbage in the last `Wp − Wo` columns of each row.
 pub(crate) fn conv_padded(padded: &[f32], kernel: &[f32], p: &Plane) -> Vec<f32> {
+    let mut out = Vec::new();
+    conv_padded_into(padded, kernel, p, &mut out);
+    out
+}
+
+/// [`conv_padded`] into `out`, whose earlier contents are all overwritten (the first tap's
+/// GEMM does not read its destination).
+pub(crate) fn conv_padded_into(padded: &[f32], kernel: &[f32], p: &Plane, out: &mut Vec<f32>) {
     let (hp, wp) = p.padded();
     let (ho, _) = p.out_hw();
     let n = ho * wp;
     let taps = p.kh * p.kw;
     let ckk = p.c * taps;
-    let mut out = vec![0f32; p.o * n];
+    resize_stale(out, p.o * n);
     // Tiles own disjoint column ranges of every output row; each is computed by one thread.
     let tiles: Vec<(usize, usize)> = (0..n)
         .step_by(TILE)
@@ -142,7 +202,6 @@ pub(crate) fn conv_padded(padded: &[f32], kernel: &[f32], p: &Plane) -> Vec<f32>
             }
         }
     });
-    out
 }
 
 /// Spreads an output gradient `O×Ho×Wo` onto the padded width (`O×Ho·Wp`, zero garbage
@@ -214,11 +273,11 @@ pub(crate) fn direct_pays(c: usize, kh: usize, kw: usize) -> bool {
 
 /// Writes the valid `Ho×Wo` part of a padded-width result into `dst` (`O×Ho×Wo`), through
 /// `f(o, value)` (the identity, or a fused bias / activation / batch-norm epilogue).
-pub(crate) fn crop_into(
+pub(crate) fn crop_into<F: Fn(usize, f32) -> f32 + Sync>(
     padded_out: &[f32],
     p: &Plane,
     dst: &mut [f32],
-    f: &(dyn Fn(usize, f32) -> f32 + Sync),
+    f: &F,
 ) {
     let (_, wp) = p.padded();
     let (ho, wo) = p.out_hw();
