@@ -15,6 +15,7 @@ pub mod metrics;
 pub mod model;
 pub mod pipeline;
 pub mod plot;
+pub mod pool;
 pub mod registry;
 pub mod tensor_ops;
 pub mod traits;

@@ -8,9 +8,7 @@
 
 use candle_core::{Device, Tensor};
 
-use super::conv_direct::{
-    conv_padded_into, crop_into, give_scratch, pad_plane_into, take_scratch, PadMode, Plane,
-};
+use super::conv_direct::{conv_padded_into, crop_into, pad_plane_into, PadMode, Plane, SCRATCH};
 use super::layers::{BatchNorm2d, Conv2d};
 use super::util::with_f32;
 use crate::{Error, Result};
@@ -126,7 +124,7 @@ pub fn conv_block_eval(
     let (ho, wo) = p.out_hw();
     let mut out = vec![0f32; b * o * ho * wo];
     let chw = c * h * w;
-    let (mut padded, mut wide) = (take_scratch(), take_scratch());
+    let (mut padded, mut wide) = (SCRATCH.take(), SCRATCH.take());
     let mut run = |xs: &[f32]| {
         for (bi, dst) in out.chunks_exact_mut(o * ho * wo).enumerate() {
             pad_plane_into(&xs[bi * chw..(bi + 1) * chw], &p, mode, &mut padded);
@@ -142,7 +140,7 @@ pub fn conv_block_eval(
     if !in_place {
         run(&vec_of(x)?);
     }
-    give_scratch(padded);
-    give_scratch(wide);
+    SCRATCH.give(padded);
+    SCRATCH.give(wide);
     Ok(Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?)
 }

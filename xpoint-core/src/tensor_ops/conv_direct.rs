@@ -8,10 +8,10 @@
 //! Shapes: input `C×H×W` per image, kernel `O×C×kh×kw`, padded plane `C×Hp×Wp` with
 //! `Hp = H + 2·ph`, `Wp = W + 2·pw`, output `O×Ho×Wo`.
 
-use std::sync::Mutex;
-
 use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
+
+use crate::pool::Pool;
 
 /// How the border is filled.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,28 +119,9 @@ fn resize_stale(v: &mut Vec<f32>, len: usize) {
 }
 
 /// Scratch buffers of earlier eval convolutions (padded planes and padded-width outputs of up
-/// to 64×512×640 floats): reusing them spares the page faults and zeroing of fresh memory on
-/// every layer. At most [`SCRATCH_KEPT`] are kept.
-static SCRATCH: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
-const SCRATCH_KEPT: usize = 2;
-
-/// A scratch buffer (contents unspecified) from the pool, or an empty one.
-pub(crate) fn take_scratch() -> Vec<f32> {
-    SCRATCH
-        .lock()
-        .ok()
-        .and_then(|mut p| p.pop())
-        .unwrap_or_default()
-}
-
-/// Returns a scratch buffer to the pool.
-pub(crate) fn give_scratch(v: Vec<f32>) {
-    if let Ok(mut p) = SCRATCH.lock() {
-        if p.len() < SCRATCH_KEPT {
-            p.push(v);
-        }
-    }
-}
+/// to 64×514×642 floats): reusing them spares the page faults and zeroing of fresh memory on
+/// every layer.
+pub(crate) static SCRATCH: Pool<Vec<f32>> = Pool::new(2);
 
 /// Output columns (on the padded width) per GEMM tile: a tile of the output and of each view
 /// stays in the caches across the `kh·kw` accumulations.

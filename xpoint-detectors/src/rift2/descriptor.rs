@@ -6,9 +6,6 @@
 //! Shapes: MIM row-major `H × W` (values `0..norient` internally); descriptor
 //! `grid · grid · nbin` (216 for the defaults), L2-normalised, f32.
 
-/// The most histogram bins a descriptor may have (`norient` is at most 32).
-pub const MAX_BINS: usize = 32;
-
 /// Descriptor settings shared by every keypoint.
 #[derive(Clone, Copy, Debug)]
 pub struct DescParams {
@@ -91,24 +88,21 @@ fn rotated_patch(
 }
 
 /// Histogram bin of value `v`: Python `np.histogram` with edges `1, 2, …, nbin + 1` (last bin
-/// closed); MATLAB `hist` with centres `1..nbin` (nearest centre, ends open). `nbin` stands
-/// for "not counted" (outside the Python edges, or NaN). Branch-free but for NaN.
-#[inline(always)]
-fn bin_of(v: f64, nbin: usize, python_compat: bool) -> usize {
+/// closed); MATLAB `hist` with centres `1..nbin` (nearest centre, ends open). `None` for NaN
+/// (an out-of-image sample) and, in Python, for values outside the edges.
+fn bin_of(v: f64, nbin: usize, python_compat: bool) -> Option<usize> {
     if v.is_nan() {
-        return nbin;
+        return None;
     }
     if python_compat {
         let top = nbin as f64 + 1.0;
-        let b = (floor_i(v - 1.0).max(0) as usize).min(nbin - 1);
-        if (1.0..=top).contains(&v) {
-            b
-        } else {
-            nbin
+        if !(1.0..=top).contains(&v) {
+            return None;
         }
+        Some(((v - 1.0) as usize).min(nbin - 1))
     } else {
         // Centres 1..nbin: the edges are the midpoints 1.5, 2.5, …
-        floor_i(v - 0.5).clamp(0, nbin as i64 - 1) as usize
+        Some(floor_i(v - 0.5).clamp(0, nbin as i64 - 1) as usize)
     }
 }
 
@@ -127,17 +121,16 @@ fn cell_bounds(side: usize, grid: usize, python_compat: bool) -> Vec<usize> {
         .collect()
 }
 
-/// The descriptor layout shared by every keypoint: which cell each patch row and column falls
-/// in, and where each (cell, bin) count goes in the flattened descriptor.
+/// The descriptor layout shared by every keypoint: where each patch row's and column's cell
+/// lives in the flattened descriptor.
 pub struct Describer {
     p: DescParams,
-    /// Per patch row, its cell row's first slot in the working histogram.
-    row_slot: Vec<usize>,
-    /// Per patch column, its cell column's offset in the working histogram.
-    col_slot: Vec<usize>,
-    /// Descriptor index of each working slot `cell · (nbin + 1) + bin` (`usize::MAX` for the
-    /// extra "not counted" bin of each cell).
-    out_index: Vec<usize>,
+    /// Per patch row, the offset of its cell row.
+    row_off: Vec<usize>,
+    /// Per patch column, the offset of its cell column.
+    col_off: Vec<usize>,
+    /// Distance between successive bins of one cell.
+    bin_stride: usize,
 }
 
 impl Describer {
@@ -150,26 +143,18 @@ impl Describer {
         for c in 0..grid {
             cell_of[bounds[c]..bounds[c + 1]].fill(c);
         }
-        let slots = nbin + 1;
-        let mut out_index = vec![usize::MAX; grid * grid * slots];
-        for row in 0..grid {
-            for col in 0..grid {
-                for b in 0..nbin {
-                    // Python flattens (cell row, cell col, bin) row-major; MATLAB column-major
-                    // over the same axes, i.e. (bin, cell col, cell row).
-                    out_index[(row * grid + col) * slots + b] = if p.python_compat {
-                        (row * grid + col) * nbin + b
-                    } else {
-                        b * grid * grid + col * grid + row
-                    };
-                }
-            }
-        }
+        // Python flattens (cell row, cell col, bin) row-major; MATLAB column-major over the
+        // same axes, i.e. (bin, cell col, cell row).
+        let (row_stride, col_stride, bin_stride) = if p.python_compat {
+            (grid * nbin, nbin, 1)
+        } else {
+            (1, grid, grid * grid)
+        };
         Describer {
             p,
-            row_slot: cell_of.iter().map(|&c| c * grid * slots).collect(),
-            col_slot: cell_of.iter().map(|&c| c * slots).collect(),
-            out_index,
+            row_off: cell_of.iter().map(|&c| c * row_stride).collect(),
+            col_off: cell_of.iter().map(|&c| c * col_stride).collect(),
+            bin_stride,
         }
     }
 
@@ -204,41 +189,36 @@ impl Describer {
             offset,
             patch,
         );
-        // Consecutive samples often hit the same bin: counting into four interleaved copies
-        // keeps the increments from waiting on each other. Slot `nbin` collects the samples
-        // that are not counted.
-        let mut dominant = [[0u32; MAX_BINS + 1]; 4];
-        for (i, &v) in patch.iter().enumerate() {
-            dominant[i & 3][bin_of(v, nbin, compat)] += 1;
+        let mut dominant = vec![0usize; nbin];
+        for &v in patch.iter() {
+            if let Some(b) = bin_of(v, nbin, compat) {
+                dominant[b] += 1;
+            }
         }
         // First maximum, as numpy's argmax and MATLAB's max; MATLAB's index is 1-based.
-        let count = |b: usize| dominant.iter().map(|d| d[b]).sum::<u32>();
         let mut idx = 0;
-        let mut best = count(0);
-        for b in 1..nbin {
-            let c = count(b);
-            if c > best {
-                (idx, best) = (b, c);
+        for (b, &c) in dominant.iter().enumerate() {
+            if c > dominant[idx] {
+                idx = b;
             }
         }
         let idx = if compat { idx } else { idx + 1 } as f64;
         let n = nbin as f64;
-        let len = self.out_index.len();
-        let mut copies = vec![0u32; 4 * len];
-        for (line, &row_slot) in patch.chunks_exact(side).zip(&self.row_slot) {
-            for (j, (&v, &col_slot)) in line.iter().zip(&self.col_slot).enumerate() {
-                let s = v - idx + 1.0;
-                // Python wraps s < 0; the MATLAB variant also wraps s = 0 (the 0 → nbin fix:
-                // MATLAB itself leaves s = 0 in bin 1). Adding 0 leaves s unchanged.
-                let wrap = if compat { s < 0.0 } else { s <= 0.0 };
-                let s = s + n * f64::from(u8::from(wrap));
-                copies[(j & 3) * len + row_slot + col_slot + bin_of(s, nbin, compat)] += 1;
-            }
-        }
         let mut hist = vec![0u32; p.grid * p.grid * nbin];
-        for (k, &o) in self.out_index.iter().enumerate() {
-            if o != usize::MAX {
-                hist[o] = copies[k] + copies[len + k] + copies[2 * len + k] + copies[3 * len + k];
+        for (line, &row_off) in patch.chunks_exact(side).zip(&self.row_off) {
+            for (&v, &col_off) in line.iter().zip(&self.col_off) {
+                let mut s = v - idx + 1.0;
+                if compat {
+                    if s < 0.0 {
+                        s += n;
+                    }
+                } else if s <= 0.0 {
+                    // The 0 → nbin wrap fix: MATLAB wraps only s < 0, leaving s = 0 in bin 1.
+                    s += n;
+                }
+                if let Some(b) = bin_of(s, nbin, compat) {
+                    hist[row_off + col_off + b * self.bin_stride] += 1;
+                }
             }
         }
         let norm = hist
@@ -266,17 +246,17 @@ mod tests {
 
     #[test]
     fn histogram_bins() {
-        assert_eq!(bin_of(0.0, 6, true), 6);
-        assert_eq!(bin_of(0.99, 6, true), 6);
-        assert_eq!(bin_of(1.0, 6, true), 0);
-        assert_eq!(bin_of(7.0, 6, true), 5);
-        assert_eq!(bin_of(6.99, 6, true), 5);
-        assert_eq!(bin_of(7.01, 6, true), 6);
-        assert_eq!(bin_of(f64::NAN, 6, true), 6);
-        assert_eq!(bin_of(0.0, 6, false), 0);
-        assert_eq!(bin_of(1.49, 6, false), 0);
-        assert_eq!(bin_of(1.5, 6, false), 1);
-        assert_eq!(bin_of(9.0, 6, false), 5);
-        assert_eq!(bin_of(f64::NAN, 6, false), 6);
+        assert_eq!(bin_of(0.0, 6, true), None);
+        assert_eq!(bin_of(0.99, 6, true), None);
+        assert_eq!(bin_of(1.0, 6, true), Some(0));
+        assert_eq!(bin_of(7.0, 6, true), Some(5));
+        assert_eq!(bin_of(6.99, 6, true), Some(5));
+        assert_eq!(bin_of(7.01, 6, true), None);
+        assert_eq!(bin_of(f64::NAN, 6, true), None);
+        assert_eq!(bin_of(0.0, 6, false), Some(0));
+        assert_eq!(bin_of(1.49, 6, false), Some(0));
+        assert_eq!(bin_of(1.5, 6, false), Some(1));
+        assert_eq!(bin_of(9.0, 6, false), Some(5));
+        assert_eq!(bin_of(f64::NAN, 6, false), None);
     }
 }

@@ -38,15 +38,9 @@ pub struct FastCorner {
     pub score: i32,
 }
 
-/// The largest `min` over 9 contiguous circle pixels of `d` (circularly), i.e. how far the
-/// most uniform arc sits on one side of the centre.
-#[cfg(test)]
-fn best_arc(d: &[i32; 16]) -> i32 {
-    best_arcs(d).0
-}
-
-/// `(max over arcs of min d, max over arcs of min −d)`: the best 9-arcs of darker and of
-/// brighter neighbours at once. The windowed minima and maxima are built by doubling
+/// `(max over arcs of min d, max over arcs of min −d)`: the largest `min` over 9 contiguous
+/// circle pixels (circularly) of the darker and of the brighter differences, i.e. how far the
+/// most uniform arc sits on either side of the centre. The windowed minima and maxima are built by doubling
 /// (2, 4, 8, then 9 wide) over the circle unrolled twice, which the compiler vectorises.
 fn best_arcs(d: &[i32; 16]) -> (i32, i32) {
     let mut dd = [0i32; 32];
@@ -200,13 +194,13 @@ mod tests {
         for v in d.iter_mut().take(9) {
             *v = 7;
         }
-        assert_eq!(best_arc(&d), 7);
+        assert_eq!(best_arcs(&d).0, 7);
         d[4] = 2;
-        assert_eq!(best_arc(&d), 2);
+        assert_eq!(best_arcs(&d).0, 2);
         let mut e = [7i32; 16];
         for v in e.iter_mut().step_by(2) {
             *v = -1;
         }
-        assert_eq!(best_arc(&e), -1);
+        assert_eq!(best_arcs(&e).0, -1);
     }
 }

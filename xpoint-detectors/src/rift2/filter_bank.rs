@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use rayon::prelude::*;
 use rustfft::{Fft, FftPlanner};
+use xpoint_core::pool::Pool;
 
 use super::phase_congruency::{Cplx, PcParams};
 
@@ -39,10 +40,11 @@ pub(crate) struct FilterBank {
     /// Scratch length that serves every plan above.
     pub(crate) fft_scratch_len: usize,
     /// Work buffers of earlier runs on this size, reused so that a run neither allocates nor
-    /// touches fresh pages (each response is `H·W` complex values: 5 MB at 640×512).
-    pub(crate) pool: Mutex<Vec<Workspace>>,
+    /// touches fresh pages (each response is `H·W` complex values: 5 MB at 640×512); one per
+    /// orientation running at once.
+    pub(crate) workspaces: Pool<Workspace>,
     /// `H·W` maps of earlier runs (per-orientation phase congruency and amplitude).
-    pub(crate) maps: Mutex<Vec<Vec<f64>>>,
+    pub(crate) maps: Pool<Vec<f64>>,
 }
 
 /// The buffers of one orientation's phase congruency: the first-pass lines, the responses
@@ -64,48 +66,6 @@ pub(crate) struct Acc {
     pub(crate) sum_e: f64,
     pub(crate) sum_o: f64,
     pub(crate) max_a: f64,
-}
-
-impl FilterBank {
-    /// A workspace from the pool, or a new one.
-    pub(crate) fn take_workspace(&self) -> Workspace {
-        self.pool
-            .lock()
-            .ok()
-            .and_then(|mut p| p.pop())
-            .unwrap_or_default()
-    }
-
-    /// `k` maps of `n` values from the pool (contents unspecified), or new ones.
-    pub(crate) fn take_maps(&self, k: usize, n: usize) -> Vec<Vec<f64>> {
-        let mut out = self
-            .maps
-            .lock()
-            .map(|mut p| {
-                let at = p.len().saturating_sub(k);
-                p.split_off(at)
-            })
-            .unwrap_or_default();
-        out.resize_with(k, Vec::new);
-        for m in &mut out {
-            m.resize(n, 0.0);
-        }
-        out
-    }
-
-    /// Returns maps to the pool.
-    pub(crate) fn give_maps(&self, maps: Vec<Vec<f64>>) {
-        if let Ok(mut p) = self.maps.lock() {
-            p.extend(maps);
-        }
-    }
-
-    /// Returns a workspace to the pool.
-    pub(crate) fn give_workspace(&self, ws: Workspace) {
-        if let Ok(mut p) = self.pool.lock() {
-            p.push(ws);
-        }
-    }
 }
 
 type BankKey = (usize, usize, [u64; 3], usize, usize);
@@ -271,8 +231,8 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         ifft_w,
         ifft_h,
         fft_scratch_len,
-        pool: Mutex::new(Vec::new()),
-        maps: Mutex::new(Vec::new()),
+        workspaces: Pool::new(p.norient),
+        maps: Pool::new(2 * p.norient),
     }
 }
 

@@ -10,10 +10,9 @@
 //! both 1-D passes run over contiguous lines.
 
 use std::f64::consts::PI;
-
-use rayon::prelude::*;
 use std::sync::Arc;
 
+use rayon::prelude::*;
 use rustfft::num_complex::Complex;
 use rustfft::Fft;
 
@@ -75,15 +74,22 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         transposed: &spec_t,
     };
 
-    let mut maps = bank.take_maps(2 * p.norient, n);
+    // Every pixel of these maps is written below, so stale contents from the pool are fine.
+    let mut maps: Vec<Vec<f64>> = (0..2 * p.norient)
+        .map(|_| {
+            let mut m = bank.maps.take();
+            m.resize(n, 0.0);
+            m
+        })
+        .collect();
     let (pcs, amps) = maps.split_at_mut(p.norient);
     pcs.par_iter_mut()
         .zip(amps.par_iter_mut())
         .enumerate()
         .for_each(|(o, (pc, amp))| {
-            let mut ws = bank.take_workspace();
+            let mut ws = bank.workspaces.take();
             orientation_pc(&spec, &bank, o, w, h, p, &mut ws, pc, amp);
-            bank.give_workspace(ws);
+            bank.workspaces.give(ws);
         });
 
     let angles: Vec<(f64, f64)> = (0..p.norient)
@@ -123,7 +129,9 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
                 *m = (x2 + y2 + denom) / 2.0;
             }
         });
-    bank.give_maps(maps);
+    for m in maps {
+        bank.maps.give(m);
+    }
     PhaseCongruency {
         width: w,
         height: h,
