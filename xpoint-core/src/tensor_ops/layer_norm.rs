@@ -43,7 +43,7 @@ fn rows_per_task(c: usize) -> usize {
 }
 
 /// Mean and `1/√(var + eps)` of one row, accumulated in f64.
-fn row_stats(x: &[f32], eps: f64) -> (f32, f32) {
+pub(crate) fn row_stats(x: &[f32], eps: f64) -> (f32, f32) {
     let n = x.len().max(1) as f64;
     let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
     let var = x

@@ -16,6 +16,7 @@ mod conv;
 mod conv_block;
 mod conv_direct;
 mod conv_train;
+mod eval;
 pub mod gradcheck;
 mod grid_sample;
 mod layer_norm;
@@ -27,11 +28,13 @@ mod params;
 mod pool;
 mod selective_scan;
 mod shuffle;
+mod small_matmul;
 mod util;
 
 pub use activation::{drop_path, dropout, gelu, relu, silu, softmax, softplus};
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
+pub use eval::{add_rows, gelu_in_place, layer_norm_rows, linear_rows, matmul_into, F32View};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
@@ -45,3 +48,5 @@ pub use selective_scan::{
     selective_scan_reference,
 };
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};
+pub use small_matmul::matmul_small;
+pub use util::with_f32;

@@ -15,8 +15,15 @@
 //! reference's `relative_position_index` and `relative_coords_table` buffers are not parameters).
 
 use candle_core::Tensor;
-use xpoint_core::tensor_ops::{l2_normalize, relu, softmax, ParamInit, Scope};
+use xpoint_core::tensor_ops::{
+    l2_normalize, linear_rows, relu, softmax, F32View, ParamInit, Scope,
+};
 use xpoint_core::Result;
+
+use super::fused::{attend, Geometry, Logits};
+
+/// The `eps` of v2's unit q and k rows (`F.normalize`'s default).
+const COSINE_EPS: f32 = 1e-12;
 
 /// Hidden width of the v2 continuous position bias MLP.
 const CPB_HIDDEN: usize = 512;
@@ -172,6 +179,11 @@ impl WindowAttention {
         })
     }
 
+    /// Number of heads.
+    pub(crate) fn heads(&self) -> usize {
+        self.heads
+    }
+
     /// The per-head bias `h×N×N` for a `w×w` window.
     fn position_bias(&self, w: usize) -> Result<Tensor> {
         let n = w * w;
@@ -204,20 +216,106 @@ impl WindowAttention {
         Ok(b.permute((2, 0, 1))?.contiguous()?)
     }
 
+    /// [`Self::position_bias`] on plain data (the inference path; no candle ops, whose thread
+    /// pool would compete with the GEMMs').
+    fn position_bias_rows(&self, w: usize) -> Result<Vec<f32>> {
+        let (n, h) = (w * w, self.heads);
+        let (table, t) = match &self.bias {
+            PositionBias::Continuous {
+                fc1_w,
+                fc1_b,
+                fc2_w,
+            } => {
+                let (f1w, f1b) = (F32View::new(fc1_w, "cpb")?, F32View::new(fc1_b, "cpb")?);
+                let f2w = F32View::new(fc2_w, "cpb")?;
+                let coords = relative_coords_table(w);
+                let mut hdn = linear_rows(&coords, 2, f1w.as_slice(), Some(f1b.as_slice()))?;
+                hdn.iter_mut().for_each(|v| *v = v.max(0.0));
+                let mut t = linear_rows(&hdn, CPB_HIDDEN, f2w.as_slice(), None)?;
+                t.iter_mut()
+                    .for_each(|v| *v = 1.0 / ((-*v).exp() + 1.0) * 16.0);
+                (t, w)
+            }
+            PositionBias::Table { table, window } => {
+                if w > *window {
+                    return Err(xpoint_core::Error::msg(format!(
+                        "swin attention: window {w} exceeds the bias table's window {window}"
+                    )));
+                }
+                (table.flatten_all()?.to_vec1()?, *window)
+            }
+        };
+        let idx = relative_index(w, t);
+        let mut out = vec![0f32; h * n * n];
+        for (ij, &r) in idx.iter().enumerate() {
+            for head in 0..h {
+                out[head * n * n + ij] = table[r as usize * h + head];
+            }
+        }
+        Ok(out)
+    }
+
+    /// The qkv projection of tokens `x` (`T×C` → `T×3C`).
+    fn qkv(&self, x: &Tensor) -> Result<Tensor> {
+        match (&self.qkv_b, &self.qv_bias) {
+            (Some(b), _) => linear2d(x, &self.qkv_w, Some(b)),
+            (None, Some((q, v))) => {
+                let b = Tensor::cat(&[q, &q.zeros_like()?, v], 0)?;
+                linear2d(x, &self.qkv_w, Some(&b))
+            }
+            (None, None) => linear2d(x, &self.qkv_w, None),
+        }
+    }
+
+    /// The inference path, with no autograd graph: attends within the `w×w` windows of the
+    /// token rows `x` (`B×H×W×C` flattened, `H` and `W` multiples of `w`) cyclically shifted by
+    /// `g.shift`, with the region mask when the shift is non-zero; see [`super::fused`].
+    pub(crate) fn forward_rows(&self, x: &[f32], g: Geometry) -> Result<Vec<f32>> {
+        let d = self.dim / self.heads;
+        let bias = self.position_bias_rows(g.window)?;
+        let scale: Option<Vec<f32>> = match &self.logit_scale {
+            Some(ls) => {
+                let ls = F32View::new(ls, "logit scale")?;
+                let max = 100f32.ln();
+                Some(ls.as_slice().iter().map(|v| v.min(max).exp()).collect())
+            }
+            None => None,
+        };
+        let logits = match &scale {
+            Some(s) => Logits::Cosine {
+                scale: s,
+                eps: COSINE_EPS,
+            },
+            None => Logits::Dot {
+                scale: (d as f64).powf(-0.5) as f32,
+            },
+        };
+        let qkv_b: Option<Vec<f32>> = match (&self.qkv_b, &self.qv_bias) {
+            (Some(b), _) => Some(F32View::new(b, "qkv bias")?.as_slice().to_vec()),
+            (None, Some((q, v))) => {
+                let mut b = F32View::new(q, "q bias")?.as_slice().to_vec();
+                b.resize(2 * self.dim, 0.0);
+                b.extend_from_slice(F32View::new(v, "v bias")?.as_slice());
+                Some(b)
+            }
+            (None, None) => None,
+        };
+        let qkv_w = F32View::new(&self.qkv_w, "swin qkv weight")?;
+        let qkv = linear_rows(x, self.dim, qkv_w.as_slice(), qkv_b.as_deref())?;
+        let out = attend(&qkv, g, logits, &bias)?;
+        let (pw, pb) = (
+            F32View::new(&self.proj_w, "swin proj weight")?,
+            F32View::new(&self.proj_b, "swin proj bias")?,
+        );
+        linear_rows(&out, self.dim, pw.as_slice(), Some(pb.as_slice()))
+    }
+
     /// Attends within windows `x` (`B'×N×C`, `N = w²`); `mask` (`nW×N×N`, 0 or −100) separates
     /// the regions of shifted windows, `B'` being a multiple of `nW`.
     pub(crate) fn forward(&self, x: &Tensor, w: usize, mask: Option<&Tensor>) -> Result<Tensor> {
         let (bw, n, c) = x.dims3()?;
         let (h, d) = (self.heads, self.dim / self.heads);
-        let x2 = x.reshape((bw * n, c))?;
-        let qkv = match (&self.qkv_b, &self.qv_bias) {
-            (Some(b), _) => linear2d(&x2, &self.qkv_w, Some(b))?,
-            (None, Some((q, v))) => {
-                let b = Tensor::cat(&[q, &q.zeros_like()?, v], 0)?;
-                linear2d(&x2, &self.qkv_w, Some(&b))?
-            }
-            (None, None) => linear2d(&x2, &self.qkv_w, None)?,
-        };
+        let qkv = self.qkv(&x.reshape((bw * n, c))?)?;
         // B'·N × 3C → 3 × B' × h × N × d.
         let qkv = qkv.reshape((bw, n, 3, h, d))?.permute((2, 0, 3, 1, 4))?;
         let q = qkv.get(0)?.contiguous()?;
@@ -225,8 +323,8 @@ impl WindowAttention {
         let v = qkv.get(2)?.contiguous()?;
         let mut attn = match &self.logit_scale {
             Some(ls) => {
-                let qn = l2_normalize(&q, 3, 1e-12)?;
-                let kn = l2_normalize(&k, 3, 1e-12)?;
+                let qn = l2_normalize(&q, 3, COSINE_EPS.into())?;
+                let kn = l2_normalize(&k, 3, COSINE_EPS.into())?;
                 let scale = ls.minimum(100f64.ln())?.exp()?;
                 qn.matmul(&kn.t()?.contiguous()?)?
                     .broadcast_mul(&scale.unsqueeze(0)?)?

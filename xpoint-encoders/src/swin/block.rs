@@ -14,10 +14,14 @@ use std::sync::Mutex;
 
 use candle_core::{Device, Tensor};
 use rand::rngs::StdRng;
-use xpoint_core::tensor_ops::{drop_path, gelu, layer_norm, ParamInit, Scope};
+use xpoint_core::tensor_ops::{
+    add_rows, drop_path, gelu, gelu_in_place, layer_norm, layer_norm_rows, linear_rows, F32View,
+    ParamInit, Scope,
+};
 use xpoint_core::Result;
 
 use super::attention::{linear2d, linear_params, WindowAttention};
+use super::fused::Geometry;
 
 /// LayerNorm epsilon of the reference.
 pub(crate) const LN_EPS: f64 = 1e-5;
@@ -75,6 +79,11 @@ fn reverse(x: &Tensor, w: usize, b: usize, hp: usize, wp: usize) -> Result<Tenso
         .permute(vec![0, 1, 3, 2, 4, 5])?
         .contiguous()?
         .reshape((b, hp, wp, c))?)
+}
+
+/// Borrows a block tensor's data.
+fn view(t: &Tensor) -> Result<F32View<'_>> {
+    F32View::new(t, "swin block")
 }
 
 /// A shifted-window mask keyed by `(Hp, Wp, w, s)`.
@@ -145,14 +154,19 @@ impl SwinBlock {
         Ok(m)
     }
 
-    /// Window attention over `x` (`B×H×W×C`), padding, shifting and masking as needed.
-    fn window_attention(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, h, w, _) = x.dims4()?;
-        let (ws, shift) = if h.min(w) <= self.window {
+    /// Window size and shift for a `h×w` grid.
+    fn window_shift(&self, h: usize, w: usize) -> (usize, usize) {
+        if h.min(w) <= self.window {
             (h.min(w), 0)
         } else {
             (self.window, if self.shifted { self.window / 2 } else { 0 })
-        };
+        }
+    }
+
+    /// Window attention over `x` (`B×H×W×C`), padding, shifting and masking as needed.
+    fn window_attention(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, h, w, _) = x.dims4()?;
+        let (ws, shift) = self.window_shift(h, w);
         let (hp, wp) = (h.div_ceil(ws) * ws, w.div_ceil(ws) * ws);
         let mut t = x
             .pad_with_zeros(1, 0, hp - h)?
@@ -184,8 +198,61 @@ impl SwinBlock {
         Ok(linear2d(&hdn, &self.fc2.0, self.fc2.1.as_ref())?.reshape(dims)?)
     }
 
+    /// The inference path of [`Self::forward`] on token rows, for grids that need no padding:
+    /// each linear layer is one GEMM, the window attention one fused pass, and the norms carry
+    /// the residual adds.
+    fn forward_eval(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = x.dims4()?;
+        let (ws, shift) = self.window_shift(h, w);
+        let g = Geometry {
+            b,
+            h,
+            w,
+            c,
+            heads: self.attn.heads(),
+            window: ws,
+            shift,
+        };
+        let x = x.contiguous()?;
+        let xv = view(&x)?;
+        let xs = xv.as_slice();
+        let (n1w, n1b) = (view(&self.norm1.0)?, view(&self.norm1.1)?);
+        let (n2w, n2b) = (view(&self.norm2.0)?, view(&self.norm2.1)?);
+        let (f1w, f2w) = (view(&self.fc1.0)?, view(&self.fc2.0)?);
+        let f1b = self.fc1.1.as_ref().map(view).transpose()?;
+        let f2b = self.fc2.1.as_ref().map(view).transpose()?;
+        let ln = |y: &[f32], res: Option<&[f32]>, n: (&F32View, &F32View)| {
+            layer_norm_rows(y, res, n.0.as_slice(), n.1.as_slice(), LN_EPS)
+        };
+        let mlp = |t: &[f32]| -> Result<Vec<f32>> {
+            let mut hdn = linear_rows(t, c, f1w.as_slice(), f1b.as_ref().map(F32View::as_slice))?;
+            gelu_in_place(&mut hdn);
+            linear_rows(
+                &hdn,
+                self.fc1.0.dim(0)?,
+                f2w.as_slice(),
+                f2b.as_ref().map(F32View::as_slice),
+            )
+        };
+        let out = if self.post_norm {
+            let a = self.attn.forward_rows(xs, g)?;
+            let x1 = ln(&a, Some(xs), (&n1w, &n1b))?;
+            ln(&mlp(&x1)?, Some(&x1), (&n2w, &n2b))?
+        } else {
+            let a = self.attn.forward_rows(&ln(xs, None, (&n1w, &n1b))?, g)?;
+            let x1 = add_rows(xs, &a)?;
+            add_rows(&x1, &mlp(&ln(&x1, None, (&n2w, &n2b))?)?)?
+        };
+        Ok(Tensor::from_vec(out, (b, h, w, c), x.device())?)
+    }
+
     /// Runs the block on `x` (`B×H×W×C`).
     pub(crate) fn forward(&self, x: &Tensor, train: bool, rng: &mut StdRng) -> Result<Tensor> {
+        let (_, h, w, _) = x.dims4()?;
+        let (ws, _) = self.window_shift(h, w);
+        if !train && h % ws == 0 && w % ws == 0 {
+            return self.forward_eval(x);
+        }
         let ln = |t: &Tensor, n: &(Tensor, Tensor)| layer_norm(t, &n.0, &n.1, LN_EPS);
         let x = if self.post_norm {
             let y = ln(&self.window_attention(x)?, &self.norm1)?;
@@ -217,6 +284,44 @@ mod tests {
         // Token 0 (region 0,0) and token 3 (row 0, col 3: region 0,1) of window 3.
         assert_eq!(v[3][0][3], -100.0);
         assert_eq!(v[3][0][1], 0.0);
+    }
+
+    /// The fused inference path gives the op-by-op path's output (v1 and v2, plain and shifted
+    /// windows, batch 2, a non-square grid, random parameters).
+    #[test]
+    fn fused_inference_matches_the_op_path() {
+        use rand::SeedableRng;
+        use xpoint_core::tensor_ops::ParamStore;
+        for v2 in [false, true] {
+            for shifted in [false, true] {
+                let store = ParamStore::new(3);
+                let spec = BlockSpec {
+                    dim: 12,
+                    heads: 3,
+                    window: 4,
+                    mlp_hidden: 24,
+                    shifted,
+                    drop_path: 0.0,
+                    v2,
+                };
+                let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
+                for (name, v) in store.trainable().unwrap() {
+                    let r = Tensor::rand(-0.8f32, 0.8, v.dims(), &Device::Cpu).unwrap();
+                    store.set(&name, &r).unwrap();
+                }
+                if v2 {
+                    let ls = Tensor::new(&[[[1.0f32]], [[3.0]], [[5.0]]], &Device::Cpu).unwrap();
+                    store.set("b.attn.logit_scale", &ls).unwrap();
+                }
+                let x = Tensor::rand(-1f32, 1., (2, 8, 12, 12), &Device::Cpu).unwrap();
+                let mut rng = StdRng::seed_from_u64(0);
+                let op = block.forward(&x, true, &mut rng).unwrap();
+                let fused = block.forward(&x, false, &mut rng).unwrap();
+                let d = (op - fused).unwrap().abs().unwrap().max_all().unwrap();
+                let d = d.to_scalar::<f32>().unwrap();
+                assert!(d < 1e-5, "v2 {v2}, shifted {shifted}: max |Δ| {d}");
+            }
+        }
     }
 
     #[test]

@@ -16,6 +16,7 @@ mod adapter;
 mod attention;
 mod block;
 mod config;
+mod fused;
 mod merge;
 
 use std::sync::Mutex;

@@ -1,0 +1,293 @@
+//! Inference kernels on plain f32 token rows (`rows × C`, row-major), for the transformer
+//! encoders' eval paths: a linear layer as one GEMM with its bias as the initial output, layer
+//! norm fused with the residual add, and GELU in place. They compute what the differentiable
+//! ops compute, without an autograd graph and without one thread-pool round trip per op.
+
+use candle_core::{Layout, Storage, StorageRef, Tensor};
+use gemm::{gemm, Parallelism};
+use rayon::prelude::*;
+
+use super::layer_norm::row_stats;
+use crate::{Error, Result};
+
+/// A borrowed view of a contiguous f32 CPU tensor; several can be held at once (unlike
+/// [`super::with_f32`]'s closure).
+pub struct F32View<'a> {
+    storage: StorageRef<'a>,
+    start: usize,
+    end: usize,
+}
+
+impl<'a> F32View<'a> {
+    /// Borrows `t`'s data; errors on other devices, dtypes or non-contiguous layouts.
+    pub fn new(t: &'a Tensor, what: &str) -> Result<Self> {
+        let (storage, layout): (_, &Layout) = t.storage_and_layout();
+        let range = layout.contiguous_offsets();
+        let ok = matches!(&*storage, Storage::Cpu(c) if c.as_slice::<f32>().is_ok());
+        match range {
+            Some((start, end)) if ok => Ok(F32View {
+                storage,
+                start,
+                end,
+            }),
+            _ => Err(Error::msg(format!(
+                "{what}: needs a contiguous f32 CPU tensor, got {:?} {:?}",
+                t.dtype(),
+                t.dims()
+            ))),
+        }
+    }
+
+    /// The data.
+    pub fn as_slice(&self) -> &[f32] {
+        match &*self.storage {
+            Storage::Cpu(c) => c
+                .as_slice::<f32>()
+                .map_or(&[], |s| &s[self.start..self.end]),
+            _ => &[],
+        }
+    }
+}
+
+/// `x (rows × cin) · wᵀ + b` with `w` `cout × cin` (PyTorch's `Linear` layout), parallel.
+pub fn linear_rows(x: &[f32], cin: usize, w: &[f32], b: Option<&[f32]>) -> Result<Vec<f32>> {
+    let cout = w.len() / cin.max(1);
+    let rows = x.len() / cin.max(1);
+    if cin == 0
+        || x.len() != rows * cin
+        || w.len() != cout * cin
+        || b.is_some_and(|b| b.len() != cout)
+    {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "linear: input of {} values with {cin} features, weight of {}, bias of {:?}",
+                x.len(),
+                w.len(),
+                b.map(<[f32]>::len)
+            ),
+        });
+    }
+    let mut out = vec![0f32; rows * cout];
+    if let Some(b) = b {
+        out.par_chunks_mut(cout * 64)
+            .for_each(|c| c.chunks_mut(cout).for_each(|r| r.copy_from_slice(b)));
+    }
+    if rows == 0 || cout == 0 {
+        return Ok(out);
+    }
+    // SAFETY: dst is rows × cout (strides 1, cout), lhs rows × cin (1, cin), rhs the cin × cout
+    // transpose of w (column stride cin, row stride 1): every access lies inside its slice.
+    unsafe {
+        gemm(
+            rows,
+            cout,
+            cin,
+            out.as_mut_ptr(),
+            1,
+            cout as isize,
+            b.is_some(),
+            x.as_ptr(),
+            1,
+            cin as isize,
+            w.as_ptr(),
+            cin as isize,
+            1,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::Rayon(0),
+        );
+    }
+    Ok(out)
+}
+
+/// `dst (m×n) = lhs (m×k) · rhs` on the calling thread, all row-major; `rhs` is `k×n`, or
+/// `n×k` used transposed when `rhs_transposed`. For the many small products inside an already
+/// parallel loop.
+pub fn matmul_into(
+    dst: &mut [f32],
+    lhs: &[f32],
+    rhs: &[f32],
+    (m, n, k): (usize, usize, usize),
+    rhs_transposed: bool,
+) -> Result<()> {
+    if dst.len() != m * n || lhs.len() != m * k || rhs.len() != k * n {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "matmul: {m}×{k} · {k}×{n} into {} values, given {} and {}",
+                dst.len(),
+                lhs.len(),
+                rhs.len()
+            ),
+        });
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        dst.fill(0.0);
+        return Ok(());
+    }
+    // Element (kk, j) of the right factor: rhs[kk·n + j], or rhs[j·k + kk] transposed.
+    let (rhs_cs, rhs_rs) = if rhs_transposed { (k, 1) } else { (1, n) };
+    // SAFETY: the lengths were checked against m, n, k, and the strides address exactly those
+    // row-major layouts.
+    unsafe {
+        gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            lhs.as_ptr(),
+            1,
+            k as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::None,
+        );
+    }
+    Ok(())
+}
+
+/// `res + LayerNorm(y)·w + b` per row of `c` (Swin V2's res-post-norm), or `LayerNorm(y)·w + b`
+/// without `res`; statistics as [`super::layer_norm`].
+pub fn layer_norm_rows(
+    y: &[f32],
+    res: Option<&[f32]>,
+    w: &[f32],
+    b: &[f32],
+    eps: f64,
+) -> Result<Vec<f32>> {
+    let c = w.len();
+    if c == 0 || b.len() != c || y.len() % c != 0 || res.is_some_and(|r| r.len() != y.len()) {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "layer norm: {} values, weight {c}, bias {}, residual {:?}",
+                y.len(),
+                b.len(),
+                res.map(<[f32]>::len)
+            ),
+        });
+    }
+    let mut out = vec![0f32; y.len()];
+    let chunk = c * (8192 / c).max(1);
+    out.par_chunks_mut(chunk).enumerate().for_each(|(i, oc)| {
+        let at = i * chunk;
+        let yc = &y[at..at + oc.len()];
+        for (r, (or, yr)) in oc.chunks_mut(c).zip(yc.chunks(c)).enumerate() {
+            let (mean, inv) = row_stats(yr, eps);
+            for (((o, &v), &wj), &bj) in or.iter_mut().zip(yr).zip(w).zip(b) {
+                *o = (v - mean) * inv * wj + bj;
+            }
+            if let Some(res) = res {
+                let rr = &res[at + r * c..at + (r + 1) * c];
+                or.iter_mut().zip(rr).for_each(|(o, &v)| *o += v);
+            }
+        }
+    });
+    Ok(out)
+}
+
+/// `a + b` elementwise, parallel.
+pub fn add_rows(a: &[f32], b: &[f32]) -> Result<Vec<f32>> {
+    if a.len() != b.len() {
+        return Err(Error::SizeMismatch {
+            what: format!("add: {} and {} values", a.len(), b.len()),
+        });
+    }
+    let mut out = a.to_vec();
+    out.par_chunks_mut(1 << 14)
+        .zip(b.par_chunks(1 << 14))
+        .for_each(|(o, b)| o.iter_mut().zip(b).for_each(|(o, &v)| *o += v));
+    Ok(out)
+}
+
+/// The exact (erf) GELU in place, with candle's arithmetic.
+pub fn gelu_in_place(x: &mut [f32]) {
+    x.par_chunks_mut(1 << 14).for_each(|c| {
+        for v in c {
+            *v = (candle_core::cpu::erf::erf_f32(*v * std::f32::consts::FRAC_1_SQRT_2) + 1.0)
+                * 0.5
+                * *v;
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::tensor_ops::{gelu, layer_norm};
+    use candle_core::Device;
+
+    fn vec_of(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn kernels_match_the_tensor_ops() {
+        let dev = Device::Cpu;
+        let (rows, cin, cout) = (300, 24, 40);
+        let x = Tensor::randn(0f32, 1., (rows, cin), &dev).unwrap();
+        let w = Tensor::randn(0f32, 0.3, (cout, cin), &dev).unwrap();
+        let b = Tensor::randn(0f32, 1., cout, &dev).unwrap();
+        let want = x
+            .matmul(&w.t().unwrap())
+            .unwrap()
+            .broadcast_add(&b)
+            .unwrap();
+        let (xv, wv, bv) = (vec_of(&x), vec_of(&w), vec_of(&b));
+        let got = linear_rows(&xv, cin, &wv, Some(&bv)).unwrap();
+        assert!(max_diff(&got, &vec_of(&want)) < 1e-4);
+        let nobias = linear_rows(&xv, cin, &wv, None).unwrap();
+        let want = vec_of(&x.matmul(&w.t().unwrap()).unwrap());
+        assert!(max_diff(&nobias, &want) < 1e-4);
+        assert!(linear_rows(&xv, cin + 1, &wv, None).is_err());
+
+        let g = Tensor::randn(1f32, 0.2, cout, &dev).unwrap();
+        let res = Tensor::randn(0f32, 1., (rows, cout), &dev).unwrap();
+        let y = Tensor::from_vec(got.clone(), (rows, cout), &dev).unwrap();
+        let want = (layer_norm(&y, &g, &b, 1e-5).unwrap() + &res).unwrap();
+        let (gv, rv) = (vec_of(&g), vec_of(&res));
+        let ln = layer_norm_rows(&got, Some(&rv), &gv, &bv, 1e-5).unwrap();
+        assert!(max_diff(&ln, &vec_of(&want)) < 1e-5);
+        assert_eq!(add_rows(&got, &rv).unwrap(), vec_of(&(&y + &res).unwrap()));
+
+        let mut h = got.clone();
+        gelu_in_place(&mut h);
+        assert_eq!(h, vec_of(&gelu(&y).unwrap()));
+        let (m, k, n) = (5, 7, 3);
+        let a = Tensor::randn(0f32, 1., (m, k), &dev).unwrap();
+        let bt = Tensor::randn(0f32, 1., (n, k), &dev).unwrap();
+        let want = vec_of(&a.matmul(&bt.t().unwrap()).unwrap());
+        let mut dst = vec![f32::NAN; m * n];
+        matmul_into(&mut dst, &vec_of(&a), &vec_of(&bt), (m, n, k), true).unwrap();
+        assert!(max_diff(&dst, &want) < 1e-5);
+        let b2 = vec_of(&bt.t().unwrap().contiguous().unwrap());
+        matmul_into(&mut dst, &vec_of(&a), &b2, (m, n, k), false).unwrap();
+        assert!(max_diff(&dst, &want) < 1e-5);
+        assert!(matmul_into(&mut dst, &b2, &b2, (m, n, k), false).is_err());
+        let view = F32View::new(&y, "test").unwrap();
+        assert_eq!(view.as_slice(), &got[..]);
+        assert!(F32View::new(&y.t().unwrap(), "test").is_err());
+    }
+}
