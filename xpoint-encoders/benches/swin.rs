@@ -1,5 +1,7 @@
 //! SwinV2-T encoder (arXiv 2111.09883) timings: forward at 1×3×256×256 and 1×3×512×640, and
-//! forward + backward at 4×3×256×256 (reference numbers in the networks fixtures' README).
+//! forward + backward at 4×3×256×256; Swin-T (arXiv 2103.14030) forward at 1×3×224×224. The
+//! PyTorch figures to compare with come from `benches/reference_timings.py` (timm), run on the
+//! same machine.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -7,7 +9,7 @@ use candle_core::{Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_core::tensor_ops::ParamStore;
 use xpoint_core::traits::Encoder;
-use xpoint_encoders::{SwinEncoder, SwinV2EncoderConfig};
+use xpoint_encoders::{SwinEncoder, SwinEncoderConfig, SwinV2EncoderConfig};
 
 fn encoder() -> SwinEncoder {
     let store = ParamStore::new(0);
@@ -31,6 +33,16 @@ fn bench(c: &mut Criterion) {
             let y = enc.forward_t(&x, true).unwrap();
             y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
         })
+    });
+    g.finish();
+    let store = ParamStore::new(0);
+    let spec = SwinEncoderConfig::default().spec();
+    let v1 = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone(), 0).unwrap();
+    let x = Tensor::rand(0f32, 1., (1, 3, 224, 224), &Device::Cpu).unwrap();
+    let mut g = c.benchmark_group("swin_t");
+    g.sample_size(10);
+    g.bench_function("forward_1x3x224x224", |b| {
+        b.iter(|| v1.forward_t(&x, false).unwrap())
     });
     g.finish();
 }
