@@ -161,9 +161,9 @@ pub fn matmul_into(
 }
 
 /// `res + LayerNorm(y)·w + b` per row of `c` (Swin V2's res-post-norm), or `LayerNorm(y)·w + b`
-/// without `res`; statistics as [`super::layer_norm`].
+/// without `res`, in `y`'s buffer; statistics as [`super::layer_norm`].
 pub fn layer_norm_rows(
-    y: &[f32],
+    mut y: Vec<f32>,
     res: Option<&[f32]>,
     w: &[f32],
     b: &[f32],
@@ -180,37 +180,34 @@ pub fn layer_norm_rows(
             ),
         });
     }
-    let mut out = vec![0f32; y.len()];
     let chunk = c * (8192 / c).max(1);
-    out.par_chunks_mut(chunk).enumerate().for_each(|(i, oc)| {
+    y.par_chunks_mut(chunk).enumerate().for_each(|(i, yc)| {
         let at = i * chunk;
-        let yc = &y[at..at + oc.len()];
-        for (r, (or, yr)) in oc.chunks_mut(c).zip(yc.chunks(c)).enumerate() {
+        for (r, yr) in yc.chunks_mut(c).enumerate() {
             let (mean, inv) = row_stats(yr, eps);
-            for (((o, &v), &wj), &bj) in or.iter_mut().zip(yr).zip(w).zip(b) {
-                *o = (v - mean) * inv * wj + bj;
+            for ((v, &wj), &bj) in yr.iter_mut().zip(w).zip(b) {
+                *v = (*v - mean) * inv * wj + bj;
             }
             if let Some(res) = res {
                 let rr = &res[at + r * c..at + (r + 1) * c];
-                or.iter_mut().zip(rr).for_each(|(o, &v)| *o += v);
+                yr.iter_mut().zip(rr).for_each(|(o, &v)| *o += v);
             }
         }
     });
-    Ok(out)
+    Ok(y)
 }
 
-/// `a + b` elementwise, parallel.
-pub fn add_rows(a: &[f32], b: &[f32]) -> Result<Vec<f32>> {
+/// `a + b` elementwise in `a`'s buffer, parallel.
+pub fn add_rows(mut a: Vec<f32>, b: &[f32]) -> Result<Vec<f32>> {
     if a.len() != b.len() {
         return Err(Error::SizeMismatch {
             what: format!("add: {} and {} values", a.len(), b.len()),
         });
     }
-    let mut out = a.to_vec();
-    out.par_chunks_mut(1 << 14)
+    a.par_chunks_mut(1 << 14)
         .zip(b.par_chunks(1 << 14))
         .for_each(|(o, b)| o.iter_mut().zip(b).for_each(|(o, &v)| *o += v));
-    Ok(out)
+    Ok(a)
 }
 
 /// The exact (erf) GELU in place, with candle's arithmetic.
@@ -268,9 +265,12 @@ mod tests {
         let y = Tensor::from_vec(got.clone(), (rows, cout), &dev).unwrap();
         let want = (layer_norm(&y, &g, &b, 1e-5).unwrap() + &res).unwrap();
         let (gv, rv) = (vec_of(&g), vec_of(&res));
-        let ln = layer_norm_rows(&got, Some(&rv), &gv, &bv, 1e-5).unwrap();
+        let ln = layer_norm_rows(got.clone(), Some(&rv), &gv, &bv, 1e-5).unwrap();
         assert!(max_diff(&ln, &vec_of(&want)) < 1e-5);
-        assert_eq!(add_rows(&got, &rv).unwrap(), vec_of(&(&y + &res).unwrap()));
+        assert_eq!(
+            add_rows(got.clone(), &rv).unwrap(),
+            vec_of(&(&y + &res).unwrap())
+        );
 
         let mut h = got.clone();
         gelu_in_place(&mut h);

@@ -221,7 +221,7 @@ impl SwinBlock {
         let (f1w, f2w) = (view(&self.fc1.0)?, view(&self.fc2.0)?);
         let f1b = self.fc1.1.as_ref().map(view).transpose()?;
         let f2b = self.fc2.1.as_ref().map(view).transpose()?;
-        let ln = |y: &[f32], res: Option<&[f32]>, n: (&F32View, &F32View)| {
+        let ln = |y: Vec<f32>, res: Option<&[f32]>, n: (&F32View, &F32View)| {
             layer_norm_rows(y, res, n.0.as_slice(), n.1.as_slice(), LN_EPS)
         };
         let mlp = |t: &[f32]| -> Result<Vec<f32>> {
@@ -236,12 +236,16 @@ impl SwinBlock {
         };
         let out = if self.post_norm {
             let a = self.attn.forward_rows(xs, g)?;
-            let x1 = ln(&a, Some(xs), (&n1w, &n1b))?;
-            ln(&mlp(&x1)?, Some(&x1), (&n2w, &n2b))?
+            let x1 = ln(a, Some(xs), (&n1w, &n1b))?;
+            ln(mlp(&x1)?, Some(&x1), (&n2w, &n2b))?
         } else {
-            let a = self.attn.forward_rows(&ln(xs, None, (&n1w, &n1b))?, g)?;
-            let x1 = add_rows(xs, &a)?;
-            add_rows(&x1, &mlp(&ln(&x1, None, (&n2w, &n2b))?)?)?
+            let a = self
+                .attn
+                .forward_rows(&ln(xs.to_vec(), None, (&n1w, &n1b))?, g)?;
+            // a + x equals x + a exactly; the sum lands in a's buffer.
+            let x1 = add_rows(a, xs)?;
+            let y = mlp(&ln(x1.clone(), None, (&n2w, &n2b))?)?;
+            add_rows(y, &x1)?
         };
         Ok(Tensor::from_vec(out, (b, h, w, c), x.device())?)
     }
