@@ -103,63 +103,6 @@ pub fn linear_rows(x: &[f32], cin: usize, w: &[f32], b: Option<&[f32]>) -> Resul
     Ok(out)
 }
 
-/// `dst (m×n) = lhs (m×k) · rhs` on the calling thread, all row-major; `rhs` is `k×n`, or
-/// `n×k` used transposed when `rhs_transposed`. For the many small products inside an already
-/// parallel loop.
-pub fn matmul_into(
-    dst: &mut [f32],
-    lhs: &[f32],
-    rhs: &[f32],
-    (m, n, k): (usize, usize, usize),
-    rhs_transposed: bool,
-) -> Result<()> {
-    if dst.len() != m * n || lhs.len() != m * k || rhs.len() != k * n {
-        return Err(Error::SizeMismatch {
-            what: format!(
-                "matmul: {m}×{k} · {k}×{n} into {} values, given {} and {}",
-                dst.len(),
-                lhs.len(),
-                rhs.len()
-            ),
-        });
-    }
-    if m == 0 || n == 0 {
-        return Ok(());
-    }
-    if k == 0 {
-        dst.fill(0.0);
-        return Ok(());
-    }
-    // Element (kk, j) of the right factor: rhs[kk·n + j], or rhs[j·k + kk] transposed.
-    let (rhs_cs, rhs_rs) = if rhs_transposed { (k, 1) } else { (1, n) };
-    // SAFETY: the lengths were checked against m, n, k, and the strides address exactly those
-    // row-major layouts.
-    unsafe {
-        gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            lhs.as_ptr(),
-            1,
-            k as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::None,
-        );
-    }
-    Ok(())
-}
-
 /// `res + LayerNorm(y)·w + b` per row of `c` (Swin V2's res-post-norm), or `LayerNorm(y)·w + b`
 /// without `res`, in `y`'s buffer; statistics as [`super::layer_norm`].
 pub fn layer_norm_rows(
@@ -275,17 +218,6 @@ mod tests {
         let mut h = got.clone();
         gelu_in_place(&mut h);
         assert_eq!(h, vec_of(&gelu(&y).unwrap()));
-        let (m, k, n) = (5, 7, 3);
-        let a = Tensor::randn(0f32, 1., (m, k), &dev).unwrap();
-        let bt = Tensor::randn(0f32, 1., (n, k), &dev).unwrap();
-        let want = vec_of(&a.matmul(&bt.t().unwrap()).unwrap());
-        let mut dst = vec![f32::NAN; m * n];
-        matmul_into(&mut dst, &vec_of(&a), &vec_of(&bt), (m, n, k), true).unwrap();
-        assert!(max_diff(&dst, &want) < 1e-5);
-        let b2 = vec_of(&bt.t().unwrap().contiguous().unwrap());
-        matmul_into(&mut dst, &vec_of(&a), &b2, (m, n, k), false).unwrap();
-        assert!(max_diff(&dst, &want) < 1e-5);
-        assert!(matmul_into(&mut dst, &b2, &b2, (m, n, k), false).is_err());
         let view = F32View::new(&y, "test").unwrap();
         assert_eq!(view.as_slice(), &got[..]);
         assert!(F32View::new(&y.t().unwrap(), "test").is_err());
