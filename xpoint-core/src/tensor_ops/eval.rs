@@ -10,8 +10,7 @@ use rayon::prelude::*;
 use super::layer_norm::row_stats;
 use crate::{Error, Result};
 
-/// A borrowed view of a contiguous f32 CPU tensor; several can be held at once (unlike
-/// [`super::with_f32`]'s closure).
+/// A borrowed view of a contiguous f32 CPU tensor; several can be held at once.
 pub struct F32View<'a> {
     storage: StorageRef<'a>,
     start: usize,

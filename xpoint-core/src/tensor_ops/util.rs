@@ -51,7 +51,7 @@ pub(crate) fn planes_hw(dims: &[usize], op: &str) -> crate::Result<(usize, usize
 
 /// Runs `f` on the contiguous f32 CPU data of `t` (no copy; errors on other devices, dtypes or
 /// non-contiguous layouts).
-pub fn with_f32<R>(
+pub(crate) fn with_f32<R>(
     t: &Tensor,
     op: &'static str,
     f: impl FnOnce(&[f32]) -> R,

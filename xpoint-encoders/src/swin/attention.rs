@@ -101,6 +101,16 @@ pub(crate) fn relative_coords_table(w: usize) -> Vec<f32> {
     out
 }
 
+/// The v1 table's window `t`, checked to cover a `w×w` window.
+fn table_window(w: usize, t: usize) -> Result<usize> {
+    if w > t {
+        return Err(xpoint_core::Error::msg(format!(
+            "swin attention: window {w} exceeds the bias table's window {t}"
+        )));
+    }
+    Ok(t)
+}
+
 /// How attention logits get their position information.
 #[derive(Debug)]
 enum PositionBias {
@@ -202,14 +212,7 @@ impl WindowAttention {
                 let sig = (t.neg()?.exp()? + 1.0)?.recip()?;
                 ((sig * 16.0)?, w)
             }
-            PositionBias::Table { table, window } => {
-                if w > *window {
-                    return Err(xpoint_core::Error::msg(format!(
-                        "swin attention: window {w} exceeds the bias table's window {window}"
-                    )));
-                }
-                (table.clone(), *window)
-            }
+            PositionBias::Table { table, window } => (table.clone(), table_window(w, *window)?),
         };
         let idx = Tensor::from_vec(relative_index(w, t), n * n, dev)?;
         let b = table.index_select(&idx, 0)?.reshape((n, n, self.heads))?;
@@ -237,12 +240,7 @@ impl WindowAttention {
                 (t, w)
             }
             PositionBias::Table { table, window } => {
-                if w > *window {
-                    return Err(xpoint_core::Error::msg(format!(
-                        "swin attention: window {w} exceeds the bias table's window {window}"
-                    )));
-                }
-                (table.flatten_all()?.to_vec1()?, *window)
+                (table.flatten_all()?.to_vec1()?, table_window(w, *window)?)
             }
         };
         let idx = relative_index(w, t);

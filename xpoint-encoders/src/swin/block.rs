@@ -21,7 +21,7 @@ use xpoint_core::tensor_ops::{
 use xpoint_core::Result;
 
 use super::attention::{linear2d, linear_params, WindowAttention};
-use super::fused::Geometry;
+use super::fused::{region, Geometry, MASK};
 
 /// LayerNorm epsilon of the reference.
 pub(crate) const LN_EPS: f64 = 1e-5;
@@ -36,15 +36,6 @@ pub(crate) fn norm_params(scope: &Scope, c: usize, init_w: f64) -> Result<(Tenso
 
 /// The shifted-window mask `nW×N×N` for a padded `hp×wp` grid, window `w`, shift `s`.
 fn window_mask(hp: usize, wp: usize, w: usize, s: usize) -> Result<Tensor> {
-    let region = |i: usize, len: usize| -> usize {
-        if i < len - w {
-            0
-        } else if i < len - s {
-            1
-        } else {
-            2
-        }
-    };
     let (nh, nw) = (hp / w, wp / w);
     let n = w * w;
     let mut out = Vec::with_capacity(nh * nw * n * n);
@@ -53,10 +44,10 @@ fn window_mask(hp: usize, wp: usize, w: usize, s: usize) -> Result<Tensor> {
         for wx in 0..nw {
             for (t, id) in ids.iter_mut().enumerate() {
                 let (y, x) = (wy * w + t / w, wx * w + t % w);
-                *id = 3 * region(y, hp) + region(x, wp);
+                *id = 3 * region(y, hp, w, s) + region(x, wp, w, s);
             }
             for a in &ids {
-                out.extend(ids.iter().map(|b| if a == b { 0f32 } else { -100f32 }));
+                out.extend(ids.iter().map(|b| if a == b { 0.0 } else { MASK }));
             }
         }
     }

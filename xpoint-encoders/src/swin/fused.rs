@@ -13,7 +13,7 @@ use xpoint_core::tensor_ops::matmul_small;
 use xpoint_core::Result;
 
 /// Logit added across the regions of a shifted window (the reference's mask value).
-const MASK: f32 = -100.0;
+pub(crate) const MASK: f32 = -100.0;
 
 /// Sizes of one attention call; `H`, `W` are multiples of `window`.
 #[derive(Clone, Copy, Debug)]
@@ -36,8 +36,9 @@ pub(crate) enum Logits<'a> {
     Dot { scale: f32 },
 }
 
-/// The shift mask's region of shifted-frame coordinate `i` along a side of `len`.
-fn region(i: usize, len: usize, w: usize, s: usize) -> usize {
+/// The shift mask's region (0, 1 or 2) of shifted-frame coordinate `i` along a side of `len`,
+/// window `w`, shift `s`.
+pub(crate) fn region(i: usize, len: usize, w: usize, s: usize) -> usize {
     if i < len - w {
         0
     } else if i < len - s {
@@ -55,8 +56,9 @@ struct Scratch {
     ids: Vec<usize>,
     /// `N×d` each.
     q: Vec<f32>,
-    k: Vec<f32>,
     v: Vec<f32>,
+    /// One token's `k`.
+    k: Vec<f32>,
     /// `k` transposed, `d×N`.
     kt: Vec<f32>,
     /// `N×N` logits, then probabilities.
@@ -69,7 +71,7 @@ impl Scratch {
             src: vec![0; n],
             ids: vec![0; n],
             q: vec![0.0; n * d],
-            k: vec![0.0; n * d],
+            k: vec![0.0; d],
             v: vec![0.0; n * d],
             kt: vec![0.0; d * n],
             p: vec![0.0; n * n],
@@ -124,7 +126,7 @@ pub(crate) fn attend(
             let (qo, ko, vo) = (head * d, c + head * d, 2 * c + head * d);
             for t in 0..n {
                 let tok = &qkv[sc.src[t] * 3 * c..(sc.src[t] + 1) * 3 * c];
-                let (q, k) = (&mut sc.q[t * d..(t + 1) * d], &mut sc.k[t * d..(t + 1) * d]);
+                let (q, k) = (&mut sc.q[t * d..(t + 1) * d], &mut sc.k);
                 q.copy_from_slice(&tok[qo..qo + d]);
                 k.copy_from_slice(&tok[ko..ko + d]);
                 match logits {
