@@ -33,6 +33,17 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("{name}_maps_only"), |b| {
             b.iter(|| compute_maps(std::hint::black_box(&img), det.config()).map(|m| m.width))
         });
+        // The rest: FAST, orientation and the descriptors, on maps computed once.
+        let Some(maps) = compute_maps(&img, det.config()) else {
+            eprintln!("skipping {name}: the image has no structure");
+            continue;
+        };
+        c.bench_function(&format!("{name}_describe_only"), |b| {
+            b.iter(|| {
+                det.describe_maps(std::hint::black_box(&maps))
+                    .map(|f| f.len())
+            })
+        });
     }
 }
 

@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DetectorConfig};
 use xpoint_core::{BaseDetector, Descriptors, Error, Features, Image, Keypoint, Result};
 
-use descriptor::{DescParams, Describer};
+use descriptor::{DescParams, Describer, IndexMap, Scratch};
 use fast::FastCorner;
 use phase_congruency::PcParams;
 
@@ -337,10 +337,11 @@ impl Rift2Detector {
             nbin: cfg.nbin,
             python_compat: cfg.python_compat,
         });
+        let map = IndexMap::new(&maps.mim, w, h);
         let rows: Vec<Vec<f32>> = oriented
             .par_iter()
-            .map_init(Vec::new, |patch, (c, a)| {
-                describer.describe(&maps.mim, w, h, c.x as f64, c.y as f64, *a, patch)
+            .map_init(Scratch::default, |scratch, (c, a)| {
+                describer.describe(&map, (c.x as f64, c.y as f64), *a, scratch)
             })
             .collect();
         let mut desc = Descriptors::empty(cfg.descriptor_dim());
