@@ -43,29 +43,19 @@ pub(crate) struct FilterBank {
     /// touches fresh pages (each response is `H·W` complex values: 5 MB at 640×512); one per
     /// orientation running at once.
     pub(crate) workspaces: Pool<Workspace>,
-    /// `H·W` maps of earlier runs (per-orientation phase congruency and amplitude).
+    /// `H·W` maps of earlier runs (per orientation: energy, weight and amplitude).
     pub(crate) maps: Pool<Vec<f64>>,
 }
 
-/// The buffers of one orientation's phase congruency: the first-pass lines, the responses
-/// of every scale, the FFT scratch, the per-pixel sums and the median's copy.
+/// The buffers of one orientation's phase congruency: the first-pass lines of every scale,
+/// one block of second-pass lines per scale, the FFT scratch and the smallest scale's
+/// amplitude (for the noise estimate's median).
 #[derive(Default)]
 pub(crate) struct Workspace {
-    pub(crate) lines: Vec<Cplx>,
-    pub(crate) eo: Vec<Vec<Cplx>>,
+    pub(crate) lines: Vec<Vec<Cplx>>,
+    pub(crate) block: Vec<Cplx>,
     pub(crate) fft: Vec<Cplx>,
-    pub(crate) acc: Vec<Acc>,
-    pub(crate) median: Vec<f64>,
-    pub(crate) pc: Vec<f64>,
-}
-
-/// Per-pixel sums over the scales: amplitude, even and odd parts, and the largest amplitude.
-#[derive(Clone, Copy, Default)]
-pub(crate) struct Acc {
-    pub(crate) sum_a: f64,
-    pub(crate) sum_e: f64,
-    pub(crate) sum_o: f64,
-    pub(crate) max_a: f64,
+    pub(crate) a0: Vec<f64>,
 }
 
 type BankKey = (usize, usize, [u64; 3], usize, usize);
@@ -232,7 +222,7 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         ifft_h,
         fft_scratch_len,
         workspaces: Pool::new(p.norient),
-        maps: Pool::new(2 * p.norient),
+        maps: Pool::new(3 * p.norient),
     }
 }
 

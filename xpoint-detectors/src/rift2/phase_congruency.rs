@@ -7,7 +7,9 @@
 //!
 //! The image is transformed once; each of the `nscale × norient` filters needs one inverse
 //! 2-D FFT (f64). Spectra are kept transposed (`W × H`, one line per column frequency) so that
-//! both 1-D passes run over contiguous lines.
+//! both 1-D passes run over contiguous lines. The second pass of every scale runs on the same
+//! block of output lines, and the block's per-pixel energy is computed while it is in cache, so
+//! no full-size response is ever stored.
 
 use std::f64::consts::PI;
 use std::sync::Arc;
@@ -16,7 +18,7 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex;
 use rustfft::Fft;
 
-use super::filter_bank::{filter_bank, transpose, Acc, FilterBank, Workspace};
+use super::filter_bank::{filter_bank, transpose, FilterBank, Workspace};
 
 /// The filter-bank parameters of phase congruency (spec §3.2.1).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -75,22 +77,26 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
     };
 
     // Every pixel of these maps is written below, so stale contents from the pool are fine.
-    let mut maps: Vec<Vec<f64>> = (0..2 * p.norient)
+    let mut maps: Vec<OrientMaps> = (0..p.norient)
         .map(|_| {
-            let mut m = bank.maps.take();
-            m.resize(n, 0.0);
-            m
+            let take = || {
+                let mut m = bank.maps.take();
+                m.resize(n, 0.0);
+                m
+            };
+            OrientMaps {
+                energy: take(),
+                weight: take(),
+                amp: take(),
+                threshold: 0.0,
+            }
         })
         .collect();
-    let (pcs, amps) = maps.split_at_mut(p.norient);
-    pcs.par_iter_mut()
-        .zip(amps.par_iter_mut())
-        .enumerate()
-        .for_each(|(o, (pc, amp))| {
-            let mut ws = bank.workspaces.take();
-            orientation_pc(&spec, &bank, o, w, h, p, &mut ws, pc, amp);
-            bank.workspaces.give(ws);
-        });
+    maps.par_iter_mut().enumerate().for_each(|(o, m)| {
+        let mut ws = bank.workspaces.take();
+        m.threshold = orientation_pc(&spec, &bank, o, w, h, p, &mut ws, m);
+        bank.workspaces.give(ws);
+    });
 
     let angles: Vec<(f64, f64)> = (0..p.norient)
         .map(|o| (o as f64 * PI / p.norient as f64).sin_cos())
@@ -109,16 +115,15 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
                 let i = at + j;
                 let (mut covx2, mut covy2, mut covxy) = (0.0, 0.0, 0.0);
                 let mut best = f64::NEG_INFINITY;
-                for (o, (&(s, c), (pc, amp))) in
-                    angles.iter().zip(pcs.iter().zip(amps.iter())).enumerate()
-                {
-                    let cx = pc[i] * c;
-                    let cy = pc[i] * s;
+                for (o, (&(s, c), om)) in angles.iter().zip(&maps).enumerate() {
+                    let pc = om.pc(i);
+                    let cx = pc * c;
+                    let cy = pc * s;
                     covx2 += cx * cx;
                     covy2 += cy * cy;
                     covxy += cx * cy;
-                    if amp[i] > best {
-                        best = amp[i];
+                    if om.amp[i] > best {
+                        best = om.amp[i];
                         *idx = o as u8;
                     }
                 }
@@ -130,13 +135,42 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
             }
         });
     for m in maps {
-        bank.maps.give(m);
+        bank.maps.give(m.energy);
+        bank.maps.give(m.weight);
+        bank.maps.give(m.amp);
     }
     PhaseCongruency {
         width: w,
         height: h,
         max_moment,
         mim,
+    }
+}
+
+/// The per-pixel results of one orientation (natural layout) from which its phase congruency
+/// follows once the noise threshold is known.
+struct OrientMaps {
+    /// Energy `Σ_s (e·m̂e + o·m̂o − |e·m̂o − o·m̂e|)` before the noise threshold.
+    energy: Vec<f64>,
+    /// Frequency-spread weight.
+    weight: Vec<f64>,
+    /// Amplitude summed over the scales.
+    amp: Vec<f64>,
+    /// Noise threshold `T`.
+    threshold: f64,
+}
+
+impl OrientMaps {
+    /// Phase congruency at pixel `i`.
+    #[inline]
+    fn pc(&self, i: usize) -> f64 {
+        let energy = (self.energy[i] - self.threshold).max(0.0);
+        // Kovesi divides without ε; a zero amplitude only occurs with zero energy.
+        if self.amp[i] > 0.0 {
+            self.weight[i] * energy / self.amp[i]
+        } else {
+            0.0
+        }
     }
 }
 
@@ -173,43 +207,25 @@ struct Spectrum<'a> {
     transposed: &'a [Cplx],
 }
 
-/// One inverse filter response `IFFT2(F · G_s · spread_o)` into `out`, in the layout opposite
-/// to the orientation's filter layout (natural `H × W` when the filter is transposed).
-#[allow(clippy::too_many_arguments)]
-fn filter_response(
+/// The first inverse pass of filter `(o, s)`: the spectrum times the filter, transformed along
+/// the lines of the orientation's filter layout, into `out` (all-zero lines are skipped).
+fn first_pass(
     spec: &Spectrum,
     bank: &FilterBank,
     o: usize,
     s: usize,
-    w: usize,
-    h: usize,
-    lines_buf: &mut Vec<Cplx>,
+    (w, h): (usize, usize),
     fft_scratch: &mut [Cplx],
     out: &mut Vec<Cplx>,
-    mut visit: impl FnMut(usize, &[Cplx]),
 ) {
     let of = &bank.orient[o];
-    let (spectrum, radial, first, second, len, lines) = if of.transposed {
-        (
-            spec.transposed,
-            &bank.radial_t[s],
-            &bank.ifft_h,
-            &bank.ifft_w,
-            h,
-            w,
-        )
+    let (spectrum, radial, fft, len) = if of.transposed {
+        (spec.transposed, &bank.radial_t[s], &bank.ifft_h, h)
     } else {
-        (
-            spec.natural,
-            &bank.radial_n[s],
-            &bank.ifft_w,
-            &bank.ifft_h,
-            w,
-            h,
-        )
+        (spec.natural, &bank.radial_n[s], &bank.ifft_w, w)
     };
-    lines_buf.resize(w * h, Cplx::default());
-    for (l, line) in lines_buf.chunks_exact_mut(len).enumerate() {
+    out.resize(w * h, Cplx::default());
+    for (l, line) in out.chunks_exact_mut(len).enumerate() {
         if of.zero_lines[l] {
             line.fill(Cplx::default());
             continue;
@@ -222,27 +238,15 @@ fn filter_response(
         {
             *v = f * (g * a);
         }
-        first.process_with_scratch(line, fft_scratch);
-    }
-    // The second pass runs on blocks of output lines, each gathered from the first pass's
-    // columns, transformed and handed to `visit` while it is still in cache.
-    const BLOCK: usize = 16;
-    out.resize(w * h, Cplx::default());
-    for b0 in (0..len).step_by(BLOCK) {
-        let b1 = (b0 + BLOCK).min(len);
-        let block = &mut out[b0 * lines..b1 * lines];
-        for (r, src) in lines_buf.chunks_exact(len).enumerate() {
-            for (c, &v) in src[b0..b1].iter().enumerate() {
-                block[c * lines + r] = v;
-            }
-        }
-        second.process_with_scratch(block, fft_scratch);
-        visit(b0 * lines, block);
+        fft.process_with_scratch(line, fft_scratch);
     }
 }
 
-/// Phase congruency of orientation `o` into `pc_out` and the amplitude summed over scales
-/// into `amp_out` (both natural layout).
+/// Output lines per second-pass block: the blocks of all scales stay in L2.
+const BLOCK: usize = 16;
+
+/// Phase congruency of orientation `o`: fills `maps` (natural layout) and returns the noise
+/// threshold.
 #[allow(clippy::too_many_arguments)]
 fn orientation_pc(
     spec: &Spectrum,
@@ -252,90 +256,97 @@ fn orientation_pc(
     h: usize,
     p: &PcParams,
     ws: &mut Workspace,
-    pc_out: &mut [f64],
-    amp_out: &mut [f64],
-) {
+    maps: &mut OrientMaps,
+) -> f64 {
     let n = w * h;
+    let ns = p.nscale;
     let Workspace {
-        lines,
-        eo,
+        lines: first,
+        block,
         fft,
-        acc,
-        median: a0,
-        pc,
+        a0,
     } = ws;
     fft.resize(bank.fft_scratch_len, Cplx::default());
-    eo.resize_with(p.nscale, Vec::new);
-    acc.resize(n, Acc::default());
-    let mut tau = 0.0;
-    for (s, r) in eo.iter_mut().enumerate() {
-        let visit = |at: usize, block: &[Cplx]| {
-            let sums = &mut acc[at..at + block.len()];
-            for (k, v) in sums.iter_mut().zip(block) {
-                // √(re² + im²) rather than `hypot` (a slow libm call); same value within an
-                // ulp.
-                let a = (v.re * v.re + v.im * v.im).sqrt();
-                if s == 0 {
-                    *k = Acc {
-                        sum_a: a,
-                        sum_e: v.re,
-                        sum_o: v.im,
-                        max_a: a,
-                    };
-                } else {
-                    k.sum_a += a;
-                    k.sum_e += v.re;
-                    k.sum_o += v.im;
-                    k.max_a = k.max_a.max(a);
+    first.resize_with(ns, Vec::new);
+    for (s, out) in first.iter_mut().enumerate() {
+        first_pass(spec, bank, o, s, (w, h), fft, out);
+    }
+    let transposed = bank.orient[o].transposed;
+    // First-pass lines have length `len`; `lines` of them. The second pass runs along the other
+    // axis: output line `b` of `len` has `lines` entries.
+    let (second, len, lines) = if transposed {
+        (&bank.ifft_w, h, w)
+    } else {
+        (&bank.ifft_h, w, h)
+    };
+    a0.resize(n, 0.0);
+    // Block lines are padded by a cache line so that the transposing writes do not all land in
+    // one L1 set (the line lengths are often multiples of 4 KB).
+    let stride = lines + 4;
+    block.resize(ns * BLOCK * stride, Cplx::default());
+    let (ne, nw, na) = (p.nscale as f64 - 1.0, p.g, p.cut_off);
+    for b0 in (0..len).step_by(BLOCK) {
+        let nb = BLOCK.min(len - b0);
+        for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
+            for (r, line) in src.chunks_exact(len).enumerate() {
+                for (c, &v) in line[b0..b0 + nb].iter().enumerate() {
+                    blk[c * stride + r] = v;
                 }
             }
-        };
-        filter_response(spec, bank, o, s, w, h, lines, fft, r, visit);
-        if s == 0 {
-            a0.clear();
-            a0.extend(acc.iter().map(|k| k.sum_a));
-            tau = median(a0) / 4f64.ln().sqrt();
+            for out in blk.chunks_exact_mut(stride).take(nb) {
+                second.process_with_scratch(&mut out[..lines], fft);
+            }
+        }
+        for c in 0..nb {
+            for r in 0..lines {
+                // Output line `b0 + c` is a natural row when the filter is transposed, else a
+                // natural column.
+                let i = if transposed {
+                    (b0 + c) * w + r
+                } else {
+                    r * w + b0 + c
+                };
+                let at = c * stride + r;
+                let eo = |s: usize| block[s * BLOCK * stride + at];
+                let (mut sum_a, mut sum_e, mut sum_o, mut max_a) = (0.0, 0.0, 0.0, 0.0);
+                for s in 0..ns {
+                    let v = eo(s);
+                    // √(re² + im²) rather than `hypot` (a slow libm call); same value within
+                    // an ulp.
+                    let a = (v.re * v.re + v.im * v.im).sqrt();
+                    if s == 0 {
+                        (sum_a, sum_e, sum_o, max_a) = (a, v.re, v.im, a);
+                        a0[i] = a;
+                    } else {
+                        sum_a += a;
+                        sum_e += v.re;
+                        sum_o += v.im;
+                        max_a = f64::max(max_a, a);
+                    }
+                }
+                let x = (sum_e * sum_e + sum_o * sum_o).sqrt() + EPS;
+                let me = sum_e / x;
+                let mo = sum_o / x;
+                let mut energy = 0.0;
+                for s in 0..ns {
+                    let v = eo(s);
+                    let (e, od) = (v.re, v.im);
+                    energy += e * me + od * mo - (e * mo - od * me).abs();
+                }
+                let width = (sum_a / (max_a + EPS) - 1.0) / ne;
+                maps.energy[i] = energy;
+                maps.weight[i] = 1.0 / (1.0 + (nw * (na - width)).exp());
+                maps.amp[i] = sum_a;
+            }
         }
     }
     // Noise model of the Rayleigh-distributed smallest-scale amplitude.
+    let tau = median(a0) / 4f64.ln().sqrt();
     let inv_mult = 1.0 / p.mult;
     let total_tau = tau * (1.0 - inv_mult.powi(p.nscale as i32)) / (1.0 - inv_mult);
     let noise_mean = total_tau * (PI / 2.0).sqrt();
     let noise_sigma = total_tau * ((4.0 - PI) / 2.0).sqrt();
-    let t = (noise_mean + p.k * noise_sigma).max(EPS);
-    pc.resize(n, 0.0);
-    for (i, (out, k)) in pc.iter_mut().zip(acc.iter()).enumerate() {
-        let x = (k.sum_e * k.sum_e + k.sum_o * k.sum_o).sqrt() + EPS;
-        let me = k.sum_e / x;
-        let mo = k.sum_o / x;
-        let mut energy = 0.0;
-        for r in eo.iter() {
-            let (e, od) = (r[i].re, r[i].im);
-            energy += e * me + od * mo - (e * mo - od * me).abs();
-        }
-        let energy = (energy - t).max(0.0);
-        let width = (k.sum_a / (k.max_a + EPS) - 1.0) / (p.nscale as f64 - 1.0);
-        let weight = 1.0 / (1.0 + (p.g * (p.cut_off - width)).exp());
-        // Kovesi divides without ε; a zero amplitude only occurs with zero energy.
-        *out = if k.sum_a > 0.0 {
-            weight * energy / k.sum_a
-        } else {
-            0.0
-        };
-    }
-    if bank.orient[o].transposed {
-        pc_out.copy_from_slice(pc);
-        for (a, k) in amp_out.iter_mut().zip(acc.iter()) {
-            *a = k.sum_a;
-        }
-    } else {
-        // The response came out transposed (`W × H`): bring both maps back.
-        transpose(pc, pc_out, w, h);
-        for (a, k) in a0.iter_mut().zip(acc.iter()) {
-            *a = k.sum_a;
-        }
-        transpose(a0, amp_out, w, h);
-    }
+    (noise_mean + p.k * noise_sigma).max(EPS)
 }
 
 #[cfg(test)]
