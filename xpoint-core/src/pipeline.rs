@@ -110,6 +110,11 @@ impl Pipeline {
 
     /// Detects keypoints in both images (in parallel).
     pub fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
+        // Size-dependent state is built before the two detections race to build it twice.
+        self.detector.prepare(first.width(), first.height())?;
+        if (first.width(), first.height()) != (second.width(), second.height()) {
+            self.detector.prepare(second.width(), second.height())?;
+        }
         let (a, b) = rayon::join(
             || self.detector.detect(first),
             || self.detector.detect(second),

@@ -9,6 +9,12 @@ use crate::{Features, Homography, Image, Matches, Point, Result};
 pub trait BaseDetector: Send + Sync + std::fmt::Debug {
     /// Detects keypoints (with scores, and descriptors where the detector describes).
     fn detect(&self, image: &Image) -> Result<Features>;
+
+    /// Builds what depends only on the image size (filter banks, FFT plans), so that images of
+    /// one size detected at the same time share one build. The default does nothing.
+    fn prepare(&self, _width: usize, _height: usize) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// A dense per-pixel map (row-major `height × width`), used for detection probabilities,

@@ -95,6 +95,9 @@ pub struct MnnMatcher {
 /// Queries per matrix product: bounds the distance block to `QUERY_BLOCK × n_train` floats.
 const QUERY_BLOCK: usize = 1024;
 
+/// Train columns per task of the reverse (cross-check) reduction.
+const COLUMN_RUN: usize = 256;
+
 /// The best and second-best squared distance of one query.
 #[derive(Clone, Copy, Debug)]
 struct RowBest {
@@ -271,15 +274,23 @@ fn nearest(
             r
         }));
         if reverse {
-            cols.par_iter_mut().enumerate().for_each(|(t, best)| {
-                // Rows in increasing order with a strict `<`: ties go to the lower query index.
-                for q in 0..q1 - q0 {
-                    let d = d2(q, t);
-                    if d < best.0 {
-                        *best = (d, q0 + q);
+            // Each task owns a run of train columns and walks the block's rows in order, so
+            // the distances are read row by row.
+            cols.par_chunks_mut(COLUMN_RUN)
+                .enumerate()
+                .for_each(|(c, run)| {
+                    let t0 = c * COLUMN_RUN;
+                    for q in 0..q1 - q0 {
+                        // Rows in increasing order with a strict `<`: ties go to the lower
+                        // query index.
+                        for (k, best) in run.iter_mut().enumerate() {
+                            let d = d2(q, t0 + k);
+                            if d < best.0 {
+                                *best = (d, q0 + q);
+                            }
+                        }
                     }
-                }
-            });
+                });
         }
     }
     Ok((rows, cols))

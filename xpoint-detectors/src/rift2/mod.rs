@@ -357,6 +357,11 @@ impl Rift2Detector {
 }
 
 impl BaseDetector for Rift2Detector {
+    fn prepare(&self, width: usize, height: usize) -> Result<()> {
+        phase_congruency::prepare(width, height, &self.cfg.pc_params());
+        Ok(())
+    }
+
     fn detect(&self, image: &Image) -> Result<Features> {
         if !image.is_finite() {
             return Err(Error::NonFinite("RIFT2 input image".into()));

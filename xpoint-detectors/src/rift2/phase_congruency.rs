@@ -59,6 +59,14 @@ const EPS: f64 = 1e-4;
 
 pub(crate) type Cplx = Complex<f64>;
 
+/// Builds and caches the filter bank for `w × h` images, so that later runs on that size only
+/// look it up.
+pub fn prepare(w: usize, h: usize, p: &PcParams) {
+    if w > 0 && h > 0 {
+        filter_bank(w, h, p);
+    }
+}
+
 /// Runs phase congruency on a gray `w × h` image (values 0..255).
 pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> PhaseCongruency {
     let n = w * h;

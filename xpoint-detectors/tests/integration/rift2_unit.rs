@@ -96,6 +96,9 @@ fn rift2_blank_and_tiny_images_give_nothing() {
         },
     ] {
         let det = Rift2Detector::new(cfg).unwrap();
+        for (w, h) in [(0, 0), (1, 1), (3, 2), (128, 96)] {
+            det.prepare(w, h).unwrap();
+        }
         for img in [
             Image::filled(128, 96, 0.5).unwrap(),
             Image::filled(1, 1, 0.0).unwrap(),

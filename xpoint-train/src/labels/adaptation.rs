@@ -269,6 +269,8 @@ impl HomographicAdaptation {
         let homographies = (1..self.settings.num_homographies)
             .map(|_| sample_homography(w, h, &self.settings.homographies, rng))
             .collect::<Result<Vec<_>>>()?;
+        // Every view has this size: build the detector's size-dependent state once, up front.
+        self.detector.prepare(w, h)?;
         let (p1, p2) = rayon::join(|| self.detect(first), || self.detect(second));
         let views: Vec<Result<(Combined, ProbMap)>> = homographies
             .par_iter()
