@@ -24,6 +24,7 @@ pub mod descriptor;
 pub mod fast;
 mod filter_bank;
 pub mod orientation;
+mod pc_pixels;
 pub mod phase_congruency;
 
 use rayon::prelude::*;

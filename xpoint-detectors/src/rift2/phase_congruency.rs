@@ -19,6 +19,7 @@ use rustfft::num_complex::Complex;
 use rustfft::Fft;
 
 use super::filter_bank::{filter_bank, transpose, FilterBank, Workspace};
+use super::pc_pixels::{pixel, pixels4, PixelTerms, EPS};
 
 /// The filter-bank parameters of phase congruency (spec §3.2.1).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -54,8 +55,6 @@ pub struct PhaseCongruency {
     /// lowest index), values `0..norient`.
     pub mim: Vec<u8>,
 }
-
-const EPS: f64 = 1e-4;
 
 pub(crate) type Cplx = Complex<f64>;
 
@@ -306,45 +305,29 @@ fn orientation_pc(
             }
         }
         for c in 0..nb {
-            for r in 0..lines {
-                // Output line `b0 + c` is a natural row when the filter is transposed, else a
-                // natural column.
-                let i = if transposed {
-                    (b0 + c) * w + r
-                } else {
-                    r * w + b0 + c
-                };
-                let at = c * stride + r;
-                let eo = |s: usize| block[s * BLOCK * stride + at];
-                let (mut sum_a, mut sum_e, mut sum_o, mut max_a) = (0.0, 0.0, 0.0, 0.0);
-                for s in 0..ns {
-                    let v = eo(s);
-                    // √(re² + im²) rather than `hypot` (a slow libm call); same value within
-                    // an ulp.
-                    let a = (v.re * v.re + v.im * v.im).sqrt();
-                    if s == 0 {
-                        (sum_a, sum_e, sum_o, max_a) = (a, v.re, v.im, a);
-                        a0[i] = a;
-                    } else {
-                        sum_a += a;
-                        sum_e += v.re;
-                        sum_o += v.im;
-                        max_a = f64::max(max_a, a);
-                    }
+            let bases: Vec<usize> = (0..ns).map(|s| s * BLOCK * stride + c * stride).collect();
+            // Output line `b0 + c` is a natural row when the filter is transposed, else a
+            // natural column.
+            let (first, step) = if transposed {
+                ((b0 + c) * w, 1)
+            } else {
+                (b0 + c, w)
+            };
+            let mut put = |r: usize, t: PixelTerms| {
+                let i = first + r * step;
+                a0[i] = t.a0;
+                maps.energy[i] = t.energy;
+                maps.weight[i] = 1.0 / (1.0 + (nw * (na - t.width)).exp());
+                maps.amp[i] = t.amp;
+            };
+            let quads = lines / 4 * 4;
+            for r in (0..quads).step_by(4) {
+                for (k, t) in pixels4(block, &bases, r, ne).into_iter().enumerate() {
+                    put(r + k, t);
                 }
-                let x = (sum_e * sum_e + sum_o * sum_o).sqrt() + EPS;
-                let me = sum_e / x;
-                let mo = sum_o / x;
-                let mut energy = 0.0;
-                for s in 0..ns {
-                    let v = eo(s);
-                    let (e, od) = (v.re, v.im);
-                    energy += e * me + od * mo - (e * mo - od * me).abs();
-                }
-                let width = (sum_a / (max_a + EPS) - 1.0) / ne;
-                maps.energy[i] = energy;
-                maps.weight[i] = 1.0 / (1.0 + (nw * (na - width)).exp());
-                maps.amp[i] = sum_a;
+            }
+            for r in quads..lines {
+                put(r, pixel(block, &bases, r, ne));
             }
         }
     }
