@@ -64,18 +64,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         timings_ms: reg.timings.clone(),
     };
     xpoint_core::io::write_json_atomic(args.out.join("homography.json"), &report)?;
-    viz::draw_matches(
-        &a,
-        &b,
-        &reg.first,
-        &reg.second,
-        &reg.matches,
-        &reg.estimate.inliers,
-    )?
-    .save_png(args.out.join("matches.png"))?;
+    // The three pictures are independent: render and encode them at the same time.
+    let (drawn, overlays) = rayon::join(
+        || -> Result<()> {
+            viz::draw_matches(
+                &a,
+                &b,
+                &reg.first,
+                &reg.second,
+                &reg.matches,
+                &reg.estimate.inliers,
+            )?
+            .save_png(args.out.join("matches.png"))?;
+            Ok(())
+        },
+        || match reg.homography() {
+            Some(h) => write_overlays(&a, &b, h, args.tile, &args.out),
+            None => Ok(()),
+        },
+    );
+    drawn?;
+    overlays?;
     match reg.homography() {
-        Some(h) => {
-            write_overlays(&a, &b, h, args.tile, &args.out)?;
+        Some(_) => {
             eprintln!(
                 "registered {} -> {}: {} matches, {} inliers; outputs in {}",
                 args.a.display(),
