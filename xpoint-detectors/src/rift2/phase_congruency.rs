@@ -215,7 +215,8 @@ struct Spectrum<'a> {
 }
 
 /// The first inverse pass of filter `(o, s)`: the spectrum times the filter, transformed along
-/// the lines of the orientation's filter layout, into `out` (all-zero lines are skipped).
+/// the lines of the orientation's filter layout, into `out` (all-zero lines are skipped and
+/// left unwritten).
 fn first_pass(
     spec: &Spectrum,
     bank: &FilterBank,
@@ -233,8 +234,9 @@ fn first_pass(
     };
     out.resize(w * h, Cplx::default());
     for (l, line) in out.chunks_exact_mut(len).enumerate() {
+        // An all-zero line is never read (the second pass writes its zeros itself), so it
+        // keeps whatever the buffer held.
         if of.zero_lines[l] {
-            line.fill(Cplx::default());
             continue;
         }
         let j = l * len..(l + 1) * len;
@@ -279,6 +281,7 @@ fn orientation_pc(
         first_pass(spec, bank, o, s, (w, h), fft, out);
     }
     let transposed = bank.orient[o].transposed;
+    let zero_lines = &bank.orient[o].zero_lines;
     // First-pass lines have length `len`; `lines` of them. The second pass runs along the other
     // axis: output line `b` of `len` has `lines` entries.
     let (second, len, lines) = if transposed {
@@ -296,6 +299,12 @@ fn orientation_pc(
         let nb = BLOCK.min(len - b0);
         for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
             for (r, line) in src.chunks_exact(len).enumerate() {
+                if zero_lines[r] {
+                    for c in 0..nb {
+                        blk[c * stride + r] = Cplx::default();
+                    }
+                    continue;
+                }
                 for (c, &v) in line[b0..b0 + nb].iter().enumerate() {
                     blk[c * stride + r] = v;
                 }
