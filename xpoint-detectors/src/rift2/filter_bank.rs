@@ -43,7 +43,7 @@ pub(crate) struct FilterBank {
     /// touches fresh pages (each response is `H·W` complex values: 5 MB at 640×512); one per
     /// orientation running at once.
     pub(crate) workspaces: Pool<Workspace>,
-    /// `H·W` maps of earlier runs (per orientation: energy, weight and amplitude).
+    /// `H·W` maps of earlier runs (per orientation: energy, frequency spread and amplitude).
     pub(crate) maps: Pool<Vec<f64>>,
 }
 

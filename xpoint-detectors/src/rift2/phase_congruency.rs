@@ -93,9 +93,11 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
             };
             OrientMaps {
                 energy: take(),
-                weight: take(),
+                width: take(),
                 amp: take(),
                 threshold: 0.0,
+                g: p.g,
+                cut_off: p.cut_off,
             }
         })
         .collect();
@@ -143,7 +145,7 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         });
     for m in maps {
         bank.maps.give(m.energy);
-        bank.maps.give(m.weight);
+        bank.maps.give(m.width);
         bank.maps.give(m.amp);
     }
     PhaseCongruency {
@@ -159,12 +161,15 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
 struct OrientMaps {
     /// Energy `Σ_s (e·m̂e + o·m̂o − |e·m̂o − o·m̂e|)` before the noise threshold.
     energy: Vec<f64>,
-    /// Frequency-spread weight.
-    weight: Vec<f64>,
+    /// Frequency spread, from which the weight follows.
+    width: Vec<f64>,
     /// Amplitude summed over the scales.
     amp: Vec<f64>,
     /// Noise threshold `T`.
     threshold: f64,
+    /// Sharpness and cut-off of the weighting sigmoid.
+    g: f64,
+    cut_off: f64,
 }
 
 impl OrientMaps {
@@ -173,8 +178,10 @@ impl OrientMaps {
     fn pc(&self, i: usize) -> f64 {
         let energy = (self.energy[i] - self.threshold).max(0.0);
         // Kovesi divides without ε; a zero amplitude only occurs with zero energy.
-        if self.amp[i] > 0.0 {
-            self.weight[i] * energy / self.amp[i]
+        // Below the noise threshold the result is 0 whatever the weight: its `exp` is skipped.
+        if self.amp[i] > 0.0 && energy > 0.0 {
+            let weight = 1.0 / (1.0 + (self.g * (self.cut_off - self.width[i])).exp());
+            weight * energy / self.amp[i]
         } else {
             0.0
         }
@@ -294,7 +301,7 @@ fn orientation_pc(
     // one L1 set (the line lengths are often multiples of 4 KB).
     let stride = lines + 4;
     block.resize(ns * BLOCK * stride, Cplx::default());
-    let (ne, nw, na) = (p.nscale as f64 - 1.0, p.g, p.cut_off);
+    let ne = p.nscale as f64 - 1.0;
     for b0 in (0..len).step_by(BLOCK) {
         let nb = BLOCK.min(len - b0);
         for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
@@ -326,7 +333,7 @@ fn orientation_pc(
                 let i = first + r * step;
                 a0[i] = t.a0;
                 maps.energy[i] = t.energy;
-                maps.weight[i] = 1.0 / (1.0 + (nw * (na - t.width)).exp());
+                maps.width[i] = t.width;
                 maps.amp[i] = t.amp;
             };
             let quads = lines / 4 * 4;
