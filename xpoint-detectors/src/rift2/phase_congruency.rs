@@ -302,6 +302,8 @@ fn orientation_pc(
     let stride = lines + 4;
     block.resize(ns * BLOCK * stride, Cplx::default());
     let ne = p.nscale as f64 - 1.0;
+    // Where each scale's block starts.
+    let bases: Vec<usize> = (0..ns).map(|s| s * BLOCK * stride).collect();
     for b0 in (0..len).step_by(BLOCK) {
         let nb = BLOCK.min(len - b0);
         for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
@@ -321,16 +323,15 @@ fn orientation_pc(
             }
         }
         for c in 0..nb {
-            let bases: Vec<usize> = (0..ns).map(|s| s * BLOCK * stride + c * stride).collect();
             // Output line `b0 + c` is a natural row when the filter is transposed, else a
             // natural column.
-            let (first, step) = if transposed {
+            let (start, step) = if transposed {
                 ((b0 + c) * w, 1)
             } else {
                 (b0 + c, w)
             };
             let mut put = |r: usize, t: PixelTerms| {
-                let i = first + r * step;
+                let i = start + r * step;
                 a0[i] = t.a0;
                 maps.energy[i] = t.energy;
                 maps.width[i] = t.width;
@@ -338,12 +339,15 @@ fn orientation_pc(
             };
             let quads = lines / 4 * 4;
             for r in (0..quads).step_by(4) {
-                for (k, t) in pixels4(block, &bases, r, ne).into_iter().enumerate() {
+                for (k, t) in pixels4(block, &bases, c * stride + r, ne)
+                    .into_iter()
+                    .enumerate()
+                {
                     put(r + k, t);
                 }
             }
             for r in quads..lines {
-                put(r, pixel(block, &bases, r, ne));
+                put(r, pixel(block, &bases, c * stride + r, ne));
             }
         }
     }
