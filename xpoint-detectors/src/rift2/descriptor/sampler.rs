@@ -104,6 +104,16 @@ impl RowKernel<'_> {
     /// Counts the row at `(−v sin t, v cos t)` whose cell row starts at `row_base`.
     pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut [u32]) {
         #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+        {
+            // SAFETY: AVX-512 F and VL are present; the gathers are masked to in-image taps
+            // (see `row_avx512`).
+            let done = unsafe { self.row_avx512(vs, vc, row_base, counts) };
+            self.row_scalar(done, vs, vc, row_base, counts);
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is present; the kernel's loads stay inside the padded map (see
             // `row_avx2`).
@@ -231,6 +241,95 @@ impl RowKernel<'_> {
         }
         n4
     }
+
+    /// Eight columns at a time; returns how many columns it did (a multiple of eight).
+    ///
+    /// Same arithmetic as [`Self::row_scalar`]: for an in-image tap `px ≥ 0`, so truncation
+    /// is the floor, and `⌊px⌋ ≤ W − 2 ⇔ px < W − 1`. Sample values are never negative, so
+    /// the truncation of `2v` is its floor as well.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512 F and VL. Gathers are masked to in-image lanes, whose
+    /// four-byte loads start at flat indices in `[0, W·H − 2]`, within the padded map.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl")]
+    unsafe fn row_avx512(&self, vs: f64, vc: f64, row_base: u32, counts: &mut [u32]) -> usize {
+        use std::arch::x86_64::*;
+        const _: () = assert!(LANES == 4);
+        let n8 = self.xu.len() / 8 * 8;
+        let (w, values) = (self.map.width, &self.map.values);
+        let ptr = values.as_ptr().cast::<i32>();
+        let zero = _mm512_setzero_pd();
+        let one = _mm512_set1_pd(1.0);
+        let two = _mm512_set1_pd(2.0);
+        let wlim = _mm512_set1_pd(w as f64 - 1.0);
+        let hlim = _mm512_set1_pd(self.map.height as f64 - 1.0);
+        let (vs8, vc8) = (_mm512_set1_pd(vs), _mm512_set1_pd(vc));
+        let offset = _mm512_set1_pd(self.offset);
+        let top = _mm256_set1_epi32(self.top as i32);
+        let outside_cat = _mm256_set1_epi32(category(self.outside, self.nan_cat, self.top) as i32);
+        let ff = _mm256_set1_epi32(0xFF);
+        let one_i = _mm256_set1_epi32(1);
+        let wi = _mm256_set1_epi32(w as i32);
+        let base = _mm256_set1_epi32(row_base as i32);
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 0, 1, 2, 3);
+        let mut idx = [0i32; 8];
+        for ui in (0..n8).step_by(8) {
+            // SAFETY: `ui + 8 ≤ n8 ≤ len` for the three per-column arrays.
+            let (xu, yu, cells) = unsafe {
+                (
+                    _mm512_loadu_pd(self.xu.as_ptr().add(ui)),
+                    _mm512_loadu_pd(self.yu.as_ptr().add(ui)),
+                    _mm256_loadu_si256(self.col_cell.as_ptr().add(ui).cast()),
+                )
+            };
+            let px = _mm512_sub_pd(xu, vs8);
+            let py = _mm512_add_pd(yu, vc8);
+            let inb = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(px, zero)
+                & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(py, zero)
+                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(px, wlim)
+                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(py, hlim);
+            let (fx, fy) = (_mm512_cvttpd_epi32(px), _mm512_cvttpd_epi32(py));
+            let ax = _mm512_sub_pd(px, _mm512_cvtepi32_pd(fx));
+            let ay = _mm512_sub_pd(py, _mm512_cvtepi32_pd(fy));
+            let flat = _mm256_add_epi32(_mm256_mullo_epi32(fy, wi), fx);
+            let none = _mm256_setzero_si256();
+            // SAFETY: only in-image lanes load (the mask), inside the padded map.
+            let (upper, lower) = unsafe {
+                (
+                    _mm256_mmask_i32gather_epi32::<1>(none, inb, flat, ptr),
+                    _mm256_mmask_i32gather_epi32::<1>(none, inb, _mm256_add_epi32(flat, wi), ptr),
+                )
+            };
+            let byte = |v: __m256i| _mm512_cvtepi32_pd(_mm256_and_si256(v, ff));
+            let (q0, q1) = (byte(upper), byte(_mm256_srli_epi32::<8>(upper)));
+            let (q2, q3) = (byte(lower), byte(_mm256_srli_epi32::<8>(lower)));
+            let omx = _mm512_sub_pd(one, ax);
+            let t = _mm512_add_pd(_mm512_mul_pd(q0, omx), _mm512_mul_pd(q1, ax));
+            let b = _mm512_add_pd(_mm512_mul_pd(q2, omx), _mm512_mul_pd(q3, ax));
+            let val = _mm512_add_pd(
+                _mm512_add_pd(
+                    _mm512_mul_pd(t, _mm512_sub_pd(one, ay)),
+                    _mm512_mul_pd(b, ay),
+                ),
+                offset,
+            );
+            let t2 = _mm512_mul_pd(two, val);
+            let k = _mm512_cvttpd_epi32(t2);
+            let frac = _mm512_cmp_pd_mask::<_CMP_NEQ_OQ>(_mm512_cvtepi32_pd(k), t2);
+            let k2 = _mm256_slli_epi32::<1>(_mm256_min_epi32(k, top));
+            let cat = _mm256_mask_add_epi32(k2, frac, k2, one_i);
+            let cat = _mm256_mask_blend_epi32(inb, outside_cat, cat);
+            let at = _mm256_add_epi32(_mm256_add_epi32(base, cells), cat);
+            let at = _mm256_add_epi32(_mm256_slli_epi32::<2>(at), lanes);
+            // SAFETY: `idx` holds eight i32.
+            unsafe { _mm256_storeu_si256(idx.as_mut_ptr().cast(), at) };
+            for &i in &idx {
+                counts[i as usize] += 1;
+            }
+        }
+        n8
+    }
 }
 
 #[cfg(test)]
@@ -252,9 +351,23 @@ mod tests {
         let side = 23;
         let col_cell: Vec<u32> = (0..side).map(|u| ((u / 4) * ncat) as u32).collect();
         for (outside, offset) in [(0.0, 0.0), (f64::NAN, 1.0)] {
-            for _ in 0..50 {
-                let (x, y) = (rng.random_range(-5.0..45.0), rng.random_range(-5.0..40.0));
-                let (s, c) = rng.random_range(0.0f64..std::f64::consts::TAU).sin_cos();
+            for trial in 0..60 {
+                // The first trials put whole-pixel samples on the image's last rows and columns.
+                let (x, y, (s, c)) = if trial < 10 {
+                    let centre = [(0.0, 0.0), (40.0, 36.0), (29.0, 25.0), (30.0, 26.0)][trial % 4];
+                    (
+                        centre.0,
+                        centre.1,
+                        if trial < 4 { (0.0, 1.0) } else { (1.0, 0.0) },
+                    )
+                } else {
+                    let (x, y) = (rng.random_range(-5.0..45.0), rng.random_range(-5.0..40.0));
+                    (
+                        x,
+                        y,
+                        rng.random_range(0.0f64..std::f64::consts::TAU).sin_cos(),
+                    )
+                };
                 let xu: Vec<f64> = (0..side).map(|u| x + (u as f64 - 11.0) * c).collect();
                 let yu: Vec<f64> = (0..side).map(|u| y + (u as f64 - 11.0) * s).collect();
                 let k = RowKernel {
@@ -269,12 +382,22 @@ mod tests {
                 };
                 let len = 6 * ncat * LANES;
                 let (mut fast, mut plain) = (vec![0u32; len], vec![0u32; len]);
+                let mut avx2 = vec![0u32; len];
                 for v in -11..=11 {
                     let (vs, vc) = (v as f64 * s, v as f64 * c);
                     k.count_row(vs, vc, 0, &mut fast);
                     k.row_scalar(0, vs, vc, 0, &mut plain);
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        // SAFETY: AVX2 is present.
+                        let done = unsafe { k.row_avx2(vs, vc, 0, &mut avx2) };
+                        k.row_scalar(done, vs, vc, 0, &mut avx2);
+                    } else {
+                        k.row_scalar(0, vs, vc, 0, &mut avx2);
+                    }
                 }
                 assert_eq!(fast, plain);
+                assert_eq!(avx2, plain);
                 assert_eq!(plain.iter().sum::<u32>() as usize, side * side);
             }
         }
