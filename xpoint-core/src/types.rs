@@ -86,7 +86,7 @@ impl Descriptors {
         if dim == 0 {
             return Err(Error::invalid("descriptor dim", dim, "must be positive"));
         }
-        if data.len() % dim != 0 {
+        if !data.len().is_multiple_of(dim) {
             return Err(Error::SizeMismatch {
                 what: format!(
                     "descriptor data of length {} is not a multiple of dim {dim}",

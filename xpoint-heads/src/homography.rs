@@ -58,7 +58,10 @@ impl Default for CostVolumeHeadConfig {
 impl CostVolumeHeadConfig {
     fn pooled_len(&self, stride: usize) -> Result<usize> {
         let cell = 2 * stride;
-        if self.crop[0] % cell != 0 || self.crop[1] % cell != 0 || self.crop.contains(&0) {
+        if !self.crop[0].is_multiple_of(cell)
+            || !self.crop[1].is_multiple_of(cell)
+            || self.crop.contains(&0)
+        {
             return Err(Error::invalid(
                 "crop",
                 format!("{:?}", self.crop),

@@ -115,7 +115,11 @@ pub fn layer_norm_rows(
     eps: f64,
 ) -> Result<Vec<f32>> {
     let c = w.len();
-    if c == 0 || b.len() != c || y.len() % c != 0 || res.is_some_and(|r| r.len() != y.len()) {
+    if c == 0
+        || b.len() != c
+        || !y.len().is_multiple_of(c)
+        || res.is_some_and(|r| r.len() != y.len())
+    {
         return Err(Error::SizeMismatch {
             what: format!(
                 "layer norm: {} values, weight {c}, bias {}, residual {:?}",

@@ -31,7 +31,7 @@ fn check_block(r: usize, op: &str) -> Result<()> {
 
 fn channels_per_block(c: usize, r: usize, op: &str) -> Result<usize> {
     check_block(r, op)?;
-    if c % (r * r) != 0 {
+    if !c.is_multiple_of(r * r) {
         return Err(Error::SizeMismatch {
             what: format!(
                 "{op}: {c} channels are not a multiple of block² = {}",
@@ -80,7 +80,7 @@ pub fn space_to_depth_dcr(x: &Tensor, r: usize) -> Result<Tensor> {
 
 fn block_grid(h: usize, w: usize, r: usize, op: &str) -> Result<(usize, usize)> {
     check_block(r, op)?;
-    if h % r != 0 || w % r != 0 {
+    if !h.is_multiple_of(r) || !w.is_multiple_of(r) {
         return Err(Error::SizeMismatch {
             what: format!("{op}: size {h}x{w} is not a multiple of the block {r}"),
         });

@@ -102,7 +102,11 @@ fn freq(i: usize, n: usize) -> f64 {
     } else {
         i as f64 - n as f64
     };
-    let denom = if n % 2 == 0 { n } else { (n - 1).max(1) };
+    let denom = if n.is_multiple_of(2) {
+        n
+    } else {
+        (n - 1).max(1)
+    };
     k / denom as f64
 }
 

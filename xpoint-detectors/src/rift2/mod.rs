@@ -135,7 +135,7 @@ impl Rift2Config {
         check_f64("g", self.g, self.g >= 0.0, "must be non-negative")?;
         check_f64("k", self.k, self.k >= 0.0, "must be non-negative")?;
         xpoint_core::ensure_valid!(
-            self.patch_size >= 2 && self.patch_size % 2 == 0 && self.patch_size <= 1024,
+            self.patch_size >= 2 && self.patch_size.is_multiple_of(2) && self.patch_size <= 1024,
             "patch_size",
             self.patch_size,
             "must be even and in 2..=1024"

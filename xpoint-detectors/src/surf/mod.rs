@@ -133,7 +133,7 @@ impl SurfConfig {
                 "must be in 1..=16",
             ));
         }
-        if self.smoothing_kernel_size % 2 == 0 {
+        if self.smoothing_kernel_size.is_multiple_of(2) {
             return Err(Error::invalid(
                 "smoothing_kernel_size",
                 self.smoothing_kernel_size,

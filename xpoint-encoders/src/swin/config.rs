@@ -80,7 +80,7 @@ impl SwinSpec {
         }
         for (i, &h) in self.num_heads.iter().take(n).enumerate() {
             let dim = self.embed_dim << i;
-            if h == 0 || dim % h != 0 {
+            if h == 0 || !dim.is_multiple_of(h) {
                 return Err(Error::invalid(
                     "num_heads",
                     format!("{:?}", self.num_heads),
@@ -98,7 +98,7 @@ impl SwinSpec {
                 "patch and channels must be positive, the window at least 2",
             ));
         }
-        if self.downsample() % 4 != 0 || self.final_dim() % 16 != 0 {
+        if !self.downsample().is_multiple_of(4) || !self.final_dim().is_multiple_of(16) {
             return Err(Error::invalid(
                 "embed_dim / patch_size",
                 format!("{} / {}", self.embed_dim, self.patch_size),

@@ -125,7 +125,10 @@ impl EncoderConfig for VmambaEncoderConfig {
                 "need between 2 and 6 stages",
             ));
         }
-        if self.embed_dim < 2 || self.embed_dim % 2 != 0 || self.last_dim() % 16 != 0 {
+        if self.embed_dim < 2
+            || !self.embed_dim.is_multiple_of(2)
+            || !self.last_dim().is_multiple_of(16)
+        {
             return Err(Error::invalid(
                 "embed_dim",
                 self.embed_dim,

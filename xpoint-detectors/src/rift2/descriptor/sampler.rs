@@ -33,7 +33,7 @@ pub(super) fn representative(cat: usize, nbin: usize) -> f64 {
         return f64::NAN;
     }
     let half = (cat / 2) as f64 / 2.0;
-    if cat % 2 == 0 {
+    if cat.is_multiple_of(2) {
         half
     } else {
         half + 0.25
