@@ -318,12 +318,9 @@ impl Rift2Detector {
         let oriented: Vec<(FastCorner, f64)> = if cfg.orientation {
             let grads = orientation::gradients(&maps.pc_max, w, h, cfg.python_compat);
             let weights = orientation::window_weights(r, !cfg.python_compat);
-            let per: Vec<Vec<f64>> = corners
-                .par_iter()
-                .map(|c| {
-                    orientation::peak_angles(&grads, &weights, c.x, c.y, r, cfg.ori_peak_ratio)
-                })
-                .collect();
+            let points: Vec<(usize, usize)> = corners.iter().map(|c| (c.x, c.y)).collect();
+            let per =
+                orientation::peak_angles_all(&grads, &weights, &points, r, cfg.ori_peak_ratio);
             corners
                 .iter()
                 .zip(per)

@@ -99,6 +99,37 @@ pub fn fits(x: usize, y: usize, w: usize, h: usize, r: usize, python_compat: boo
     x >= lo && y >= lo && x + r < w && y + r < h
 }
 
+/// Keypoints whose histograms are accumulated together: each bin's sum is a chain of dependent
+/// additions, and interleaving independent keypoints keeps several chains in flight.
+const INTERLEAVE: usize = 4;
+
+/// Peak angles (degrees) of the smoothed orientation histogram around each `(x, y)` in
+/// `points`, in order (the same as [`peak_angles`] on each).
+pub fn peak_angles_all(
+    g: &Gradients,
+    weights: &[f64],
+    points: &[(usize, usize)],
+    r: usize,
+    peak_ratio: f64,
+) -> Vec<Vec<f64>> {
+    points
+        .par_chunks(INTERLEAVE)
+        .flat_map_iter(|group| {
+            let hists: Vec<[f64; ORI_BINS]> = match <&[(usize, usize); INTERLEAVE]>::try_from(group)
+            {
+                Ok(quad) if quad.iter().all(|&(x, y)| g.window_inside(x, y, r)) => {
+                    histograms_inside(g, weights, quad, r).to_vec()
+                }
+                _ => group
+                    .iter()
+                    .map(|&(x, y)| histogram(g, weights, x, y, r))
+                    .collect(),
+            };
+            hists.into_iter().map(move |h| peaks(&h, peak_ratio))
+        })
+        .collect()
+}
+
 /// Peak angles (degrees) of the smoothed orientation histogram around `(x, y)`.
 pub fn peak_angles(
     g: &Gradients,
@@ -108,24 +139,68 @@ pub fn peak_angles(
     r: usize,
     peak_ratio: f64,
 ) -> Vec<f64> {
+    peaks(&histogram(g, weights, x, y, r), peak_ratio)
+}
+
+impl Gradients {
+    /// Whether the `(2r+1)²` window at `(x, y)` lies inside the image.
+    fn window_inside(&self, x: usize, y: usize, r: usize) -> bool {
+        x >= r && y >= r && x + r < self.width && y + r < self.height
+    }
+}
+
+/// The weighted orientation histogram of `K` keypoints whose windows lie inside the image,
+/// accumulated row by row for all of them at once. A zero weight adds +0.0 to a non-negative
+/// bin, which changes nothing, so rows run without tests; each bin sees its additions in the
+/// same order as in [`histogram`].
+fn histograms_inside<const K: usize>(
+    g: &Gradients,
+    weights: &[f64],
+    points: &[(usize, usize); K],
+    r: usize,
+) -> [[f64; ORI_BINS]; K] {
+    let side = 2 * r + 1;
+    let mut hist = [[0.0f64; ORI_BINS]; K];
+    for (i, wrow) in weights.chunks_exact(side).take(side).enumerate() {
+        let rows: [usize; K] =
+            std::array::from_fn(|k| (points[k].1 + i - r) * g.width + points[k].0 - r);
+        let bins: [&[u8]; K] = std::array::from_fn(|k| &g.bin[rows[k]..rows[k] + side]);
+        let mags: [&[f64]; K] = std::array::from_fn(|k| &g.magnitude[rows[k]..rows[k] + side]);
+        for (j, &wgt) in wrow.iter().enumerate() {
+            for k in 0..K {
+                hist[k][bins[k][j] as usize] += mags[k][j] * wgt;
+            }
+        }
+    }
+    hist
+}
+
+/// The weighted orientation histogram around `(x, y)` (window parts outside the image skipped).
+fn histogram(g: &Gradients, weights: &[f64], x: usize, y: usize, r: usize) -> [f64; ORI_BINS] {
+    if g.window_inside(x, y, r) {
+        return histograms_inside(g, weights, &[(x, y)], r)[0];
+    }
     let side = 2 * r + 1;
     let mut hist = [0.0f64; ORI_BINS];
-    for i in 0..side {
+    for (i, wrow) in weights.chunks_exact(side).take(side).enumerate() {
         let yy = y + i - r;
         if yy >= g.height {
             continue;
         }
         let row = yy * g.width;
-        for j in 0..side {
+        for (j, &wgt) in wrow.iter().enumerate() {
             let xx = x + j - r;
-            let wgt = weights[i * side + j];
             if xx >= g.width || wgt == 0.0 {
                 continue;
             }
-            let b = g.bin[row + xx] as usize;
-            hist[b] += g.magnitude[row + xx] * wgt;
+            hist[g.bin[row + xx] as usize] += g.magnitude[row + xx] * wgt;
         }
     }
+    hist
+}
+
+/// Peak angles (degrees) of a histogram, after smoothing.
+fn peaks(hist: &[f64; ORI_BINS], peak_ratio: f64) -> Vec<f64> {
     // MATLAB's accumulation loop never visits bin 0. That quirk is not reproduced: it breaks
     // the rotation equivariance of the angle (a 90° rotation moves the skipped bin), and the
     // Python port counts bin 0 as done here.
@@ -169,6 +244,40 @@ mod tests {
             for j in 0..side {
                 assert_eq!(w[i * side + j], w[(side - 1 - i) * side + j]);
                 assert_eq!(w[i * side + j], w[i * side + side - 1 - j]);
+            }
+        }
+    }
+
+    /// The interleaved histograms give what each keypoint gives on its own, bit for bit, for
+    /// windows inside the image and at its border alike.
+    #[test]
+    fn interleaved_histograms_match_single_ones() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (w, h, r) = (61, 53, 12);
+        let map: Vec<f64> = (0..w * h).map(|_| rng.random_range(0.0..1.0)).collect();
+        let g = gradients(&map, w, h, true);
+        let weights = window_weights(r, false);
+        let points: Vec<(usize, usize)> = (0..23)
+            .map(|i| {
+                if i % 5 == 4 {
+                    (rng.random_range(0..w), rng.random_range(0..h))
+                } else {
+                    (rng.random_range(r..w - r), rng.random_range(r..h - r))
+                }
+            })
+            .collect();
+        let all = peak_angles_all(&g, &weights, &points, r, 0.8);
+        assert_eq!(all.len(), points.len());
+        for (&(x, y), got) in points.iter().zip(&all) {
+            let one = peak_angles(&g, &weights, x, y, r, 0.8);
+            assert_eq!(got, &one);
+            assert!(!one.is_empty());
+            let hist = histogram(&g, &weights, x, y, r);
+            if g.window_inside(x, y, r) {
+                let inside = histograms_inside(&g, &weights, &[(x, y); 2], r);
+                assert_eq!(inside[0], hist);
+                assert_eq!(inside[1], hist);
             }
         }
     }
