@@ -14,7 +14,9 @@
 mod sampler;
 
 pub use sampler::IndexMap;
-use sampler::{categories, floor_i, representative, RowKernel, LANES};
+use sampler::{
+    categories, floor_i, representative, segments, wide_fits, Counts, RowKernel, Segment,
+};
 
 /// Descriptor settings shared by every keypoint.
 #[derive(Clone, Copy, Debug)]
@@ -85,7 +87,7 @@ fn cell_bounds(side: usize, grid: usize, python_compat: bool) -> Vec<usize> {
 pub struct Scratch {
     xu: Vec<f64>,
     yu: Vec<f64>,
-    counts: Vec<u32>,
+    counts: Counts,
     cells: Vec<u32>,
 }
 
@@ -97,6 +99,10 @@ pub struct Describer {
     row_cell: Vec<u32>,
     /// Per patch column, `cell column · categories`.
     col_cell: Vec<u32>,
+    /// The runs of `col_cell`.
+    segments: Vec<Segment>,
+    /// Whether the AVX-512 counters serve this layout.
+    wide: bool,
     /// Per descriptor cell (cell row-major), the offset of its first bin.
     cell_off: Vec<usize>,
     /// Distance between successive bins of one cell.
@@ -131,10 +137,14 @@ impl Describer {
         let reps: Vec<f64> = (0..ncat).map(|cat| representative(cat, nbin)).collect();
         // The dominant index as the shift uses it: MATLAB's is 1-based.
         let base = if compat { 0.0 } else { 1.0 };
+        let col_cell: Vec<u32> = cell_of.iter().map(|&c| (c * ncat) as u32).collect();
+        let segments = segments(&col_cell);
         Describer {
             p,
             row_cell: cell_of.iter().map(|&c| (c * grid * ncat) as u32).collect(),
-            col_cell: cell_of.iter().map(|&c| (c * ncat) as u32).collect(),
+            wide: wide_fits(ncat, &segments),
+            segments,
+            col_cell,
             cell_off,
             bin_stride,
             dominant_bin: reps.iter().map(|&v| bin_of(v, nbin, compat)).collect(),
@@ -183,24 +193,19 @@ impl Describer {
             xu: &scratch.xu,
             yu: &scratch.yu,
             col_cell: &self.col_cell,
+            segments: &self.segments,
+            wide: self.wide,
             outside,
             offset,
             nan_cat: ncat - 1,
             top: 2 * nbin as i64,
         };
-        scratch.counts.clear();
-        scratch.counts.resize(p.grid * p.grid * ncat * LANES, 0);
+        scratch.counts.reset(p.grid * p.grid, ncat);
         for (vi, &row_base) in self.row_cell.iter().enumerate() {
             let v = vi as f64 - rf;
             kernel.count_row(v * s, v * c, row_base, &mut scratch.counts);
         }
-        scratch.cells.clear();
-        scratch.cells.extend(
-            scratch
-                .counts
-                .chunks_exact(LANES)
-                .map(|l| l.iter().sum::<u32>()),
-        );
+        scratch.counts.per_cell(ncat, &mut scratch.cells);
         let cells = &scratch.cells;
         let mut dominant = vec![0u32; nbin];
         for cell in cells.chunks_exact(ncat) {

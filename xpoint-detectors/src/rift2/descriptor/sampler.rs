@@ -3,12 +3,80 @@
 //! category (see the parent module) and counted per descriptor cell.
 //!
 //! Shapes: the map is row-major `H × W` u8 (padded by [`PAD`] bytes so four-byte gathers stay
-//! inside); counts are `cells × categories × LANES` u32. The AVX2 path computes the same IEEE
-//! operations in the same order as the scalar one, so both give identical counts.
+//! inside); the scalar and AVX2 rows count into `cells × categories × LANES` u32, the AVX-512
+//! rows into `cells × WIDE` u64 ([`Counts`]). Every path computes the same IEEE operations in
+//! the same order, so all give identical counts.
 
 /// Neighbouring samples usually share a category: counting them into separate lanes keeps the
 /// increments from waiting on each other through memory.
 pub(super) const LANES: usize = 4;
+
+/// Category slots per cell of the AVX-512 counts (at most this many categories).
+const WIDE: usize = 32;
+
+/// A run of patch columns in one descriptor cell column.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Segment {
+    pub start: usize,
+    pub end: usize,
+    /// `cell column · categories`, as in `col_cell`.
+    pub col_off: u32,
+}
+
+/// The segments of a row, from the per-column cell offsets.
+pub(super) fn segments(col_cell: &[u32]) -> Vec<Segment> {
+    let mut out: Vec<Segment> = Vec::new();
+    for (u, &off) in col_cell.iter().enumerate() {
+        match out.last_mut() {
+            Some(s) if s.col_off == off => s.end = u + 1,
+            _ => out.push(Segment {
+                start: u,
+                end: u + 1,
+                col_off: off,
+            }),
+        }
+    }
+    out
+}
+
+/// Whether the AVX-512 counters serve this layout: every category has a slot, and no byte
+/// counter (one sample per eight columns of a segment) can overflow.
+pub(super) fn wide_fits(ncat: usize, segments: &[Segment]) -> bool {
+    ncat <= WIDE && segments.iter().all(|s| s.end - s.start <= 8 * 255)
+}
+
+/// Per-keypoint sample counts, as the row kernels leave them.
+#[derive(Default)]
+pub(super) struct Counts {
+    /// `cells × categories × LANES` (scalar and AVX2 rows).
+    lanes: Vec<u32>,
+    /// `cells × WIDE` (AVX-512 rows).
+    wide: Vec<u64>,
+}
+
+impl Counts {
+    /// Zeroed counts for `cells` cells of `ncat` categories.
+    pub fn reset(&mut self, cells: usize, ncat: usize) {
+        self.lanes.clear();
+        self.lanes.resize(cells * ncat * LANES, 0);
+        self.wide.clear();
+        self.wide.resize(cells * WIDE, 0);
+    }
+
+    /// The count of every `(cell, category)`, cell-major, into `out`.
+    pub fn per_cell(&self, ncat: usize, out: &mut Vec<u32>) {
+        out.clear();
+        let cells = self.wide.chunks_exact(WIDE);
+        for (lanes, wide) in self.lanes.chunks_exact(ncat * LANES).zip(cells) {
+            out.extend(
+                lanes
+                    .chunks_exact(LANES)
+                    .zip(wide)
+                    .map(|(l, &n)| l.iter().sum::<u32>() + n as u32),
+            );
+        }
+    }
+}
 
 /// Bytes after the last pixel, so a four-byte load at any valid tap stays inside.
 const PAD: usize = 4;
@@ -93,6 +161,10 @@ pub(super) struct RowKernel<'a> {
     pub yu: &'a [f64],
     /// Per patch column, `cell column · categories`.
     pub col_cell: &'a [u32],
+    /// The row's runs of columns per cell column.
+    pub segments: &'a [Segment],
+    /// Whether the layout suits the AVX-512 counters (see [`wide_fits`]).
+    pub wide: bool,
     /// Value of out-of-image samples, and the offset added to the others.
     pub outside: f64,
     pub offset: f64,
@@ -102,17 +174,19 @@ pub(super) struct RowKernel<'a> {
 
 impl RowKernel<'_> {
     /// Counts the row at `(−v sin t, v cos t)` whose cell row starts at `row_base`.
-    pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut [u32]) {
+    pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut Counts) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f")
+        if self.wide
+            && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512bw")
         {
-            // SAFETY: AVX-512 F and VL are present; the gathers are masked to in-image taps
-            // (see `row_avx512`).
-            let done = unsafe { self.row_avx512(vs, vc, row_base, counts) };
-            self.row_scalar(done, vs, vc, row_base, counts);
+            // SAFETY: AVX-512 F, VL and BW are present; the gathers are masked to in-image
+            // taps (see `row_avx512`).
+            unsafe { self.row_avx512(vs, vc, row_base, &mut counts.wide) };
             return;
         }
+        let counts = &mut counts.lanes;
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 is present; the kernel's loads stay inside the padded map (see
@@ -242,23 +316,43 @@ impl RowKernel<'_> {
         n4
     }
 
-    /// Eight columns at a time; returns how many columns it did (a multiple of eight).
+    /// The whole row, eight columns of one cell column at a time, counted without memory
+    /// increments: each sample's category byte is compared with every category at once (a
+    /// 64-byte vector holds eight categories × eight samples), the matches are added to byte
+    /// counters, and a sum of absolute differences turns them into per-category counts at the
+    /// end of each cell column. Neighbouring samples mostly share a counter, and increments in
+    /// memory would each wait for the previous one.
     ///
     /// Same arithmetic as [`Self::row_scalar`]: for an in-image tap `px ≥ 0`, so truncation
     /// is the floor, and `⌊px⌋ ≤ W − 2 ⇔ px < W − 1`. Sample values are never negative, so
     /// the truncation of `2v` is its floor as well.
     ///
     /// # Safety
-    /// The CPU must support AVX-512 F and VL. Gathers are masked to in-image lanes, whose
-    /// four-byte loads start at flat indices in `[0, W·H − 2]`, within the padded map.
+    /// The CPU must support AVX-512 F, VL and BW, and the layout must pass [`wide_fits`]. Gathers are masked to
+    /// in-image lanes, whose four-byte loads start at flat indices in `[0, W·H − 2]`, within
+    /// the padded map; column loads are masked to the segment.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx512vl")]
-    unsafe fn row_avx512(&self, vs: f64, vc: f64, row_base: u32, counts: &mut [u32]) -> usize {
+    #[target_feature(enable = "avx512f,avx512vl,avx512bw")]
+    unsafe fn row_avx512(&self, vs: f64, vc: f64, row_base: u32, wide: &mut [u64]) {
         use std::arch::x86_64::*;
-        const _: () = assert!(LANES == 4);
-        let n8 = self.xu.len() / 8 * 8;
+        // Byte `p` of `MATCH[q]` is category `8q + p / 8`: against eight sample categories
+        // repeated eight times, bit `p` of the comparison says whether sample `p % 8` is it.
+        const MATCH: [[u8; 64]; 4] = {
+            let mut m = [[0u8; 64]; 4];
+            let mut q = 0;
+            while q < 4 {
+                let mut p = 0;
+                while p < 64 {
+                    m[q][p] = (8 * q + p / 8) as u8;
+                    p += 1;
+                }
+                q += 1;
+            }
+            m
+        };
         let (w, values) = (self.map.width, &self.map.values);
         let ptr = values.as_ptr().cast::<i32>();
+        let ncat = self.nan_cat as u32 + 1;
         let zero = _mm512_setzero_pd();
         let one = _mm512_set1_pd(1.0);
         let two = _mm512_set1_pd(2.0);
@@ -268,67 +362,88 @@ impl RowKernel<'_> {
         let offset = _mm512_set1_pd(self.offset);
         let top = _mm256_set1_epi32(self.top as i32);
         let outside_cat = _mm256_set1_epi32(category(self.outside, self.nan_cat, self.top) as i32);
+        // Lanes past the segment's end get a category that matches nothing.
+        let no_cat = _mm256_set1_epi32(0xFF);
         let ff = _mm256_set1_epi32(0xFF);
         let one_i = _mm256_set1_epi32(1);
         let wi = _mm256_set1_epi32(w as i32);
-        let base = _mm256_set1_epi32(row_base as i32);
-        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 0, 1, 2, 3);
-        let mut idx = [0i32; 8];
-        for ui in (0..n8).step_by(8) {
-            // SAFETY: `ui + 8 ≤ n8 ≤ len` for the three per-column arrays.
-            let (xu, yu, cells) = unsafe {
-                (
-                    _mm512_loadu_pd(self.xu.as_ptr().add(ui)),
-                    _mm512_loadu_pd(self.yu.as_ptr().add(ui)),
-                    _mm256_loadu_si256(self.col_cell.as_ptr().add(ui).cast()),
-                )
-            };
-            let px = _mm512_sub_pd(xu, vs8);
-            let py = _mm512_add_pd(yu, vc8);
-            let inb = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(px, zero)
-                & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(py, zero)
-                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(px, wlim)
-                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(py, hlim);
-            let (fx, fy) = (_mm512_cvttpd_epi32(px), _mm512_cvttpd_epi32(py));
-            let ax = _mm512_sub_pd(px, _mm512_cvtepi32_pd(fx));
-            let ay = _mm512_sub_pd(py, _mm512_cvtepi32_pd(fy));
-            let flat = _mm256_add_epi32(_mm256_mullo_epi32(fy, wi), fx);
-            let none = _mm256_setzero_si256();
-            // SAFETY: only in-image lanes load (the mask), inside the padded map.
-            let (upper, lower) = unsafe {
-                (
-                    _mm256_mmask_i32gather_epi32::<1>(none, inb, flat, ptr),
-                    _mm256_mmask_i32gather_epi32::<1>(none, inb, _mm256_add_epi32(flat, wi), ptr),
-                )
-            };
-            let byte = |v: __m256i| _mm512_cvtepi32_pd(_mm256_and_si256(v, ff));
-            let (q0, q1) = (byte(upper), byte(_mm256_srli_epi32::<8>(upper)));
-            let (q2, q3) = (byte(lower), byte(_mm256_srli_epi32::<8>(lower)));
-            let omx = _mm512_sub_pd(one, ax);
-            let t = _mm512_add_pd(_mm512_mul_pd(q0, omx), _mm512_mul_pd(q1, ax));
-            let b = _mm512_add_pd(_mm512_mul_pd(q2, omx), _mm512_mul_pd(q3, ax));
-            let val = _mm512_add_pd(
-                _mm512_add_pd(
-                    _mm512_mul_pd(t, _mm512_sub_pd(one, ay)),
-                    _mm512_mul_pd(b, ay),
-                ),
-                offset,
-            );
-            let t2 = _mm512_mul_pd(two, val);
-            let k = _mm512_cvttpd_epi32(t2);
-            let frac = _mm512_cmp_pd_mask::<_CMP_NEQ_OQ>(_mm512_cvtepi32_pd(k), t2);
-            let k2 = _mm256_slli_epi32::<1>(_mm256_min_epi32(k, top));
-            let cat = _mm256_mask_add_epi32(k2, frac, k2, one_i);
-            let cat = _mm256_mask_blend_epi32(inb, outside_cat, cat);
-            let at = _mm256_add_epi32(_mm256_add_epi32(base, cells), cat);
-            let at = _mm256_add_epi32(_mm256_slli_epi32::<2>(at), lanes);
-            // SAFETY: `idx` holds eight i32.
-            unsafe { _mm256_storeu_si256(idx.as_mut_ptr().cast(), at) };
-            for &i in &idx {
-                counts[i as usize] += 1;
+        let none = _mm256_setzero_si256();
+        let ones8 = _mm512_set1_epi8(1);
+        let zero8 = _mm512_setzero_si512();
+        // SAFETY: each table row holds 64 bytes.
+        let cats: [__m512i; 4] =
+            std::array::from_fn(|q| unsafe { _mm512_loadu_si512(MATCH[q].as_ptr().cast()) });
+        for seg in self.segments {
+            let mut acc = [zero8; 4];
+            for u in (seg.start..seg.end).step_by(8) {
+                let valid = (0xFFu32 >> (8 - (seg.end - u).min(8))) as __mmask8;
+                // SAFETY: the masked loads read only columns `u..seg.end` of the arrays.
+                let (xu, yu) = unsafe {
+                    (
+                        _mm512_maskz_loadu_pd(valid, self.xu.as_ptr().add(u)),
+                        _mm512_maskz_loadu_pd(valid, self.yu.as_ptr().add(u)),
+                    )
+                };
+                let px = _mm512_sub_pd(xu, vs8);
+                let py = _mm512_add_pd(yu, vc8);
+                let inb = _mm512_mask_cmp_pd_mask::<_CMP_GE_OQ>(valid, px, zero)
+                    & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(py, zero)
+                    & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(px, wlim)
+                    & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(py, hlim);
+                let (fx, fy) = (_mm512_cvttpd_epi32(px), _mm512_cvttpd_epi32(py));
+                let ax = _mm512_sub_pd(px, _mm512_cvtepi32_pd(fx));
+                let ay = _mm512_sub_pd(py, _mm512_cvtepi32_pd(fy));
+                let flat = _mm256_add_epi32(_mm256_mullo_epi32(fy, wi), fx);
+                // SAFETY: only in-image lanes load (the mask), inside the padded map.
+                let (upper, lower) = unsafe {
+                    (
+                        _mm256_mmask_i32gather_epi32::<1>(none, inb, flat, ptr),
+                        _mm256_mmask_i32gather_epi32::<1>(
+                            none,
+                            inb,
+                            _mm256_add_epi32(flat, wi),
+                            ptr,
+                        ),
+                    )
+                };
+                let byte = |v: __m256i| _mm512_cvtepi32_pd(_mm256_and_si256(v, ff));
+                let (q0, q1) = (byte(upper), byte(_mm256_srli_epi32::<8>(upper)));
+                let (q2, q3) = (byte(lower), byte(_mm256_srli_epi32::<8>(lower)));
+                let omx = _mm512_sub_pd(one, ax);
+                let t = _mm512_add_pd(_mm512_mul_pd(q0, omx), _mm512_mul_pd(q1, ax));
+                let b = _mm512_add_pd(_mm512_mul_pd(q2, omx), _mm512_mul_pd(q3, ax));
+                let val = _mm512_add_pd(
+                    _mm512_add_pd(
+                        _mm512_mul_pd(t, _mm512_sub_pd(one, ay)),
+                        _mm512_mul_pd(b, ay),
+                    ),
+                    offset,
+                );
+                let t2 = _mm512_mul_pd(two, val);
+                let k = _mm512_cvttpd_epi32(t2);
+                let frac = _mm512_cmp_pd_mask::<_CMP_NEQ_OQ>(_mm512_cvtepi32_pd(k), t2);
+                let k2 = _mm256_slli_epi32::<1>(_mm256_min_epi32(k, top));
+                let cat = _mm256_mask_add_epi32(k2, frac, k2, one_i);
+                let cat = _mm256_mask_blend_epi32(inb, outside_cat, cat);
+                let cat = _mm256_mask_blend_epi32(valid, no_cat, cat);
+                let eight = _mm512_broadcastq_epi64(_mm256_cvtepi32_epi8(cat));
+                for (a, &c) in acc.iter_mut().zip(&cats) {
+                    *a = _mm512_mask_add_epi8(*a, _mm512_cmpeq_epi8_mask(eight, c), *a, ones8);
+                }
+            }
+            // A byte counter sees one sample per eight columns of the segment (see
+            // `wide_fits`).
+            let cell = ((row_base + seg.col_off) / ncat) as usize;
+            let out = &mut wide[cell * WIDE..(cell + 1) * WIDE];
+            for (q, a) in acc.iter().enumerate() {
+                // SAFETY: `out` holds `WIDE = 4 · 8` u64, so lanes `8q..8q + 8` are inside.
+                unsafe {
+                    let at = out.as_mut_ptr().add(8 * q).cast::<__m512i>();
+                    let sum = _mm512_sad_epu8(*a, zero8);
+                    _mm512_storeu_si512(at, _mm512_add_epi64(_mm512_loadu_si512(at), sum));
+                }
             }
         }
-        n8
     }
 }
 
@@ -350,6 +465,9 @@ mod tests {
         let ncat = categories(nbin);
         let side = 23;
         let col_cell: Vec<u32> = (0..side).map(|u| ((u / 4) * ncat) as u32).collect();
+        let segs = segments(&col_cell);
+        assert_eq!(segs.len(), 6);
+        assert_eq!((segs[5].start, segs[5].end), (20, 23));
         for (outside, offset) in [(0.0, 0.0), (f64::NAN, 1.0)] {
             for trial in 0..60 {
                 // The first trials put whole-pixel samples on the image's last rows and columns.
@@ -375,30 +493,40 @@ mod tests {
                     xu: &xu,
                     yu: &yu,
                     col_cell: &col_cell,
+                    segments: &segs,
+                    wide: wide_fits(ncat, &segs),
                     outside,
                     offset,
                     nan_cat: ncat - 1,
                     top: 2 * nbin as i64,
                 };
-                let len = 6 * ncat * LANES;
-                let (mut fast, mut plain) = (vec![0u32; len], vec![0u32; len]);
-                let mut avx2 = vec![0u32; len];
+                let (mut fast, mut plain, mut avx2) =
+                    (Counts::default(), Counts::default(), Counts::default());
+                for c in [&mut fast, &mut plain, &mut avx2] {
+                    c.reset(6, ncat);
+                }
                 for v in -11..=11 {
                     let (vs, vc) = (v as f64 * s, v as f64 * c);
                     k.count_row(vs, vc, 0, &mut fast);
-                    k.row_scalar(0, vs, vc, 0, &mut plain);
+                    k.row_scalar(0, vs, vc, 0, &mut plain.lanes);
                     #[cfg(target_arch = "x86_64")]
                     if std::arch::is_x86_feature_detected!("avx2") {
                         // SAFETY: AVX2 is present.
-                        let done = unsafe { k.row_avx2(vs, vc, 0, &mut avx2) };
-                        k.row_scalar(done, vs, vc, 0, &mut avx2);
+                        let done = unsafe { k.row_avx2(vs, vc, 0, &mut avx2.lanes) };
+                        k.row_scalar(done, vs, vc, 0, &mut avx2.lanes);
                     } else {
-                        k.row_scalar(0, vs, vc, 0, &mut avx2);
+                        k.row_scalar(0, vs, vc, 0, &mut avx2.lanes);
                     }
                 }
-                assert_eq!(fast, plain);
-                assert_eq!(avx2, plain);
-                assert_eq!(plain.iter().sum::<u32>() as usize, side * side);
+                let per_cell = |c: &Counts| {
+                    let mut out = Vec::new();
+                    c.per_cell(ncat, &mut out);
+                    out
+                };
+                let want = per_cell(&plain);
+                assert_eq!(per_cell(&fast), want);
+                assert_eq!(per_cell(&avx2), want);
+                assert_eq!(want.iter().sum::<u32>() as usize, side * side);
             }
         }
     }
