@@ -97,12 +97,23 @@ fn may_be_corner(map: &[u8], w: usize, x: usize, y: usize, t: i32) -> bool {
 }
 
 /// Scores of every pixel (0 where not a corner at threshold `t`), row-major `H × W`; rows in
-/// parallel.
+/// parallel, 32 pixels at a time where the CPU has AVX-512 BW.
 pub fn score_map(map: &[u8], w: usize, h: usize, t: u8) -> Vec<i32> {
+    score_map_with(map, w, h, t, true)
+}
+
+/// [`score_map`] one pixel at a time.
+#[cfg(test)]
+pub(super) fn score_map_scalar(map: &[u8], w: usize, h: usize, t: u8) -> Vec<i32> {
+    score_map_with(map, w, h, t, false)
+}
+
+fn score_map_with(map: &[u8], w: usize, h: usize, t: u8, vector: bool) -> Vec<i32> {
     let mut scores = vec![0i32; w * h];
-    if w < 7 || h < 7 {
+    if w < 7 || h < 7 || map.len() < w * h {
         return scores;
     }
+    let map = &map[..w * h];
     let t = i32::from(t);
     scores
         .par_chunks_mut(w)
@@ -110,6 +121,9 @@ pub fn score_map(map: &[u8], w: usize, h: usize, t: u8) -> Vec<i32> {
         .skip(3)
         .take(h - 6)
         .for_each(|(y, row)| {
+            if vector && super::fast_rows::score_row(map, w, y, t, row) {
+                return;
+            }
             for (x, out) in row.iter_mut().enumerate().take(w - 3).skip(3) {
                 if !may_be_corner(map, w, x, y, t) {
                     continue;

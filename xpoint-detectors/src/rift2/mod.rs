@@ -22,6 +22,7 @@
 
 pub mod descriptor;
 pub mod fast;
+mod fast_rows;
 mod filter_bank;
 pub mod orientation;
 mod pc_pixels;
