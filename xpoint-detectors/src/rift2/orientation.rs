@@ -49,13 +49,8 @@ pub fn gradients(map: &[f64], w: usize, h: usize, python_compat: bool) -> Gradie
                 if deg < 0.0 {
                     deg += 360.0;
                 }
-                let b = deg * ORI_BINS as f64 / 360.0;
-                let b = if python_compat {
-                    b.round_ties_even()
-                } else {
-                    b.round()
-                };
-                bin_row[x as usize] = (b as usize % ORI_BINS) as u8;
+                let b = round_bin(deg * ORI_BINS as f64 / 360.0, python_compat);
+                bin_row[x as usize] = (b % ORI_BINS as u64) as u8;
             }
         });
     Gradients {
@@ -64,6 +59,21 @@ pub fn gradients(map: &[f64], w: usize, h: usize, python_compat: bool) -> Gradie
         magnitude,
         bin,
     }
+}
+
+/// `b.round_ties_even()` (`ties_even`) or `b.round()` as an integer, for `b ≥ 0` (or −0)
+/// below 2^52, inline: baseline x86-64 has no rounding instruction, so `round` is a call.
+#[inline]
+fn round_bin(b: f64, ties_even: bool) -> u64 {
+    let f = b as u64;
+    // Exact: `f ≤ b < f + 1` and both are below 2^52.
+    let r = b - f as f64;
+    let up = if ties_even {
+        r > 0.5 || (r == 0.5 && f % 2 == 1)
+    } else {
+        r >= 0.5
+    };
+    f + u64::from(up)
 }
 
 /// Gaussian (σ = r/3) times the disk mask of the `(2r+1)²` window, row-major.
@@ -279,6 +289,21 @@ mod tests {
                 assert_eq!(inside[0], hist);
                 assert_eq!(inside[1], hist);
             }
+        }
+    }
+
+    #[test]
+    fn inline_rounding_matches_std() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut values = vec![-0.0, 0.0, 0.5, 1.5, 2.5, 23.5, 24.0, 0.49999999999999994];
+        values.extend((0..48).map(|k| k as f64 / 2.0));
+        values.extend((0..48).map(|k| f64::from_bits((k as f64 / 2.0).to_bits() + 1)));
+        values.extend((1..48).map(|k| f64::from_bits((k as f64 / 2.0).to_bits() - 1)));
+        values.extend((0..1000).map(|_| rng.random_range(0.0..24.0)));
+        for b in values {
+            assert_eq!(round_bin(b, true), b.round_ties_even() as u64, "{b}");
+            assert_eq!(round_bin(b, false), b.round() as u64, "{b}");
         }
     }
 

@@ -200,7 +200,9 @@ impl Describer {
             nan_cat: ncat - 1,
             top: 2 * nbin as i64,
         };
-        scratch.counts.reset(p.grid * p.grid, ncat);
+        scratch
+            .counts
+            .reset(p.grid * p.grid, ncat, kernel.uses_wide());
         for (vi, &row_base) in self.row_cell.iter().enumerate() {
             let v = vi as f64 - rf;
             kernel.count_row(v * s, v * c, row_base, &mut scratch.counts);

@@ -55,24 +55,33 @@ pub(super) struct Counts {
 }
 
 impl Counts {
-    /// Zeroed counts for `cells` cells of `ncat` categories.
-    pub fn reset(&mut self, cells: usize, ncat: usize) {
+    /// Zeroed counts for `cells` cells of `ncat` categories, for the AVX-512 rows (`wide`) or
+    /// the others.
+    pub fn reset(&mut self, cells: usize, ncat: usize, wide: bool) {
         self.lanes.clear();
-        self.lanes.resize(cells * ncat * LANES, 0);
         self.wide.clear();
-        self.wide.resize(cells * WIDE, 0);
+        if wide {
+            self.wide.resize(cells * WIDE, 0);
+        } else {
+            self.lanes.resize(cells * ncat * LANES, 0);
+        }
     }
 
     /// The count of every `(cell, category)`, cell-major, into `out`.
     pub fn per_cell(&self, ncat: usize, out: &mut Vec<u32>) {
         out.clear();
-        let cells = self.wide.chunks_exact(WIDE);
-        for (lanes, wide) in self.lanes.chunks_exact(ncat * LANES).zip(cells) {
+        if self.wide.is_empty() {
             out.extend(
-                lanes
+                self.lanes
                     .chunks_exact(LANES)
-                    .zip(wide)
-                    .map(|(l, &n)| l.iter().sum::<u32>() + n as u32),
+                    .map(|l| l.iter().sum::<u32>()),
+            );
+        } else {
+            // At most (2r + 1)² samples per cell, far below u32::MAX.
+            out.extend(
+                self.wide
+                    .chunks_exact(WIDE)
+                    .flat_map(|c| c[..ncat].iter().map(|&n| n as u32)),
             );
         }
     }
@@ -173,16 +182,28 @@ pub(super) struct RowKernel<'a> {
 }
 
 impl RowKernel<'_> {
-    /// Counts the row at `(−v sin t, v cos t)` whose cell row starts at `row_base`.
-    pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut Counts) {
+    /// Whether [`Self::count_row`] counts into the AVX-512 counters (`Counts::reset` needs
+    /// to know).
+    pub fn uses_wide(&self) -> bool {
         #[cfg(target_arch = "x86_64")]
         if self.wide
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
             && std::arch::is_x86_feature_detected!("avx512bw")
         {
-            // SAFETY: AVX-512 F, VL and BW are present; the gathers are masked to in-image
-            // taps (see `row_avx512`).
+            return true;
+        }
+        false
+    }
+
+    /// Counts the row at `(−v sin t, v cos t)` whose cell row starts at `row_base`, into
+    /// counts reset for [`Self::uses_wide`].
+    pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut Counts) {
+        #[cfg(target_arch = "x86_64")]
+        if !counts.wide.is_empty() {
+            // SAFETY: the counts were reset for the AVX-512 rows, so `uses_wide` found AVX-512
+            // F, VL and BW and a fitting layout; the gathers are masked to in-image taps (see
+            // `row_avx512`).
             unsafe { self.row_avx512(vs, vc, row_base, &mut counts.wide) };
             return;
         }
@@ -502,9 +523,9 @@ mod tests {
                 };
                 let (mut fast, mut plain, mut avx2) =
                     (Counts::default(), Counts::default(), Counts::default());
-                for c in [&mut fast, &mut plain, &mut avx2] {
-                    c.reset(6, ncat);
-                }
+                fast.reset(6, ncat, k.uses_wide());
+                plain.reset(6, ncat, false);
+                avx2.reset(6, ncat, false);
                 for v in -11..=11 {
                     let (vs, vc) = (v as f64 * s, v as f64 * c);
                     k.count_row(vs, vc, 0, &mut fast);
