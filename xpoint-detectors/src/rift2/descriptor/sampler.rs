@@ -40,7 +40,8 @@ pub(super) fn segments(col_cell: &[u32]) -> Vec<Segment> {
 }
 
 /// Whether the AVX-512 counters serve this layout: every category has a slot, and no byte
-/// counter (one sample per eight columns of a segment) can overflow.
+/// counter (one sample per eight columns of a segment) can overflow. The rows also need map
+/// values below 8 (checked per map).
 pub(super) fn wide_fits(ncat: usize, segments: &[Segment]) -> bool {
     ncat <= WIDE && segments.iter().all(|s| s.end - s.start <= 8 * 255)
 }
@@ -134,6 +135,8 @@ pub(super) fn category(v: f64, nan_cat: usize, top: i64) -> usize {
 /// The maximum index map, padded for the sampler.
 pub struct IndexMap {
     values: Vec<u8>,
+    /// The largest value.
+    max: u8,
     width: usize,
     height: usize,
 }
@@ -145,6 +148,7 @@ impl IndexMap {
         values.extend_from_slice(&mim[..w * h]);
         values.resize(w * h + PAD, 0);
         IndexMap {
+            max: values.iter().copied().max().unwrap_or(0),
             values,
             width: w,
             height: h,
@@ -187,6 +191,7 @@ impl RowKernel<'_> {
     pub fn uses_wide(&self) -> bool {
         #[cfg(target_arch = "x86_64")]
         if self.wide
+            && self.map.max < 8
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
             && std::arch::is_x86_feature_detected!("avx512bw")
@@ -385,9 +390,10 @@ impl RowKernel<'_> {
         let outside_cat = _mm256_set1_epi32(category(self.outside, self.nan_cat, self.top) as i32);
         // Lanes past the segment's end get a category that matches nothing.
         let no_cat = _mm256_set1_epi32(0xFF);
-        let ff = _mm256_set1_epi32(0xFF);
+        let values_f = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
         let one_i = _mm256_set1_epi32(1);
         let wi = _mm256_set1_epi32(w as i32);
+        let wf = _mm512_set1_pd(w as f64);
         let none = _mm256_setzero_si256();
         let ones8 = _mm512_set1_epi8(1);
         let zero8 = _mm512_setzero_si512();
@@ -411,10 +417,12 @@ impl RowKernel<'_> {
                     & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(py, zero)
                     & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(px, wlim)
                     & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(py, hlim);
-                let (fx, fy) = (_mm512_cvttpd_epi32(px), _mm512_cvttpd_epi32(py));
-                let ax = _mm512_sub_pd(px, _mm512_cvtepi32_pd(fx));
-                let ay = _mm512_sub_pd(py, _mm512_cvtepi32_pd(fy));
-                let flat = _mm256_add_epi32(_mm256_mullo_epi32(fy, wi), fx);
+                const FLOOR: i32 = _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC;
+                let fx = _mm512_roundscale_pd::<FLOOR>(px);
+                let fy = _mm512_roundscale_pd::<FLOOR>(py);
+                let (ax, ay) = (_mm512_sub_pd(px, fx), _mm512_sub_pd(py, fy));
+                // `fy · W + fx` is a whole number below 2^31, exact with one rounding.
+                let flat = _mm512_cvttpd_epi32(_mm512_fmadd_pd(fy, wf, fx));
                 // SAFETY: only in-image lanes load (the mask), inside the padded map.
                 let (upper, lower) = unsafe {
                     (
@@ -427,9 +435,17 @@ impl RowKernel<'_> {
                         ),
                     )
                 };
-                let byte = |v: __m256i| _mm512_cvtepi32_pd(_mm256_and_si256(v, ff));
-                let (q0, q1) = (byte(upper), byte(_mm256_srli_epi32::<8>(upper)));
-                let (q2, q3) = (byte(lower), byte(_mm256_srli_epi32::<8>(lower)));
+                // Map values are below 8 (see `wide_fits`), and a permute reads only the low
+                // three bits of each index: one permute turns a tap byte into its f64.
+                let bytes01 = |v: __m256i| {
+                    let q = _mm512_cvtepu32_epi64(v);
+                    (
+                        _mm512_permutexvar_pd(q, values_f),
+                        _mm512_permutexvar_pd(_mm512_srli_epi64::<8>(q), values_f),
+                    )
+                };
+                let (q0, q1) = bytes01(upper);
+                let (q2, q3) = bytes01(lower);
                 let omx = _mm512_sub_pd(one, ax);
                 let t = _mm512_add_pd(_mm512_mul_pd(q0, omx), _mm512_mul_pd(q1, ax));
                 let b = _mm512_add_pd(_mm512_mul_pd(q2, omx), _mm512_mul_pd(q3, ax));
