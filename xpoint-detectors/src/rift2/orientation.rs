@@ -29,6 +29,7 @@ pub fn gradients(map: &[f64], w: usize, h: usize, python_compat: bool) -> Gradie
         let y = y.clamp(0, h as isize - 1) as usize;
         map[y * w + x]
     };
+    let tans = boundary_tans();
     let mut magnitude = vec![0.0; w * h];
     let mut bin = vec![0u8; w * h];
     magnitude
@@ -36,21 +37,30 @@ pub fn gradients(map: &[f64], w: usize, h: usize, python_compat: bool) -> Gradie
         .zip(bin.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, (mag_row, bin_row))| {
-            let y = y as isize;
-            for x in 0..w as isize {
-                let gx = (at(x + 1, y - 1) - at(x - 1, y - 1))
-                    + 2.0 * (at(x + 1, y) - at(x - 1, y))
-                    + (at(x + 1, y + 1) - at(x - 1, y + 1));
-                let gy = (at(x - 1, y + 1) - at(x - 1, y - 1))
-                    + 2.0 * (at(x, y + 1) - at(x, y - 1))
-                    + (at(x + 1, y + 1) - at(x + 1, y - 1));
-                mag_row[x as usize] = (gx * gx + gy * gy).sqrt();
-                let mut deg = gy.atan2(gx) * 180.0 / PI;
-                if deg < 0.0 {
-                    deg += 360.0;
-                }
-                let b = round_bin(deg * ORI_BINS as f64 / 360.0, python_compat);
-                bin_row[x as usize] = (b % ORI_BINS as u64) as u8;
+            let interior = y > 0 && y + 1 < h;
+            for x in 0..w {
+                // The same sums in the same order either way; inside, without the clamps.
+                let (gx, gy) = if interior && x > 0 && x + 1 < w {
+                    let (r0, r1, r2) = (&map[(y - 1) * w..], &map[y * w..], &map[(y + 1) * w..]);
+                    (
+                        (r0[x + 1] - r0[x - 1])
+                            + 2.0 * (r1[x + 1] - r1[x - 1])
+                            + (r2[x + 1] - r2[x - 1]),
+                        (r2[x - 1] - r0[x - 1]) + 2.0 * (r2[x] - r0[x]) + (r2[x + 1] - r0[x + 1]),
+                    )
+                } else {
+                    let (x, y) = (x as isize, y as isize);
+                    (
+                        (at(x + 1, y - 1) - at(x - 1, y - 1))
+                            + 2.0 * (at(x + 1, y) - at(x - 1, y))
+                            + (at(x + 1, y + 1) - at(x - 1, y + 1)),
+                        (at(x - 1, y + 1) - at(x - 1, y - 1))
+                            + 2.0 * (at(x, y + 1) - at(x, y - 1))
+                            + (at(x + 1, y + 1) - at(x + 1, y - 1)),
+                    )
+                };
+                mag_row[x] = (gx * gx + gy * gy).sqrt();
+                bin_row[x] = angle_bin(gx, gy, python_compat, &tans);
             }
         });
     Gradients {
@@ -59,6 +69,54 @@ pub fn gradients(map: &[f64], w: usize, h: usize, python_compat: bool) -> Gradie
         magnitude,
         bin,
     }
+}
+
+/// Tangents of the bin edges of the first quadrant, `(7.5 + 15k)°` for `k = 0..6`.
+fn boundary_tans() -> [f64; ORI_BINS / 4] {
+    std::array::from_fn(|k| {
+        ((k as f64 + 0.5) * 360.0 / ORI_BINS as f64)
+            .to_radians()
+            .tan()
+    })
+}
+
+/// The orientation bin of gradient `(gx, gy)`, equal to [`exact_bin`]: away from a bin edge
+/// the bin follows from the quadrant and comparisons with the edges' tangents (no `atan2`);
+/// within a relative 1e-9 of an edge, or on an axis, the exact formula decides.
+#[inline]
+fn angle_bin(gx: f64, gy: f64, ties_even: bool, tans: &[f64; ORI_BINS / 4]) -> u8 {
+    const _: () = assert!(ORI_BINS == 24);
+    let (ax, ay) = (gx.abs(), gy.abs());
+    if gx != 0.0 && gy != 0.0 {
+        // The atan2 route errs by ~1e-14 of a bin, far inside this margin.
+        let margin = 1e-9 * (ax + ay);
+        let mut above = 0u8;
+        let mut near = false;
+        for &t in tans {
+            let d = ay - ax * t;
+            near |= d.abs() < margin;
+            above += u8::from(d > 0.0);
+        }
+        if !near {
+            return match (gx > 0.0, gy > 0.0) {
+                (true, true) => above,
+                (false, true) => 12 - above,
+                (false, false) => 12 + above,
+                (true, false) => (24 - above) % 24,
+            };
+        }
+    }
+    exact_bin(gx, gy, ties_even)
+}
+
+/// `round(atan2(gy, gx) in degrees, in [0, 360), · 24 / 360) mod 24`.
+fn exact_bin(gx: f64, gy: f64, ties_even: bool) -> u8 {
+    let mut deg = gy.atan2(gx) * 180.0 / PI;
+    if deg < 0.0 {
+        deg += 360.0;
+    }
+    let b = round_bin(deg * ORI_BINS as f64 / 360.0, ties_even);
+    (b % ORI_BINS as u64) as u8
 }
 
 /// `b.round_ties_even()` (`ties_even`) or `b.round()` as an integer, for `b ≥ 0` (or −0)
@@ -304,6 +362,43 @@ mod tests {
         for b in values {
             assert_eq!(round_bin(b, true), b.round_ties_even() as u64, "{b}");
             assert_eq!(round_bin(b, false), b.round() as u64, "{b}");
+        }
+    }
+
+    /// The comparison route gives the atan2 route's bin, on random gradients, on the bin
+    /// edges and a hair either side of them, and on the axes.
+    #[test]
+    fn angle_bins_match_atan2() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+        let tans = boundary_tans();
+        let mut cases: Vec<(f64, f64)> = (0..20000)
+            .map(|_| (rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)))
+            .collect();
+        for k in 0..96 {
+            let (s, c) = (k as f64 * 3.75).to_radians().sin_cos();
+            for eps in [0.0, 1e-12, -1e-12, 1e-8, -1e-8, 1e-6, -1e-6] {
+                for r in [1.0, 250.0, 1e-3] {
+                    cases.push((r * c, r * (s + eps)));
+                }
+            }
+        }
+        cases.extend([
+            (0.0, 0.0),
+            (0.0, 1.0),
+            (0.0, -1.0),
+            (1.0, 0.0),
+            (-1.0, 0.0),
+            (-1.0, -0.0),
+        ]);
+        for (gx, gy) in cases {
+            for ties_even in [false, true] {
+                assert_eq!(
+                    angle_bin(gx, gy, ties_even, &tans),
+                    exact_bin(gx, gy, ties_even),
+                    "({gx}, {gy}), ties_even {ties_even}"
+                );
+            }
         }
     }
 
