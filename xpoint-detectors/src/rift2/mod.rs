@@ -25,6 +25,7 @@ pub mod fast;
 mod fast_rows;
 mod filter_bank;
 pub mod orientation;
+mod pc_combine;
 mod pc_pixels;
 pub mod phase_congruency;
 

@@ -19,6 +19,7 @@ use rustfft::num_complex::Complex;
 use rustfft::Fft;
 
 use super::filter_bank::{filter_bank, transpose, FilterBank, Workspace};
+use super::pc_combine::{combine, Orientation, Sigmoid};
 use super::pc_pixels::{pixel, pixels4, PixelTerms, EPS};
 
 /// The filter-bank parameters of phase congruency (spec §3.2.1).
@@ -96,8 +97,6 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
                 width: take(),
                 amp: take(),
                 threshold: 0.0,
-                g: p.g,
-                cut_off: p.cut_off,
             }
         })
         .collect();
@@ -107,10 +106,21 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         bank.workspaces.give(ws);
     });
 
-    let angles: Vec<(f64, f64)> = (0..p.norient)
-        .map(|o| (o as f64 * PI / p.norient as f64).sin_cos())
+    let orients: Vec<Orientation> = maps
+        .iter()
+        .enumerate()
+        .map(|(o, m)| Orientation {
+            energy: &m.energy,
+            width: &m.width,
+            amp: &m.amp,
+            threshold: m.threshold,
+            sin_cos: (o as f64 * PI / p.norient as f64).sin_cos(),
+        })
         .collect();
-    let half = p.norient as f64 / 2.0;
+    let sig = Sigmoid {
+        g: p.g,
+        cut_off: p.cut_off,
+    };
     let mut max_moment = vec![0.0; n];
     let mut mim = vec![0u8; n];
     const CHUNK: usize = 4096;
@@ -118,31 +128,8 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         .par_chunks_mut(CHUNK)
         .zip(mim.par_chunks_mut(CHUNK))
         .enumerate()
-        .for_each(|(c, (m_out, i_out))| {
-            let at = c * CHUNK;
-            for (j, (m, idx)) in m_out.iter_mut().zip(i_out.iter_mut()).enumerate() {
-                let i = at + j;
-                let (mut covx2, mut covy2, mut covxy) = (0.0, 0.0, 0.0);
-                let mut best = f64::NEG_INFINITY;
-                for (o, (&(s, c), om)) in angles.iter().zip(&maps).enumerate() {
-                    let pc = om.pc(i);
-                    let cx = pc * c;
-                    let cy = pc * s;
-                    covx2 += cx * cx;
-                    covy2 += cy * cy;
-                    covxy += cx * cy;
-                    if om.amp[i] > best {
-                        best = om.amp[i];
-                        *idx = o as u8;
-                    }
-                }
-                let x2 = covx2 / half;
-                let y2 = covy2 / half;
-                let xy = covxy * 4.0 / p.norient as f64;
-                let denom = (xy * xy + (x2 - y2).powi(2)).sqrt() + EPS;
-                *m = (x2 + y2 + denom) / 2.0;
-            }
-        });
+        .for_each(|(c, (m_out, i_out))| combine(&orients, sig, c * CHUNK, m_out, i_out));
+    drop(orients);
     for m in maps {
         bank.maps.give(m.energy);
         bank.maps.give(m.width);
@@ -167,25 +154,6 @@ struct OrientMaps {
     amp: Vec<f64>,
     /// Noise threshold `T`.
     threshold: f64,
-    /// Sharpness and cut-off of the weighting sigmoid.
-    g: f64,
-    cut_off: f64,
-}
-
-impl OrientMaps {
-    /// Phase congruency at pixel `i`.
-    #[inline]
-    fn pc(&self, i: usize) -> f64 {
-        let energy = (self.energy[i] - self.threshold).max(0.0);
-        // Kovesi divides without ε; a zero amplitude only occurs with zero energy.
-        // Below the noise threshold the result is 0 whatever the weight: its `exp` is skipped.
-        if self.amp[i] > 0.0 && energy > 0.0 {
-            let weight = 1.0 / (1.0 + (self.g * (self.cut_off - self.width[i])).exp());
-            weight * energy / self.amp[i]
-        } else {
-            0.0
-        }
-    }
 }
 
 /// In-place FFT of every `len`-long line of `data`, lines in parallel.
