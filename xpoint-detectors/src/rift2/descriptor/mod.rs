@@ -12,11 +12,11 @@
 //! the per-cell category counts through small lookup tables.
 
 mod sampler;
+mod wide;
 
 pub use sampler::IndexMap;
-use sampler::{
-    categories, floor_i, representative, segments, wide_fits, Counts, RowKernel, Segment,
-};
+use sampler::{categories, floor_i, representative, Counts, RowKernel};
+use wide::{segments, wide_fits, Segment};
 
 /// Descriptor settings shared by every keypoint.
 #[derive(Clone, Copy, Debug)]
