@@ -118,24 +118,29 @@ fn zero_lines(v: &[f64], len: usize) -> Vec<bool> {
 
 fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
     let n = w * h;
+    // Built once per image size, but inside `register`'s time: every per-pixel pass runs
+    // on all cores.
     let mut radius = vec![0.0; n];
     let mut theta = vec![0.0; n];
-    for iy in 0..h {
-        let fy = freq(iy, h);
-        for ix in 0..w {
-            let fx = freq(ix, w);
-            let j = iy * w + ix;
-            radius[j] = (fx * fx + fy * fy).sqrt();
-            theta[j] = (-fy).atan2(fx);
-        }
-    }
+    radius
+        .par_chunks_mut(w)
+        .zip(theta.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(iy, (r_row, t_row))| {
+            let fy = freq(iy, h);
+            for (ix, (r, t)) in r_row.iter_mut().zip(t_row.iter_mut()).enumerate() {
+                let fx = freq(ix, w);
+                *r = (fx * fx + fy * fy).sqrt();
+                *t = (-fy).atan2(fx);
+            }
+        });
     let lowpass: Vec<f64> = radius
-        .iter()
+        .par_iter()
         .map(|&r| 1.0 / (1.0 + (r / 0.45).powi(30)))
         .collect();
     radius[0] = 1.0;
     // ln(r / f0) = ln r − ln f0: one logarithm per frequency serves every scale.
-    let ln_r: Vec<f64> = radius.iter().map(|&r| r.ln()).collect();
+    let ln_r: Vec<f64> = radius.par_iter().map(|&r| r.ln()).collect();
     let log_sigma2 = 2.0 * p.sigma_onf.ln().powi(2);
     // The inverse FFT's 1/(H·W) is folded into the radial part.
     let norm = 1.0 / n as f64;
@@ -153,7 +158,7 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         })
         .collect();
     let radial_t = radial_n
-        .iter()
+        .par_iter()
         .map(|g| {
             let mut t = vec![0.0; n];
             transpose(g, &mut t, h, w);
