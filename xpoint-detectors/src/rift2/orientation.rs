@@ -251,16 +251,17 @@ fn histogram(g: &Gradients, weights: &[f64], x: usize, y: usize, r: usize) -> [f
     let side = 2 * r + 1;
     let mut hist = [0.0f64; ORI_BINS];
     for (i, wrow) in weights.chunks_exact(side).take(side).enumerate() {
-        let yy = y + i - r;
-        if yy >= g.height {
-            continue;
-        }
+        // Window rows and columns outside the image (either side) are skipped.
+        let yy = match (y + i).checked_sub(r) {
+            Some(yy) if yy < g.height => yy,
+            _ => continue,
+        };
         let row = yy * g.width;
         for (j, &wgt) in wrow.iter().enumerate() {
-            let xx = x + j - r;
-            if xx >= g.width || wgt == 0.0 {
-                continue;
-            }
+            let xx = match (x + j).checked_sub(r) {
+                Some(xx) if xx < g.width && wgt != 0.0 => xx,
+                _ => continue,
+            };
             hist[g.bin[row + xx] as usize] += g.magnitude[row + xx] * wgt;
         }
     }
