@@ -135,14 +135,17 @@ unsafe fn combine_avx512(
     );
     let (two, eps) = (_mm512_set1_pd(2.0), _mm512_set1_pd(EPS));
     let mut ex = [0.0f64; 8];
+    let end = at + n8;
+    assert!(orients
+        .iter()
+        .all(|o| end <= o.energy.len() && end <= o.width.len() && end <= o.amp.len()));
     for j in (0..n8).step_by(8) {
         let i = at + j;
         let (mut covx2, mut covy2, mut covxy) = (zero, zero, zero);
         let mut best = _mm512_set1_pd(f64::NEG_INFINITY);
         let mut idx = _mm512_setzero_si512();
         for (k, o) in orients.iter().enumerate() {
-            assert!(i + 8 <= o.energy.len() && i + 8 <= o.width.len() && i + 8 <= o.amp.len());
-            // SAFETY: pixels `i..i + 8` are inside the three maps (asserted).
+            // SAFETY: pixels `i..i + 8` are inside the three maps (asserted above).
             let (e, amp) = unsafe {
                 (
                     _mm512_loadu_pd(o.energy.as_ptr().add(i)),

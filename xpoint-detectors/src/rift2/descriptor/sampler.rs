@@ -174,10 +174,8 @@ impl RowKernel<'_> {
     /// counts reset for [`Self::uses_wide`].
     pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut Counts) {
         #[cfg(target_arch = "x86_64")]
-        if !counts.wide.is_empty() {
-            // SAFETY: the counts were reset for the AVX-512 rows, so `uses_wide` found AVX-512
-            // F, VL and BW and a fitting layout; the gathers are masked to in-image taps (see
-            // `row_avx512`).
+        if self.uses_wide() {
+            // SAFETY: `uses_wide` holds; the counts' cells are sliced with bounds checks.
             unsafe { self.row_avx512(vs, vc, row_base, &mut counts.wide) };
             return;
         }

@@ -51,15 +51,14 @@ impl RowKernel<'_> {
     /// end of each cell column. Neighbouring samples mostly share a counter, and increments in
     /// memory would each wait for the previous one.
     ///
-    /// Same arithmetic as [`Self::row_scalar`]: for an in-image tap `px ≥ 0`, so truncation
-    /// is the floor, and `⌊px⌋ ≤ W − 2 ⇔ px < W − 1`. Sample values are never negative, so
-    /// the truncation of `2v` is its floor as well.
+    /// Same arithmetic as [`Self::row_scalar`]: `0 ≤ ⌊px⌋ ≤ W − 2 ⇔ 0 ≤ px < W − 1`, and
+    /// sample values are never negative, so the truncation of `2v` is its floor.
     ///
     /// # Safety
-    /// The CPU must support AVX-512 F, VL and BW, and the layout must pass [`wide_fits`]. Gathers are masked to
-    /// in-image lanes, whose four-byte loads start at flat indices in `[0, W·H − 2]`, within
-    /// the padded map; column loads are masked to the segment.
-    #[cfg(target_arch = "x86_64")]
+    /// [`Self::uses_wide`] must hold (AVX-512 F, VL and BW, a layout that passes
+    /// [`wide_fits`], map values below 8); `wide` is sliced with bounds checks. Gathers
+    /// are masked to in-image lanes, whose four-byte loads start at flat indices in
+    /// `[0, W·H − 2]`, within the padded map; column loads are masked to the segment.
     #[target_feature(enable = "avx512f,avx512vl,avx512bw")]
     pub(super) unsafe fn row_avx512(&self, vs: f64, vc: f64, row_base: u32, wide: &mut [u64]) {
         use std::arch::x86_64::*;
@@ -137,7 +136,7 @@ impl RowKernel<'_> {
                         ),
                     )
                 };
-                // Map values are below 8 (see `wide_fits`), and a permute reads only the low
+                // Map values are below 8 (see `uses_wide`), and a permute reads only the low
                 // three bits of each index: one permute turns a tap byte into its f64.
                 let bytes01 = |v: __m256i| {
                     let q = _mm512_cvtepu32_epi64(v);
