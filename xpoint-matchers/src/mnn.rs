@@ -5,7 +5,7 @@
 //! product per block of queries; the forward and reverse nearest neighbours needed by the cross
 //! check are reduced from the same block.
 
-use candle_core::{Device, Tensor};
+use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, MatcherConfig};
@@ -92,8 +92,9 @@ pub struct MnnMatcher {
     config: MnnConfig,
 }
 
-/// Queries per matrix product: bounds the distance block to `QUERY_BLOCK × n_train` floats.
-const QUERY_BLOCK: usize = 1024;
+/// Queries per matrix product: the distance block (`QUERY_BLOCK × n_train` floats, 2 MB for
+/// 2000 train rows) is reduced while it is still in cache.
+const QUERY_BLOCK: usize = 256;
 
 /// Train columns per task of the reverse (cross-check) reduction.
 const COLUMN_RUN: usize = 256;
@@ -157,7 +158,7 @@ impl Matcher for MnnMatcher {
             .iter()
             .enumerate()
             .filter_map(|(q, r)| {
-                if self.config.cross_check && cols[r.index].1 != q {
+                if self.config.cross_check && cols[r.index] as usize != q {
                     return None;
                 }
                 let distance = self.distance(r.best);
@@ -227,14 +228,15 @@ fn prepare(d: &Descriptors, cosine: bool) -> (std::borrow::Cow<'_, [f32]>, Vec<f
     (std::borrow::Cow::Owned(unit), vec![1.0; norms.len()])
 }
 
-/// Per-query best rows and, for the cross check, per-train-row `(d², nearest query)`.
-type Nearest = (Vec<RowBest>, Vec<(f32, usize)>);
+/// Per-query best rows and, for the cross check, every train row's nearest query.
+type Nearest = (Vec<RowBest>, Vec<u32>);
 
 /// For every query its nearest and second-nearest train row (squared distances), and when
-/// `reverse` is set, for every train row its nearest query as `(d², index)`.
+/// `reverse` is set, for every train row its nearest query.
 ///
-/// The dot products come from one matrix product per block of queries (candle's CPU GEMM,
-/// which is multi-threaded and vectorised); the row and column reductions run in parallel.
+/// Each block of queries is one matrix product into a buffer reused across blocks (small
+/// enough to stay in L2 while it is reduced); the row and column reductions then run over it
+/// in parallel.
 fn nearest(
     a: &[f32],
     na: &[f32],
@@ -244,56 +246,124 @@ fn nearest(
     reverse: bool,
 ) -> Result<Nearest> {
     let n_train = nb.len();
-    let device = Device::Cpu;
-    let bt = Tensor::from_slice(b, (n_train, dim), &device)?
-        .t()?
-        .contiguous()?;
+    if u32::try_from(na.len()).is_err() {
+        return Err(Error::msg(format!(
+            "mnn matcher: {} query descriptors are more than it indexes (2^32)",
+            na.len()
+        )));
+    }
     let mut rows = Vec::with_capacity(na.len());
-    let mut cols = vec![(f32::INFINITY, usize::MAX); if reverse { n_train } else { 0 }];
+    let mut col_best = vec![f32::INFINITY; if reverse { n_train } else { 0 }];
+    let mut col_query = vec![u32::MAX; col_best.len()];
+    let mut d = vec![0.0f32; QUERY_BLOCK.min(na.len()) * n_train];
     for q0 in (0..na.len()).step_by(QUERY_BLOCK) {
-        let q1 = (q0 + QUERY_BLOCK).min(na.len());
-        let block = Tensor::from_slice(&a[q0 * dim..q1 * dim], (q1 - q0, dim), &device)?;
-        let dots: Vec<f32> = block.matmul(&bt)?.flatten_all()?.to_vec1()?;
-        let d2 = |q: usize, t: usize| na[q0 + q] + nb[t] - 2.0 * dots[q * n_train + t];
-        rows.par_extend((0..q1 - q0).into_par_iter().map(|q| {
-            let mut r = RowBest {
-                best: f32::INFINITY,
-                index: 0,
-                second: f32::INFINITY,
-            };
-            for t in 0..n_train {
-                let d = d2(q, t);
-                if d < r.best {
-                    r.second = r.best;
-                    r.best = d;
-                    r.index = t;
-                } else if d < r.second {
-                    r.second = d;
-                }
-            }
-            r
-        }));
+        let m = QUERY_BLOCK.min(na.len() - q0);
+        let d = &mut d[..m * n_train];
+        dot_products(&a[q0 * dim..(q0 + m) * dim], b, dim, n_train, d);
+        rows.par_extend(
+            d.par_chunks_mut(n_train)
+                .zip(&na[q0..q0 + m])
+                .map(|(row, &nq)| {
+                    for (v, &nt) in row.iter_mut().zip(nb) {
+                        *v = nq + nt - 2.0 * *v;
+                    }
+                    row_best(row)
+                }),
+        );
         if reverse {
-            // Each task owns a run of train columns and walks the block's rows in order, so
-            // the distances are read row by row.
-            cols.par_chunks_mut(COLUMN_RUN)
+            let d = &*d;
+            col_best
+                .par_chunks_mut(COLUMN_RUN)
+                .zip(col_query.par_chunks_mut(COLUMN_RUN))
                 .enumerate()
-                .for_each(|(c, run)| {
+                .for_each(|(c, (best, query))| {
                     let t0 = c * COLUMN_RUN;
-                    for q in 0..q1 - q0 {
-                        // Rows in increasing order with a strict `<`: ties go to the lower
-                        // query index.
-                        for (k, best) in run.iter_mut().enumerate() {
-                            let d = d2(q, t0 + k);
-                            if d < best.0 {
-                                *best = (d, q0 + q);
-                            }
-                        }
+                    for (q, row) in d.chunks_exact(n_train).enumerate() {
+                        // `q0 + q` < na.len(), which fits in u32 (checked above).
+                        columns_update(&row[t0..t0 + best.len()], (q0 + q) as u32, best, query);
                     }
                 });
         }
     }
-    Ok((rows, cols))
+    Ok((rows, col_query))
+}
+
+/// `out = queries · trainᵀ` (`m × n_train`, row-major) for row-major `queries` (`m × dim`) and
+/// `train` (`n_train × dim`).
+fn dot_products(queries: &[f32], train: &[f32], dim: usize, n_train: usize, out: &mut [f32]) {
+    let m = queries.len() / dim;
+    assert!(train.len() == n_train * dim && out.len() == m * n_train);
+    // SAFETY: out is m × n_train (column stride 1, row stride n_train), the lhs is m × dim
+    // (1, dim) and the rhs is the dim × n_train transpose of train (column stride dim, row
+    // stride 1): every access lies inside its slice (sizes asserted above).
+    unsafe {
+        gemm(
+            m,
+            n_train,
+            dim,
+            out.as_mut_ptr(),
+            1,
+            n_train as isize,
+            false,
+            queries.as_ptr(),
+            1,
+            dim as isize,
+            train.as_ptr(),
+            dim as isize,
+            1,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::Rayon(0),
+        );
+    }
+}
+
+/// The smallest value of `d` (+∞ when empty), with lanes the compiler can vectorise.
+fn min_of(d: &[f32]) -> f32 {
+    const LANES: usize = 16;
+    let mut acc = [f32::INFINITY; LANES];
+    let chunks = d.chunks_exact(LANES);
+    let mut m = chunks
+        .remainder()
+        .iter()
+        .fold(f32::INFINITY, |m, &v| if v < m { v } else { m });
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a = if v < *a { v } else { *a };
+        }
+    }
+    for v in acc {
+        if v < m {
+            m = v;
+        }
+    }
+    m
+}
+
+/// The first smallest entry of a non-empty row of finite squared distances, and the smallest
+/// of the others (the second best, equal to the best on a tie).
+fn row_best(d: &[f32]) -> RowBest {
+    let low = min_of(d);
+    let index = d.iter().position(|&v| v == low).unwrap_or(0);
+    RowBest {
+        best: d[index],
+        index,
+        second: min_of(&d[..index]).min(min_of(&d[index + 1..])),
+    }
+}
+
+/// Folds one query's distances to a run of train rows into their nearest queries so far.
+/// Queries arrive in increasing order and only a strictly smaller distance replaces: ties go
+/// to the lower query index.
+fn columns_update(d: &[f32], q: u32, best: &mut [f32], query: &mut [u32]) {
+    for ((&v, b), i) in d.iter().zip(best.iter_mut()).zip(query.iter_mut()) {
+        let closer = v < *b;
+        *b = if closer { v } else { *b };
+        *i = if closer { q } else { *i };
+    }
 }
 
 #[cfg(test)]

@@ -173,3 +173,66 @@ fn config_validation_names_keys() {
     cfg.validate(&BuildContext::default()).unwrap();
     assert!(serde_yaml_ng::from_str::<Box<dyn MatcherConfig>>("type: mnn\nmetrc: l2\n").is_err());
 }
+
+#[test]
+fn several_query_blocks_agree_with_naive() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let n1 = 2 * QUERY_BLOCK + 37;
+    let a = features(&mut rng, n1, 24, false);
+    let b = features(&mut rng, COLUMN_RUN + 45, 24, false);
+    // Duplicated train rows tie for every query: the lower train index must win.
+    let mut data = b.descriptors.as_ref().unwrap().as_slice().to_vec();
+    data.copy_within(0..24, 7 * 24);
+    let b = Features::new(
+        b.keypoints.clone(),
+        Some(Descriptors::new(24, data).unwrap()),
+    )
+    .unwrap();
+    let cfg = MnnConfig::default();
+    let m = MnnMatcher::new(cfg.clone())
+        .unwrap()
+        .match_features(&a, &b)
+        .unwrap();
+    let got: Vec<_> = m.matches.iter().map(|m| (m.query, m.train)).collect();
+    assert_eq!(got, naive(&a, &b, &cfg));
+    assert!(got.iter().all(|&(_, t)| t != 7));
+}
+
+/// The sequential best / second-best scan the vectorised reduction replaces.
+fn scan(d: &[f32]) -> (f32, usize, f32) {
+    let (mut best, mut index, mut second) = (f32::INFINITY, 0, f32::INFINITY);
+    for (t, &v) in d.iter().enumerate() {
+        if v < best {
+            second = best;
+            best = v;
+            index = t;
+        } else if v < second {
+            second = v;
+        }
+    }
+    (best, index, second)
+}
+
+#[test]
+fn row_reduction_matches_the_sequential_scan() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for len in [1, 2, 15, 16, 17, 40, 333] {
+        for _ in 0..50 {
+            // Few distinct values: ties at the best and the second best are common.
+            let d: Vec<f32> = (0..len).map(|_| rng.random_range(0..6) as f32).collect();
+            let r = row_best(&d);
+            assert_eq!((r.best, r.index, r.second), scan(&d), "{d:?}");
+        }
+    }
+}
+
+#[test]
+fn column_update_keeps_the_first_strict_minimum() {
+    let mut best = vec![f32::INFINITY; 3];
+    let mut query = vec![u32::MAX; 3];
+    columns_update(&[2.0, 1.0, 5.0], 0, &mut best, &mut query);
+    columns_update(&[2.0, 0.5, 6.0], 1, &mut best, &mut query);
+    columns_update(&[1.0, 0.5, 5.0], 2, &mut best, &mut query);
+    assert_eq!(best, vec![1.0, 0.5, 5.0]);
+    assert_eq!(query, vec![2, 1, 0]);
+}
