@@ -4,6 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_core::{BaseDetector, Image};
+use xpoint_detectors::rift2::phase_congruency::build_filter_bank;
 use xpoint_detectors::rift2::{compute_maps, Rift2Config, Rift2Detector};
 
 fn bench(c: &mut Criterion) {
@@ -28,6 +29,12 @@ fn bench(c: &mut Criterion) {
         };
         c.bench_function(name, |b| {
             b.iter(|| det.detect(std::hint::black_box(&img)).map(|f| f.len()))
+        });
+        // The one-off cost of a new image size: the log-Gabor filter bank, built uncached.
+        let params = det.config().pc_params();
+        let (w, h) = (img.width(), img.height());
+        c.bench_function(&format!("{name}_filter_bank"), |b| {
+            b.iter(|| build_filter_bank(std::hint::black_box(w), h, &params))
         });
         // The phase-congruency part alone (FFTs, filter bank from the cache, MIM).
         c.bench_function(&format!("{name}_maps_only"), |b| {

@@ -4,6 +4,10 @@
 //!
 //! Layouts: "natural" is row-major `H × W` (a line = fixed row frequency), "transposed" is
 //! `W × H` (a line = fixed column frequency).
+//!
+//! The radial part depends only on `|f|`, and the grid's frequencies come in `±` pairs
+//! (`freq(n − i) = −freq(i)` exactly), so it is stored folded: `(H/2 + 1) × (W/2 + 1)`, a
+//! sixteenth of the two full layouts it replaces, computed once per distinct value.
 
 use std::collections::HashMap;
 use std::f64::consts::PI;
@@ -28,9 +32,10 @@ pub(crate) struct OrientFilter {
 
 /// Radial and angular filter parts for one image size.
 pub(crate) struct FilterBank {
-    /// Log-Gabor × low-pass / (H·W) per scale, natural (`H × W`) layout.
+    /// Log-Gabor × low-pass / (H·W) per scale, folded for natural lines: `(H/2 + 1) ×
+    /// (W/2 + 1)`, row `fold(y)` holds entry `fold(x)` (see [`folded_line`]).
     pub(crate) radial_n: Vec<Vec<f64>>,
-    /// The same in the transposed (`W × H`) layout.
+    /// The same folded for transposed lines: `(W/2 + 1) × (H/2 + 1)`.
     pub(crate) radial_t: Vec<Vec<f64>>,
     pub(crate) orient: Vec<OrientFilter>,
     pub(crate) fft_w: Arc<dyn Fft<f64>>,
@@ -45,6 +50,18 @@ pub(crate) struct FilterBank {
     pub(crate) workspaces: Pool<Workspace>,
     /// `H·W` maps of earlier runs (per orientation: energy, frequency spread and amplitude).
     pub(crate) maps: Pool<Vec<f64>>,
+}
+
+impl FilterBank {
+    /// Bytes held by the filter parts.
+    pub(crate) fn bytes(&self) -> usize {
+        let parts = self.radial_n.iter().chain(&self.radial_t);
+        let orient = self
+            .orient
+            .iter()
+            .map(|o| o.spread.len() * 8 + o.zero_lines.len());
+        parts.map(|v| v.len() * 8).sum::<usize>() + orient.sum::<usize>()
+    }
 }
 
 /// The buffers of one orientation's phase congruency: the first-pass lines of every scale,
@@ -110,42 +127,136 @@ fn freq(i: usize, n: usize) -> f64 {
     k / denom as f64
 }
 
-fn zero_lines(v: &[f64], len: usize) -> Vec<bool> {
-    v.chunks(len)
-        .map(|line| line.iter().all(|&x| x == 0.0))
-        .collect()
+/// The index of the same `|frequency|` among `0..=n/2`: entries above `n/2` mirror to `n − i`.
+pub(crate) fn fold(i: usize, n: usize) -> usize {
+    if i > n / 2 {
+        n - i
+    } else {
+        i
+    }
 }
 
-fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
-    let n = w * h;
-    // Built once per image size, but inside `register`'s time: every per-pixel pass runs
-    // on all cores.
-    let mut radius = vec![0.0; n];
-    let mut theta = vec![0.0; n];
-    radius
-        .par_chunks_mut(w)
-        .zip(theta.par_chunks_mut(w))
+/// `out[i] = spectrum[i] · (g[fold(i)] · spread[i])` along one line of length `out.len()`,
+/// where `g` is that line's folded radial row (`len/2 + 1` entries).
+pub(crate) fn folded_line(out: &mut [Cplx], spectrum: &[Cplx], g: &[f64], spread: &[f64]) {
+    let len = out.len();
+    let half = len / 2 + 1;
+    let (lo, hi) = out.split_at_mut(half.min(len));
+    for ((v, &f), (&g, &a)) in lo.iter_mut().zip(spectrum).zip(g.iter().zip(spread)) {
+        *v = f * (g * a);
+    }
+    // Entry `i > len/2` takes `g[len − i]`: `g[1..=len − half]` read backwards.
+    let mirrored = g[1..=len - lo.len()].iter().rev();
+    let tail = spectrum[lo.len()..].iter().zip(&spread[lo.len()..]);
+    for ((v, (&f, &a)), &g) in hi.iter_mut().zip(tail).zip(mirrored) {
+        *v = f * (g * a);
+    }
+}
+
+/// The raised-cosine angular offset `Δθ · norient / 2` of frequency angle `t` from
+/// orientation `phi` (distance wrapped to `[0, π]`); the spread is zero from `π` on.
+fn angular_offset(t: f64, phi: f64, norient: f64) -> f64 {
+    let mut d = (t - phi).abs();
+    if d > PI {
+        d = 2.0 * PI - d;
+    }
+    d * norient / 2.0
+}
+
+/// The angular spread `(cos Δθ + 1) / 2` at offset `dtheta`.
+fn spread_value(dtheta: f64) -> f64 {
+    // cos π + 1 = 0 exactly: the wedge's outside needs no cosine.
+    if dtheta >= PI {
+        0.0
+    } else {
+        (dtheta.cos() + 1.0) / 2.0
+    }
+}
+
+/// Whether the spread at `dtheta` is non-zero, with a cosine only right at the wedge's edge
+/// (where `cos Δθ + 1` can round to 0).
+fn spread_nonzero(dtheta: f64) -> bool {
+    dtheta < PI && (dtheta < PI - 1e-3 || spread_value(dtheta) != 0.0)
+}
+
+/// The angular part of orientation `o` in the layout whose all-zero lines save more work.
+/// `theta` and `theta_t` are the frequency angles in the natural and transposed layouts.
+fn orient_filter(
+    theta: &[f64],
+    theta_t: &[f64],
+    (w, h): (usize, usize),
+    o: usize,
+    p: &PcParams,
+) -> OrientFilter {
+    let phi = o as f64 * PI / p.norient as f64;
+    let norient = p.norient as f64;
+    let mut row_used = vec![false; h];
+    let mut col_used = vec![false; w];
+    for (row, used) in theta.chunks_exact(w).zip(row_used.iter_mut()) {
+        for (&t, c) in row.iter().zip(col_used.iter_mut()) {
+            let nz = spread_nonzero(angular_offset(t, phi, norient));
+            *used |= nz;
+            *c |= nz;
+        }
+    }
+    let zero_n: Vec<bool> = row_used.iter().map(|u| !u).collect();
+    let zero_t: Vec<bool> = col_used.iter().map(|u| !u).collect();
+    // Skipped work is (zero lines) × (line length) in either layout.
+    let saved_n = zero_n.iter().filter(|&&z| z).count() * w;
+    let saved_t = zero_t.iter().filter(|&&z| z).count() * h;
+    let transposed = saved_t >= saved_n;
+    let (angles, zero_lines, len) = if transposed {
+        (theta_t, zero_t, h)
+    } else {
+        (theta, zero_n, w)
+    };
+    // Zero lines are never read, so their (zeroed, untouched) pages are never faulted in.
+    let mut spread = vec![0.0; w * h];
+    for ((line, t), &zero) in spread
+        .chunks_exact_mut(len)
+        .zip(angles.chunks_exact(len))
+        .zip(&zero_lines)
+    {
+        if zero {
+            continue;
+        }
+        for (v, &t) in line.iter_mut().zip(t) {
+            *v = spread_value(angular_offset(t, phi, norient));
+        }
+    }
+    OrientFilter {
+        transposed,
+        spread,
+        zero_lines,
+    }
+}
+
+/// Log-Gabor × low-pass / (H·W) of every scale on the folded natural grid: `(h/2 + 1) ×
+/// (w/2 + 1)` entries, entry `(a, b)` at frequencies `(fy, fx) = (freq(a, h), freq(b, w))`.
+fn folded_radial(w: usize, h: usize, p: &PcParams) -> Vec<Vec<f64>> {
+    let (n_rows, n_cols) = (h, w);
+    let (rows, cols) = (n_rows / 2 + 1, n_cols / 2 + 1);
+    let mut ln_r = vec![0.0; rows * cols];
+    let mut lowpass = vec![0.0; rows * cols];
+    for (a, (lr, lp)) in ln_r
+        .chunks_exact_mut(cols)
+        .zip(lowpass.chunks_exact_mut(cols))
         .enumerate()
-        .for_each(|(iy, (r_row, t_row))| {
-            let fy = freq(iy, h);
-            for (ix, (r, t)) in r_row.iter_mut().zip(t_row.iter_mut()).enumerate() {
-                let fx = freq(ix, w);
-                *r = (fx * fx + fy * fy).sqrt();
-                *t = (-fy).atan2(fx);
-            }
-        });
-    let lowpass: Vec<f64> = radius
-        .par_iter()
-        .map(|&r| 1.0 / (1.0 + (r / 0.45).powi(30)))
-        .collect();
-    radius[0] = 1.0;
-    // ln(r / f0) = ln r − ln f0: one logarithm per frequency serves every scale.
-    let ln_r: Vec<f64> = radius.par_iter().map(|&r| r.ln()).collect();
+    {
+        let fa = freq(a, n_rows);
+        for (b, (lr, lp)) in lr.iter_mut().zip(lp.iter_mut()).enumerate() {
+            let fb = freq(b, n_cols);
+            // The same sum of squares, in the same order, as a full grid would take (x first).
+            let r = (fb * fb + fa * fa).sqrt();
+            *lp = 1.0 / (1.0 + (r / 0.45).powi(30));
+            // ln(r / f0) = ln r − ln f0: one logarithm per frequency serves every scale.
+            *lr = if a == 0 && b == 0 { 0.0 } else { r.ln() };
+        }
+    }
     let log_sigma2 = 2.0 * p.sigma_onf.ln().powi(2);
     // The inverse FFT's 1/(H·W) is folded into the radial part.
-    let norm = 1.0 / n as f64;
-    let radial_n: Vec<Vec<f64>> = (0..p.nscale)
-        .into_par_iter()
+    let norm = 1.0 / (n_rows * n_cols) as f64;
+    (0..p.nscale)
         .map(|s| {
             let ln_f0 = (1.0 / (p.min_wavelength * p.mult.powi(s as i32))).ln();
             let mut g: Vec<f64> = ln_r
@@ -156,57 +267,36 @@ fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
             g[0] = 0.0;
             g
         })
-        .collect();
+        .collect()
+}
+
+pub(crate) fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
+    let n = w * h;
+    // Built once per image size, but inside `register`'s time: the parts run on all cores.
+    let mut theta = vec![0.0; n];
+    theta.par_chunks_mut(w).enumerate().for_each(|(iy, row)| {
+        let fy = freq(iy, h);
+        for (ix, t) in row.iter_mut().enumerate() {
+            *t = (-fy).atan2(freq(ix, w));
+        }
+    });
+    let mut theta_t = vec![0.0; n];
+    let ((), radial_n) = rayon::join(
+        || transpose(&theta, &mut theta_t, h, w),
+        || folded_radial(w, h, p),
+    );
+    let (qw, qh) = (w / 2 + 1, h / 2 + 1);
     let radial_t = radial_n
-        .par_iter()
+        .iter()
         .map(|g| {
-            let mut t = vec![0.0; n];
-            transpose(g, &mut t, h, w);
+            let mut t = vec![0.0; g.len()];
+            transpose(g, &mut t, qh, qw);
             t
         })
         .collect();
     let orient = (0..p.norient)
         .into_par_iter()
-        .map(|o| {
-            let phi = o as f64 * PI / p.norient as f64;
-            let spread: Vec<f64> = theta
-                .iter()
-                .map(|&t| {
-                    // Angular distance to the orientation, wrapped to [0, π].
-                    let mut d = (t - phi).abs();
-                    if d > PI {
-                        d = 2.0 * PI - d;
-                    }
-                    let dtheta = d * p.norient as f64 / 2.0;
-                    // cos π + 1 = 0 exactly: the wedge's outside needs no cosine.
-                    if dtheta >= PI {
-                        0.0
-                    } else {
-                        (dtheta.cos() + 1.0) / 2.0
-                    }
-                })
-                .collect();
-            let mut spread_t = vec![0.0; n];
-            transpose(&spread, &mut spread_t, h, w);
-            let zero_n = zero_lines(&spread, w);
-            let zero_t = zero_lines(&spread_t, h);
-            // Skipped work is (zero lines) × (line length) in either layout.
-            let saved_n = zero_n.iter().filter(|&&z| z).count() * w;
-            let saved_t = zero_t.iter().filter(|&&z| z).count() * h;
-            if saved_t >= saved_n {
-                OrientFilter {
-                    transposed: true,
-                    spread: spread_t,
-                    zero_lines: zero_t,
-                }
-            } else {
-                OrientFilter {
-                    transposed: false,
-                    spread,
-                    zero_lines: zero_n,
-                }
-            }
-        })
+        .map(|o| orient_filter(&theta, &theta_t, (w, h), o, p))
         .collect();
     let mut planner = FftPlanner::<f64>::new();
     let plans = [
@@ -264,6 +354,114 @@ mod tests {
         assert_eq!(even, vec![0.0, 0.25, -0.5, -0.25]);
         let odd: Vec<f64> = (0..5).map(|i| freq(i, 5)).collect();
         assert_eq!(odd, vec![0.0, 0.25, 0.5, -0.5, -0.25]);
+    }
+
+    /// The full-grid construction the folded and single-layout bank replaces.
+    fn full_grid(w: usize, h: usize, p: &PcParams) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+        let n = w * h;
+        let (mut radius, mut theta) = (vec![0.0; n], vec![0.0; n]);
+        for iy in 0..h {
+            for ix in 0..w {
+                let (fx, fy) = (freq(ix, w), freq(iy, h));
+                radius[iy * w + ix] = (fx * fx + fy * fy).sqrt();
+                theta[iy * w + ix] = (-fy).atan2(fx);
+            }
+        }
+        let lowpass: Vec<f64> = radius
+            .iter()
+            .map(|&r| 1.0 / (1.0 + (r / 0.45).powi(30)))
+            .collect();
+        radius[0] = 1.0;
+        let log_sigma2 = 2.0 * p.sigma_onf.ln().powi(2);
+        let radial = (0..p.nscale)
+            .map(|s| {
+                let ln_f0 = (1.0 / (p.min_wavelength * p.mult.powi(s as i32))).ln();
+                let mut g: Vec<f64> = radius
+                    .iter()
+                    .zip(&lowpass)
+                    .map(|(&r, &lp)| {
+                        (-(r.ln() - ln_f0).powi(2) / log_sigma2).exp() * lp * (1.0 / n as f64)
+                    })
+                    .collect();
+                g[0] = 0.0;
+                g
+            })
+            .collect();
+        let spreads = (0..p.norient)
+            .map(|o| {
+                let phi = o as f64 * PI / p.norient as f64;
+                theta
+                    .iter()
+                    .map(|&t| spread_value(angular_offset(t, phi, p.norient as f64)))
+                    .collect()
+            })
+            .collect();
+        (radial, spreads)
+    }
+
+    #[test]
+    fn folded_bank_reproduces_the_full_grid() {
+        let p = PcParams {
+            nscale: 4,
+            norient: 6,
+            min_wavelength: 3.0,
+            mult: 1.6,
+            sigma_onf: 0.75,
+            g: 3.0,
+            k: 1.0,
+            cut_off: 0.5,
+        };
+        for (w, h) in [(16, 12), (15, 9), (1, 7), (10, 1), (33, 20)] {
+            let bank = build_bank(w, h, &p);
+            let (radial, spreads) = full_grid(w, h, &p);
+            for (o, (of, full)) in bank.orient.iter().zip(&spreads).enumerate() {
+                let (len, lines) = if of.transposed { (h, w) } else { (w, h) };
+                let mut layout = full.clone();
+                if of.transposed {
+                    transpose(full, &mut layout, h, w);
+                }
+                for (l, zero) in of.zero_lines.iter().enumerate() {
+                    let line = &layout[l * len..(l + 1) * len];
+                    assert_eq!(*zero, line.iter().all(|&v| v == 0.0), "{w}x{h} o{o} l{l}");
+                    if !zero {
+                        assert_eq!(&of.spread[l * len..(l + 1) * len], line, "{w}x{h} o{o}");
+                    }
+                }
+                // Each line of the radial part, unfolded through a unit spectrum and spread.
+                for (s, full) in radial.iter().enumerate() {
+                    let mut full_s = full.clone();
+                    let folded = if of.transposed {
+                        transpose(full, &mut full_s, h, w);
+                        &bank.radial_t[s]
+                    } else {
+                        &bank.radial_n[s]
+                    };
+                    let half = len / 2 + 1;
+                    let ones = vec![Cplx::new(1.0, 0.0); len];
+                    let mut out = vec![Cplx::default(); len];
+                    for l in 0..lines {
+                        let g = &folded[fold(l, lines) * half..][..half];
+                        folded_line(&mut out, &ones, g, &vec![1.0; len]);
+                        let want: Vec<Cplx> = full_s[l * len..(l + 1) * len]
+                            .iter()
+                            .map(|&v| Cplx::new(v, 0.0))
+                            .collect();
+                        assert_eq!(out, want, "{w}x{h} s{s} line {l}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fold_pairs_opposite_frequencies() {
+        for n in 1..12 {
+            for i in 0..n {
+                let f = fold(i, n);
+                assert!(f <= n / 2);
+                assert_eq!(freq(f, n).abs(), freq(i, n).abs(), "n {n} i {i}");
+            }
+        }
     }
 
     #[test]

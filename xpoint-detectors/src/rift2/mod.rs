@@ -172,7 +172,8 @@ impl Rift2Config {
         Ok(())
     }
 
-    fn pc_params(&self) -> PcParams {
+    /// The phase-congruency parameters of this config.
+    pub fn pc_params(&self) -> PcParams {
         PcParams {
             nscale: self.nscale,
             norient: self.norient,

@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex;
 use rustfft::Fft;
 
-use super::filter_bank::{filter_bank, transpose, FilterBank, Workspace};
+use super::filter_bank::{filter_bank, fold, folded_line, transpose, FilterBank, Workspace};
 use super::pc_combine::{combine, Orientation, Sigmoid};
 use super::pc_pixels::{pixel, pixels4, PixelTerms, EPS};
 
@@ -65,6 +65,13 @@ pub fn prepare(w: usize, h: usize, p: &PcParams) {
     if w > 0 && h > 0 {
         filter_bank(w, h, p);
     }
+}
+
+/// Builds the filter bank for `w × h` without the cache and returns its size in bytes: the
+/// one-off cost of a new image size, for benchmarks.
+#[doc(hidden)]
+pub fn build_filter_bank(w: usize, h: usize, p: &PcParams) -> usize {
+    super::filter_bank::build_bank(w, h, p).bytes()
 }
 
 /// Runs phase congruency on a gray `w × h` image (values 0..255).
@@ -202,11 +209,13 @@ fn first_pass(
     out: &mut Vec<Cplx>,
 ) {
     let of = &bank.orient[o];
-    let (spectrum, radial, fft, len) = if of.transposed {
-        (spec.transposed, &bank.radial_t[s], &bank.ifft_h, h)
+    // Lines of length `len`, `lines` of them; the radial part is folded along both axes.
+    let (spectrum, radial, fft, len, lines) = if of.transposed {
+        (spec.transposed, &bank.radial_t[s], &bank.ifft_h, h, w)
     } else {
-        (spec.natural, &bank.radial_n[s], &bank.ifft_w, w)
+        (spec.natural, &bank.radial_n[s], &bank.ifft_w, w, h)
     };
+    let half = len / 2 + 1;
     out.resize(w * h, Cplx::default());
     for (l, line) in out.chunks_exact_mut(len).enumerate() {
         // An all-zero line is never read (the second pass writes its zeros itself), so it
@@ -215,13 +224,8 @@ fn first_pass(
             continue;
         }
         let j = l * len..(l + 1) * len;
-        for ((v, &f), (&g, &a)) in line
-            .iter_mut()
-            .zip(&spectrum[j.clone()])
-            .zip(radial[j.clone()].iter().zip(&of.spread[j]))
-        {
-            *v = f * (g * a);
-        }
+        let g = &radial[fold(l, lines) * half..][..half];
+        folded_line(line, &spectrum[j.clone()], g, &of.spread[j]);
         fft.process_with_scratch(line, fft_scratch);
     }
 }
