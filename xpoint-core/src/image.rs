@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use image::{DynamicImage, ImageBuffer, ImageReader, Luma, Rgb};
+use image::{DynamicImage, ImageEncoder, ImageReader};
 
 use crate::{io::write_atomic_with, Error, Result};
 
@@ -174,29 +174,33 @@ impl Image {
         self.data.iter().all(|v| v.is_finite())
     }
 
-    /// Saves as an 8-bit PNG (gray or RGB), written atomically.
+    /// Saves as an 8-bit PNG (gray or RGB), written atomically. Values are clamped to [0, 1]
+    /// and rounded to the nearest level.
     pub fn save_png(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
+        // `+ 0.5` then truncation rounds non-negative values (halves up) and, unlike a libm
+        // `round` per value, vectorises.
         let bytes: Vec<u8> = self
             .data
             .iter()
-            .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
             .collect();
-        let (w, h) = (self.width as u32, self.height as u32);
-        let dynimg = if self.channels == 1 {
-            ImageBuffer::<Luma<u8>, _>::from_raw(w, h, bytes).map(DynamicImage::ImageLuma8)
+        let color = if self.channels == 1 {
+            image::ExtendedColorType::L8
         } else {
-            ImageBuffer::<Rgb<u8>, _>::from_raw(w, h, bytes).map(DynamicImage::ImageRgb8)
+            image::ExtendedColorType::Rgb8
         };
-        let dynimg =
-            dynimg.ok_or_else(|| Error::image(path, "buffer does not match the image size"))?;
         let mut encoded = Vec::new();
-        dynimg
-            .write_to(
-                &mut std::io::Cursor::new(&mut encoded),
-                image::ImageFormat::Png,
-            )
-            .map_err(|e| Error::image(path, format!("cannot encode PNG: {e}")))?;
+        // Fast deflate with one filter per image: these are pictures to look at, written at
+        // the end of every run, where the default's adaptive search cost more than the rest
+        // of the output step.
+        image::codecs::png::PngEncoder::new_with_quality(
+            &mut encoded,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Sub,
+        )
+        .write_image(&bytes, self.width as u32, self.height as u32, color)
+        .map_err(|e| Error::image(path, format!("cannot encode PNG: {e}")))?;
         write_atomic_with(path, |f| std::io::Write::write_all(f, &encoded))
     }
 }
@@ -227,6 +231,7 @@ fn decode(path: &Path) -> Result<DynamicImage> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use image::{ImageBuffer, Luma, Rgb};
 
     #[test]
     fn png_round_trip_gray_and_rgb() {
