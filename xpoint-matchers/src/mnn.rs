@@ -5,10 +5,10 @@
 //! product per block of queries; the forward and reverse nearest neighbours needed by the cross
 //! check are reduced from the same block.
 
-use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, MatcherConfig};
+use xpoint_core::tensor_ops::linear_rows_into;
 use xpoint_core::{Descriptors, Error, Features, Match, Matcher, Matches, Result};
 
 xpoint_core::register_component!(
@@ -259,7 +259,8 @@ fn nearest(
     for q0 in (0..na.len()).step_by(QUERY_BLOCK) {
         let m = QUERY_BLOCK.min(na.len() - q0);
         let d = &mut d[..m * n_train];
-        dot_products(&a[q0 * dim..(q0 + m) * dim], b, dim, n_train, d);
+        // Dot products with every train row (`m × n_train`).
+        linear_rows_into(&a[q0 * dim..(q0 + m) * dim], dim, b, None, d)?;
         rows.par_extend(
             d.par_chunks_mut(n_train)
                 .zip(&na[q0..q0 + m])
@@ -286,39 +287,6 @@ fn nearest(
         }
     }
     Ok((rows, col_query))
-}
-
-/// `out = queries · trainᵀ` (`m × n_train`, row-major) for row-major `queries` (`m × dim`) and
-/// `train` (`n_train × dim`).
-fn dot_products(queries: &[f32], train: &[f32], dim: usize, n_train: usize, out: &mut [f32]) {
-    let m = queries.len() / dim;
-    assert!(train.len() == n_train * dim && out.len() == m * n_train);
-    // SAFETY: out is m × n_train (column stride 1, row stride n_train), the lhs is m × dim
-    // (1, dim) and the rhs is the dim × n_train transpose of train (column stride dim, row
-    // stride 1): every access lies inside its slice (sizes asserted above).
-    unsafe {
-        gemm(
-            m,
-            n_train,
-            dim,
-            out.as_mut_ptr(),
-            1,
-            n_train as isize,
-            false,
-            queries.as_ptr(),
-            1,
-            dim as isize,
-            train.as_ptr(),
-            dim as isize,
-            1,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::Rayon(0),
-        );
-    }
 }
 
 /// The smallest value of `d` (+∞ when empty), with lanes the compiler can vectorise.

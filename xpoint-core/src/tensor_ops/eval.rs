@@ -50,35 +50,53 @@ impl<'a> F32View<'a> {
 
 /// `x (rows × cin) · wᵀ + b` with `w` `cout × cin` (PyTorch's `Linear` layout), parallel.
 pub fn linear_rows(x: &[f32], cin: usize, w: &[f32], b: Option<&[f32]>) -> Result<Vec<f32>> {
+    let rows = x.len() / cin.max(1);
+    let cout = w.len() / cin.max(1);
+    let mut out = vec![0f32; rows * cout];
+    linear_rows_into(x, cin, w, b, &mut out)?;
+    Ok(out)
+}
+
+/// [`linear_rows`] into a caller's buffer of `rows × cout` values (every one is overwritten),
+/// for callers that reuse one buffer across many products.
+pub fn linear_rows_into(
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    b: Option<&[f32]>,
+    out: &mut [f32],
+) -> Result<()> {
     let cout = w.len() / cin.max(1);
     let rows = x.len() / cin.max(1);
     if cin == 0
         || x.len() != rows * cin
         || w.len() != cout * cin
         || b.is_some_and(|b| b.len() != cout)
+        || out.len() != rows * cout
     {
         return Err(Error::SizeMismatch {
             what: format!(
-                "linear: input of {} values with {cin} features, weight of {}, bias of {:?}",
+                "linear: input of {} values with {cin} features, weight of {}, bias of {:?}, \
+                 output of {}",
                 x.len(),
                 w.len(),
-                b.map(<[f32]>::len)
+                b.map(<[f32]>::len),
+                out.len()
             ),
         });
     }
-    let mut out = vec![0f32; rows * cout];
     if let Some(b) = b {
         out.par_chunks_mut(cout * 64)
             .for_each(|c| c.chunks_mut(cout).for_each(|r| r.copy_from_slice(b)));
     }
     if rows == 0 || cout == 0 {
-        return Ok(out);
+        return Ok(());
     }
     // Computed as outᵀ = w · xᵀ, the weight as gemm's left factor: gemm packs less this way,
     // which measured 4–8 % faster on the Swin forwards than out = x · wᵀ.
     // SAFETY: dst is the cout × rows transpose of out (column stride cout, row stride 1), lhs
     // the cout × cin weight (1, cin), rhs the cin × rows transpose of x (column stride cin, row
-    // stride 1): every access lies inside its slice.
+    // stride 1): every access lies inside its slice (sizes checked above).
     unsafe {
         gemm(
             cout,
@@ -102,7 +120,7 @@ pub fn linear_rows(x: &[f32], cin: usize, w: &[f32], b: Option<&[f32]>) -> Resul
             Parallelism::Rayon(0),
         );
     }
-    Ok(out)
+    Ok(())
 }
 
 /// `res + LayerNorm(y)·w + b` per row of `c` (Swin V2's res-post-norm), or `LayerNorm(y)·w + b`
@@ -208,6 +226,11 @@ mod tests {
         let want = vec_of(&x.matmul(&w.t().unwrap()).unwrap());
         assert!(max_diff(&nobias, &want) < 1e-4);
         assert!(linear_rows(&xv, cin + 1, &wv, None).is_err());
+        // Into a reused buffer: the same values, and a buffer of the wrong size is an error.
+        let mut buf = vec![f32::NAN; nobias.len()];
+        linear_rows_into(&xv, cin, &wv, None, &mut buf).unwrap();
+        assert_eq!(buf, nobias);
+        assert!(linear_rows_into(&xv, cin, &wv, None, &mut buf[1..]).is_err());
 
         let g = Tensor::randn(1f32, 0.2, cout, &dev).unwrap();
         let res = Tensor::randn(0f32, 1., (rows, cout), &dev).unwrap();

@@ -34,7 +34,7 @@ mod util;
 pub use activation::{drop_path, dropout, gelu, relu, silu, softmax, softplus};
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
-pub use eval::{add_rows, gelu_in_place, layer_norm_rows, linear_rows, F32View};
+pub use eval::{add_rows, gelu_in_place, layer_norm_rows, linear_rows, linear_rows_into, F32View};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};

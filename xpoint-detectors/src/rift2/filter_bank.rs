@@ -234,8 +234,7 @@ fn orient_filter(
 /// Log-Gabor × low-pass / (H·W) of every scale on the folded natural grid: `(h/2 + 1) ×
 /// (w/2 + 1)` entries, entry `(a, b)` at frequencies `(fy, fx) = (freq(a, h), freq(b, w))`.
 fn folded_radial(w: usize, h: usize, p: &PcParams) -> Vec<Vec<f64>> {
-    let (n_rows, n_cols) = (h, w);
-    let (rows, cols) = (n_rows / 2 + 1, n_cols / 2 + 1);
+    let (rows, cols) = (h / 2 + 1, w / 2 + 1);
     let mut ln_r = vec![0.0; rows * cols];
     let mut lowpass = vec![0.0; rows * cols];
     for (a, (lr, lp)) in ln_r
@@ -243,9 +242,9 @@ fn folded_radial(w: usize, h: usize, p: &PcParams) -> Vec<Vec<f64>> {
         .zip(lowpass.chunks_exact_mut(cols))
         .enumerate()
     {
-        let fa = freq(a, n_rows);
+        let fa = freq(a, h);
         for (b, (lr, lp)) in lr.iter_mut().zip(lp.iter_mut()).enumerate() {
-            let fb = freq(b, n_cols);
+            let fb = freq(b, w);
             // The same sum of squares, in the same order, as a full grid would take (x first).
             let r = (fb * fb + fa * fa).sqrt();
             *lp = 1.0 / (1.0 + (r / 0.45).powi(30));
@@ -255,7 +254,7 @@ fn folded_radial(w: usize, h: usize, p: &PcParams) -> Vec<Vec<f64>> {
     }
     let log_sigma2 = 2.0 * p.sigma_onf.ln().powi(2);
     // The inverse FFT's 1/(H·W) is folded into the radial part.
-    let norm = 1.0 / (n_rows * n_cols) as f64;
+    let norm = 1.0 / (w * h) as f64;
     (0..p.nscale)
         .map(|s| {
             let ln_f0 = (1.0 / (p.min_wavelength * p.mult.powi(s as i32))).ln();
