@@ -1,6 +1,8 @@
 //! Pictures a person would rather look at: matches side by side, the warped image and a
 //! checkerboard overlay.
 
+use std::borrow::Cow;
+
 use xpoint_core::warp::{warp_perspective, Border, Interpolation};
 use xpoint_core::{Features, Homography, Image, Matches, Result};
 
@@ -17,19 +19,25 @@ pub fn draw_matches(
     matches: &Matches,
     inliers: &[bool],
 ) -> Result<Image> {
-    let (a, b) = (first.to_rgb(), second.to_rgb());
-    let width = a.width() + b.width();
-    let height = a.height().max(b.height());
+    let width = first.width() + second.width();
+    let height = first.height().max(second.height());
     let mut data = vec![0.0f32; width * height * 3];
-    for (img, x0) in [(&a, 0usize), (&b, a.width())] {
-        for y in 0..img.height() {
-            let src = &img.data()[y * img.width() * 3..(y + 1) * img.width() * 3];
+    for (img, x0) in [(first, 0usize), (second, first.width())] {
+        let (w, ch) = (img.width(), img.channels());
+        for (y, src) in img.data().chunks_exact(w * ch).enumerate() {
             let start = (y * width + x0) * 3;
-            data[start..start + src.len()].copy_from_slice(src);
+            let dst = &mut data[start..start + w * 3];
+            if ch == 3 {
+                dst.copy_from_slice(src);
+            } else {
+                for (px, &v) in dst.chunks_exact_mut(3).zip(src) {
+                    px.fill(v);
+                }
+            }
         }
     }
     let mut canvas = Image::new(width, height, 3, data)?;
-    let offset = a.width() as f64;
+    let offset = first.width() as f64;
     // Outliers first so that inliers stay visible on top.
     for pass_inliers in [false, true] {
         for (i, m) in matches.matches.iter().enumerate() {
@@ -64,22 +72,36 @@ pub fn warp_into(first: &Image, h: &Homography, width: usize, height: usize) -> 
     )
 }
 
-/// Tiles of `base` and `overlay` alternating like a chessboard (both the same size).
+/// Tiles of `base` and `overlay` alternating like a chessboard (both the same size), gray when
+/// both are gray.
 pub fn checkerboard(base: &Image, overlay: &Image, tile: usize) -> Result<Image> {
-    let (a, b) = (base.to_rgb(), overlay.to_rgb());
+    let ch = base.channels().max(overlay.channels());
+    let (a, b) = (in_colour(base, ch), in_colour(overlay, ch));
     let tile = tile.max(1);
     let (w, h) = (a.width(), a.height());
     let mut data = a.data().to_vec();
+    let cols = w.min(b.width());
     for y in 0..h.min(b.height()) {
-        for x in 0..w.min(b.width()) {
-            if ((x / tile) + (y / tile)) % 2 == 1 {
-                let i = (y * w + x) * 3;
-                let j = (y * b.width() + x) * 3;
-                data[i..i + 3].copy_from_slice(&b.data()[j..j + 3]);
-            }
+        let row = &mut data[y * w * ch..][..cols * ch];
+        let src = &b.data()[y * b.width() * ch..][..cols * ch];
+        // Overlay tiles are those with an odd `x / tile + y / tile`.
+        let mut x = if (y / tile) % 2 == 1 { 0 } else { tile };
+        while x < cols {
+            let span = x * ch..(x + tile).min(cols) * ch;
+            row[span.clone()].copy_from_slice(&src[span]);
+            x += 2 * tile;
         }
     }
-    Image::new(w, h, 3, data)
+    Image::new(w, h, ch, data)
+}
+
+/// `img` with `ch` channels (only gray → RGB is ever needed).
+fn in_colour(img: &Image, ch: usize) -> Cow<'_, Image> {
+    if img.channels() == ch {
+        Cow::Borrowed(img)
+    } else {
+        Cow::Owned(img.to_rgb())
+    }
 }
 
 fn blend(img: &mut Image, x: i64, y: i64, colour: [f32; 3], alpha: f32) {
@@ -149,11 +171,38 @@ mod tests {
 
     #[test]
     fn checkerboard_alternates_tiles() {
-        let a = Image::filled(4, 4, 0.0).unwrap();
-        let b = Image::filled(4, 4, 1.0).unwrap();
+        let a = Image::filled(5, 4, 0.0).unwrap();
+        let b = Image::filled(5, 4, 1.0).unwrap();
         let c = checkerboard(&a, &b, 2).unwrap();
-        assert_eq!(c.data()[0], 0.0);
-        assert_eq!(c.data()[2 * 3], 1.0);
-        assert_eq!(c.data()[(2 * 4 + 2) * 3], 0.0);
+        assert_eq!(c.channels(), 1);
+        for y in 0..4 {
+            for x in 0..5 {
+                let want = ((x / 2 + y / 2) % 2) as f32;
+                assert_eq!(c.data()[y * 5 + x], want, "({x}, {y})");
+            }
+        }
+        // A colour input makes the board colour, with the gray one replicated.
+        let rgb = Image::new(5, 4, 3, vec![0.5; 60]).unwrap();
+        let c = checkerboard(&b, &rgb, 2).unwrap();
+        assert_eq!(c.channels(), 3);
+        assert_eq!(&c.data()[..3], &[1.0; 3]);
+        assert_eq!(&c.data()[2 * 3..3 * 3], &[0.5; 3]);
+    }
+
+    #[test]
+    fn matches_canvas_copies_gray_and_colour_images() {
+        let a = Image::from_gray(2, 1, vec![0.25, 0.75]).unwrap();
+        let b = Image::new(1, 2, 3, vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6]).unwrap();
+        let none = Features::new(Vec::new(), None).unwrap();
+        let m = Matches {
+            matches: Vec::new(),
+        };
+        let c = draw_matches(&a, &b, &none, &none, &m, &[]).unwrap();
+        assert_eq!((c.width(), c.height()), (3, 2));
+        let want = [
+            0.25, 0.25, 0.25, 0.75, 0.75, 0.75, 0.1, 0.2, 0.3, //
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.4, 0.5, 0.6,
+        ];
+        assert_eq!(c.data(), &want);
     }
 }

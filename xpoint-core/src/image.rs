@@ -83,6 +83,15 @@ impl Image {
         out.map_err(|e| Error::image(path, e.to_string()))
     }
 
+    /// The `(width, height)` of an image file, from its header alone.
+    pub fn dimensions(path: impl AsRef<Path>) -> Result<(usize, usize)> {
+        let path = path.as_ref();
+        let (w, h) = open(path)?
+            .into_dimensions()
+            .map_err(|e| Error::image(path, format!("cannot read the header: {e}")))?;
+        Ok((w as usize, h as usize))
+    }
+
     /// Loads a file as gray (colour converted with OpenCV's BGR2GRAY weights).
     pub fn load_gray(path: impl AsRef<Path>) -> Result<Self> {
         Ok(Self::load(path)?.to_gray())
@@ -190,22 +199,25 @@ impl Image {
         } else {
             image::ExtendedColorType::Rgb8
         };
-        let mut encoded = Vec::new();
         // Fast deflate with one filter per image: these are pictures to look at, written at
         // the end of every run, where the default's adaptive search cost more than the rest
-        // of the output step.
-        image::codecs::png::PngEncoder::new_with_quality(
-            &mut encoded,
-            image::codecs::png::CompressionType::Fast,
-            image::codecs::png::FilterType::Sub,
-        )
-        .write_image(&bytes, self.width as u32, self.height as u32, color)
-        .map_err(|e| Error::image(path, format!("cannot encode PNG: {e}")))?;
-        write_atomic_with(path, |f| std::io::Write::write_all(f, &encoded))
+        // of the output step. Encoded straight into the file, without an in-memory copy.
+        write_atomic_with(path, |f| {
+            let mut out = std::io::BufWriter::with_capacity(1 << 16, f);
+            image::codecs::png::PngEncoder::new_with_quality(
+                &mut out,
+                image::codecs::png::CompressionType::Fast,
+                image::codecs::png::FilterType::Sub,
+            )
+            .write_image(&bytes, self.width as u32, self.height as u32, color)
+            .map_err(|e| std::io::Error::other(format!("cannot encode PNG: {e}")))?;
+            std::io::Write::flush(&mut out)
+        })
     }
 }
 
-fn decode(path: &Path) -> Result<DynamicImage> {
+/// A reader of a file in a recognised format, positioned at its start.
+fn open(path: &Path) -> Result<ImageReader<std::io::BufReader<std::fs::File>>> {
     if !path.exists() {
         return Err(Error::image(path, "file not found"));
     }
@@ -219,6 +231,11 @@ fn decode(path: &Path) -> Result<DynamicImage> {
             "unsupported or unrecognised image format (expected PNG, JPEG, BMP or TIFF)",
         ));
     }
+    Ok(reader)
+}
+
+fn decode(path: &Path) -> Result<DynamicImage> {
+    let reader = open(path)?;
     // Decoders may panic on adversarial input in rare cases; never let that reach the user.
     let decoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode()));
     match decoded {
@@ -315,6 +332,21 @@ mod tests {
         std::fs::write(&text, b"hello").unwrap();
         let e = Image::load(&text).unwrap_err().to_string();
         assert!(e.contains("t.txt") && e.contains("unsupported"), "{e}");
+        for bad in [&missing, &corrupt, &text] {
+            let e = Image::dimensions(bad).unwrap_err().to_string();
+            assert!(
+                e.contains(&*bad.file_name().unwrap().to_string_lossy()),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn dimensions_come_from_the_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.png");
+        Image::filled(7, 3, 0.5).unwrap().save_png(&p).unwrap();
+        assert_eq!(Image::dimensions(&p).unwrap(), (7, 3));
     }
 
     #[test]

@@ -49,11 +49,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
     super::apply_weights(&mut cfg, args.weights.as_deref())?;
     let pipeline = Pipeline::from_config(&cfg, &ctx)?;
-    let a = Image::load(&args.a)?;
-    let b = Image::load(&args.b)?;
+    // The detector's size-dependent state (RIFT2's filter bank) needs only the sizes in the
+    // headers: it is built while both images decode.
+    let ((a, b), prepared) = rayon::join(
+        || rayon::join(|| Image::load(&args.a), || Image::load(&args.b)),
+        || -> Result<()> {
+            // A header that cannot be read is left for the load to report.
+            for path in [&args.a, &args.b] {
+                if let Ok((w, h)) = Image::dimensions(path) {
+                    pipeline.detector.prepare(w, h)?;
+                }
+            }
+            Ok(())
+        },
+    );
+    let (a, b) = (a?, b?);
+    prepared?;
     let reg = pipeline.register(&a, &b)?;
     std::fs::create_dir_all(&args.out).map_err(|e| xpoint_core::Error::io(&args.out, e))?;
-    cfg.save_resolved(args.out.join("config.yaml"))?;
     let report = Report {
         h: reg.homography().map(|h| h.to_rows()),
         matches: reg.matches.len(),
@@ -63,26 +76,34 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         images: [args.a.display().to_string(), args.b.display().to_string()],
         timings_ms: reg.timings.clone(),
     };
-    xpoint_core::io::write_json_atomic(args.out.join("homography.json"), &report)?;
-    // The three pictures are independent: render and encode them at the same time.
-    let (drawn, overlays) = rayon::join(
+    // The reports and the three pictures are independent: written at the same time.
+    let (written, (drawn, overlays)) = rayon::join(
         || -> Result<()> {
-            viz::draw_matches(
-                &a,
-                &b,
-                &reg.first,
-                &reg.second,
-                &reg.matches,
-                &reg.estimate.inliers,
-            )?
-            .save_png(args.out.join("matches.png"))?;
-            Ok(())
+            cfg.save_resolved(args.out.join("config.yaml"))?;
+            xpoint_core::io::write_json_atomic(args.out.join("homography.json"), &report)
         },
-        || match reg.homography() {
-            Some(h) => write_overlays(&a, &b, h, args.tile, &args.out),
-            None => Ok(()),
+        || {
+            rayon::join(
+                || -> Result<()> {
+                    viz::draw_matches(
+                        &a,
+                        &b,
+                        &reg.first,
+                        &reg.second,
+                        &reg.matches,
+                        &reg.estimate.inliers,
+                    )?
+                    .save_png(args.out.join("matches.png"))?;
+                    Ok(())
+                },
+                || match reg.homography() {
+                    Some(h) => write_overlays(&a, &b, h, args.tile, &args.out),
+                    None => Ok(()),
+                },
+            )
         },
     );
+    written?;
     drawn?;
     overlays?;
     match reg.homography() {

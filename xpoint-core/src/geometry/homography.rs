@@ -27,21 +27,33 @@ impl Homography {
 
     /// Validates and normalises a matrix.
     pub fn new(m: Matrix3<f64>) -> Result<Self> {
+        Self::checked(m).ok_or_else(|| {
+            if m.iter().any(|v| !v.is_finite()) {
+                Error::NonFinite(format!("homography {:?}", m.as_slice()))
+            } else if m.norm() == 0.0 {
+                Error::Degenerate("homography is the zero matrix".into())
+            } else {
+                Error::Degenerate(format!("homography is singular: {:?}", rows_of(&m)))
+            }
+        })
+    }
+
+    /// [`Self::new`] without the reason: for loops that discard degenerate candidates by the
+    /// thousand (minimal solvers), where formatting the message would cost more than the
+    /// solve.
+    pub fn checked(m: Matrix3<f64>) -> Option<Self> {
         if m.iter().any(|v| !v.is_finite()) {
-            return Err(Error::NonFinite(format!("homography {:?}", m.as_slice())));
+            return None;
         }
         let norm = m.norm();
         if norm == 0.0 {
-            return Err(Error::Degenerate("homography is the zero matrix".into()));
+            return None;
         }
         let unit = m / norm;
         if unit.determinant().abs() < SINGULAR_EPS {
-            return Err(Error::Degenerate(format!(
-                "homography is singular: {:?}",
-                rows_of(&m)
-            )));
+            return None;
         }
-        Ok(Homography { m: normalise(unit) })
+        Some(Homography { m: normalise(unit) })
     }
 
     /// From a row-major `[[a, b, c], [d, e, f], [g, h, i]]`.
@@ -173,5 +185,31 @@ impl<'de> Deserialize<'de> for Homography {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
         let rows = <[[f64; 3]; 3]>::deserialize(d)?;
         Homography::from_rows(rows).map_err(serde::de::Error::custom)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_matrices_are_refused_with_their_reason() {
+        let cases = [
+            (Matrix3::identity() * f64::NAN, "homography ["),
+            (Matrix3::zeros(), "zero matrix"),
+            (
+                Matrix3::new(1.0, 2.0, 3.0, 2.0, 4.0, 6.0, 0.0, 0.0, 1.0),
+                "singular",
+            ),
+        ];
+        for (m, reason) in cases {
+            assert!(Homography::checked(m).is_none());
+            let e = Homography::new(m).unwrap_err().to_string();
+            assert!(e.contains(reason), "{e}");
+        }
+        let m = Matrix3::new(2.0, 0.1, 3.0, 0.0, 2.0, -1.0, 0.0, 0.0, 2.0);
+        let h = Homography::new(m).unwrap();
+        assert_eq!(Homography::checked(m).unwrap(), h);
+        assert_eq!(h.matrix()[(2, 2)], 1.0);
     }
 }

@@ -74,8 +74,8 @@ pub fn warp_perspective(
                 let (sx, sy) = source_position(&inv, x as f64, y as f64);
                 match interpolation {
                     Interpolation::Nearest => {
-                        let xi = (sx + 0.5).floor() as i64;
-                        let yi = (sy + 0.5).floor() as i64;
+                        let xi = floor_i(sx + 0.5);
+                        let yi = floor_i(sy + 0.5);
                         match (border_index(xi, w, border), border_index(yi, hgt, border)) {
                             (Some(xi), Some(yi)) => {
                                 let base = (yi * w + xi) * ch;
@@ -105,6 +105,13 @@ pub(crate) fn source_position(inv: &Matrix3<f64>, x: f64, y: f64) -> (f64, f64) 
         }
     };
     (clamp(v.x * s), clamp(v.y * s))
+}
+
+/// `⌊x⌋` for `|x| ≤ COORD_LIMIT`, without a call: x86-64's baseline has no rounding
+/// instruction, and libm's `floor` per tap was a large part of a warp.
+fn floor_i(x: f64) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f64) > x)
 }
 
 /// The source index read for index `i` on an axis of length `n`; `None` for a constant border.
@@ -161,9 +168,8 @@ fn bilinear(
     border: Border,
     px: &mut [f32],
 ) {
-    let (x0, y0) = (sx.floor(), sy.floor());
-    let (fx, fy) = (sx - x0, sy - y0);
-    let (xi, yi) = (x0 as i64, y0 as i64);
+    let (xi, yi) = (floor_i(sx), floor_i(sy));
+    let (fx, fy) = (sx - xi as f64, sy - yi as f64);
     let cols = [border_index(xi, w, border), border_index(xi + 1, w, border)];
     let rows = [border_index(yi, h, border), border_index(yi + 1, h, border)];
     let wx = [1.0 - fx, fx];

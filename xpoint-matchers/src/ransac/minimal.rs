@@ -65,7 +65,7 @@ pub fn solve_four(src: &[Point; 4], dst: &[Point; 4]) -> Option<Homography> {
     let bs = basis(src)?;
     let bd = basis(dst)?;
     let inv = bs.try_inverse()?;
-    Homography::new(bd * inv).ok()
+    Homography::checked(bd * inv)
 }
 
 #[cfg(test)]
