@@ -3,11 +3,59 @@
 
 use std::borrow::Cow;
 
+use xpoint_core::image::{quantize, save_png_u8};
 use xpoint_core::warp::{warp_perspective, Border, Interpolation};
 use xpoint_core::{Features, Homography, Image, Matches, Result};
 
 const INLIER: [f32; 3] = [0.1, 0.9, 0.2];
 const OUTLIER: [f32; 3] = [0.95, 0.15, 0.1];
+
+/// An 8-bit RGB picture to draw on: a quarter of the memory of an f32 image, written as is.
+#[derive(Clone, Debug)]
+pub struct Canvas {
+    width: usize,
+    height: usize,
+    data: Vec<u8>,
+}
+
+impl Canvas {
+    /// Saves as a PNG, atomically.
+    pub fn save_png(&self, path: impl AsRef<std::path::Path>) -> Result<()> {
+        save_png_u8(path, &self.data, self.width, self.height, 3)
+    }
+
+    /// Mixes `colour` (RGB in [0, 1]) into the pixel at `(x, y)` with weight `alpha`.
+    fn blend(&mut self, x: i64, y: i64, colour: [f32; 3], alpha: f32) {
+        let (w, h) = (self.width as i64, self.height as i64);
+        if x < 0 || y < 0 || x >= w || y >= h {
+            return;
+        }
+        let i = ((y * w + x) * 3) as usize;
+        for (p, c) in self.data[i..i + 3].iter_mut().zip(colour) {
+            *p = quantize((f32::from(*p) / 255.0) * (1.0 - alpha) + c * alpha);
+        }
+    }
+}
+
+#[cfg(test)]
+impl Canvas {
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// The RGB levels at `(x, y)`, if inside.
+    pub fn pixel(&self, x: usize, y: usize) -> Option<[u8; 3]> {
+        if x >= self.width || y >= self.height {
+            return None;
+        }
+        let i = (y * self.width + x) * 3;
+        Some([self.data[i], self.data[i + 1], self.data[i + 2]])
+    }
+}
 
 /// RGB canvas with both images side by side (first left) and one line per match: inliers green
 /// over outliers red.
@@ -18,25 +66,31 @@ pub fn draw_matches(
     fb: &Features,
     matches: &Matches,
     inliers: &[bool],
-) -> Result<Image> {
+) -> Result<Canvas> {
     let width = first.width() + second.width();
     let height = first.height().max(second.height());
-    let mut data = vec![0.0f32; width * height * 3];
+    let mut data = vec![0u8; width * height * 3];
     for (img, x0) in [(first, 0usize), (second, first.width())] {
         let (w, ch) = (img.width(), img.channels());
         for (y, src) in img.data().chunks_exact(w * ch).enumerate() {
             let start = (y * width + x0) * 3;
             let dst = &mut data[start..start + w * 3];
             if ch == 3 {
-                dst.copy_from_slice(src);
+                for (d, &v) in dst.iter_mut().zip(src) {
+                    *d = quantize(v);
+                }
             } else {
                 for (px, &v) in dst.chunks_exact_mut(3).zip(src) {
-                    px.fill(v);
+                    px.fill(quantize(v));
                 }
             }
         }
     }
-    let mut canvas = Image::new(width, height, 3, data)?;
+    let mut canvas = Canvas {
+        width,
+        height,
+        data,
+    };
     let offset = first.width() as f64;
     // Outliers first so that inliers stay visible on top.
     for pass_inliers in [false, true] {
@@ -104,27 +158,14 @@ fn in_colour(img: &Image, ch: usize) -> Cow<'_, Image> {
     }
 }
 
-fn blend(img: &mut Image, x: i64, y: i64, colour: [f32; 3], alpha: f32) {
-    let (w, h) = (img.width() as i64, img.height() as i64);
-    if x < 0 || y < 0 || x >= w || y >= h {
-        return;
-    }
-    let i = ((y * w + x) * 3) as usize;
-    let px = &mut img.data_mut()[i..i + 3];
-    for c in 0..3 {
-        px[c] = px[c] * (1.0 - alpha) + colour[c] * alpha;
-    }
-}
-
-fn draw_line(img: &mut Image, x0: f64, y0: f64, x1: f64, y1: f64, colour: [f32; 3], alpha: f32) {
+fn draw_line(img: &mut Canvas, x0: f64, y0: f64, x1: f64, y1: f64, colour: [f32; 3], alpha: f32) {
     let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
     if steps > 100_000 {
         return;
     }
     for s in 0..=steps {
         let t = s as f64 / steps as f64;
-        blend(
-            img,
+        img.blend(
             (x0 + t * (x1 - x0)).round() as i64,
             (y0 + t * (y1 - y0)).round() as i64,
             colour,
@@ -133,12 +174,12 @@ fn draw_line(img: &mut Image, x0: f64, y0: f64, x1: f64, y1: f64, colour: [f32; 
     }
 }
 
-fn draw_dot(img: &mut Image, x: f64, y: f64, colour: [f32; 3]) {
+fn draw_dot(img: &mut Canvas, x: f64, y: f64, colour: [f32; 3]) {
     let (cx, cy) = (x.round() as i64, y.round() as i64);
     for dy in -2..=2i64 {
         for dx in -2..=2i64 {
             if dx * dx + dy * dy <= 5 {
-                blend(img, cx + dx, cy + dy, colour, 1.0);
+                img.blend(cx + dx, cy + dy, colour, 1.0);
             }
         }
     }
@@ -165,8 +206,9 @@ mod tests {
         let c = draw_matches(&a, &b, &fa, &fb, &m, &[true]).unwrap();
         assert_eq!((c.width(), c.height()), (16, 12));
         // The inlier endpoint in the second image is green.
-        let i = (9 * 16 + 13) * 3;
-        assert!(c.data()[i + 1] > 0.8 && c.data()[i] < 0.2);
+        let [r, g, _] = c.pixel(13, 9).unwrap();
+        assert!(g > 204 && r < 51, "{r} {g}");
+        assert_eq!(c.pixel(16, 0), None);
     }
 
     #[test]
@@ -199,10 +241,17 @@ mod tests {
         };
         let c = draw_matches(&a, &b, &none, &none, &m, &[]).unwrap();
         assert_eq!((c.width(), c.height()), (3, 2));
+        let level = |v: f32| (v * 255.0 + 0.5) as u8;
         let want = [
-            0.25, 0.25, 0.25, 0.75, 0.75, 0.75, 0.1, 0.2, 0.3, //
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.4, 0.5, 0.6,
+            [0.25; 3],
+            [0.75; 3],
+            [0.1, 0.2, 0.3], //
+            [0.0; 3],
+            [0.0; 3],
+            [0.4, 0.5, 0.6],
         ];
-        assert_eq!(c.data(), &want);
+        for (k, px) in want.iter().enumerate() {
+            assert_eq!(c.pixel(k % 3, k / 3), Some(px.map(level)), "pixel {k}");
+        }
     }
 }

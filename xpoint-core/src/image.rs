@@ -186,34 +186,56 @@ impl Image {
     /// Saves as an 8-bit PNG (gray or RGB), written atomically. Values are clamped to [0, 1]
     /// and rounded to the nearest level.
     pub fn save_png(&self, path: impl AsRef<Path>) -> Result<()> {
-        let path = path.as_ref();
-        // `+ 0.5` then truncation rounds non-negative values (halves up) and, unlike a libm
-        // `round` per value, vectorises.
-        let bytes: Vec<u8> = self
-            .data
-            .iter()
-            .map(|&v| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
-            .collect();
-        let color = if self.channels == 1 {
-            image::ExtendedColorType::L8
-        } else {
-            image::ExtendedColorType::Rgb8
-        };
-        // Fast deflate with one filter per image: these are pictures to look at, written at
-        // the end of every run, where the default's adaptive search cost more than the rest
-        // of the output step. Encoded straight into the file, without an in-memory copy.
-        write_atomic_with(path, |f| {
-            let mut out = std::io::BufWriter::with_capacity(1 << 16, f);
-            image::codecs::png::PngEncoder::new_with_quality(
-                &mut out,
-                image::codecs::png::CompressionType::Fast,
-                image::codecs::png::FilterType::Sub,
-            )
-            .write_image(&bytes, self.width as u32, self.height as u32, color)
-            .map_err(|e| std::io::Error::other(format!("cannot encode PNG: {e}")))?;
-            std::io::Write::flush(&mut out)
-        })
+        let bytes: Vec<u8> = self.data.iter().map(|&v| quantize(v)).collect();
+        save_png_u8(path, &bytes, self.width, self.height, self.channels)
     }
+}
+
+/// The 8-bit level of a value in [0, 1] (clamped), rounded to the nearest level.
+#[inline]
+pub fn quantize(v: f32) -> u8 {
+    // `+ 0.5` then truncation rounds non-negative values (halves up) and, unlike a libm
+    // `round` per value, vectorises.
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+}
+
+/// Saves 8-bit gray (`channels` 1) or RGB (3) pixels, row-major, as a PNG, atomically.
+pub fn save_png_u8(
+    path: impl AsRef<Path>,
+    bytes: &[u8],
+    width: usize,
+    height: usize,
+    channels: usize,
+) -> Result<()> {
+    let path = path.as_ref();
+    let color = match channels {
+        1 => image::ExtendedColorType::L8,
+        3 => image::ExtendedColorType::Rgb8,
+        _ => return Err(Error::invalid("channels", channels, "must be 1 or 3")),
+    };
+    if bytes.len() != width * height * channels {
+        return Err(Error::image(
+            path,
+            format!(
+                "{} bytes for a {width}x{height}x{channels} picture",
+                bytes.len()
+            ),
+        ));
+    }
+    // Fast deflate with one filter per image: these are pictures to look at, written at the
+    // end of every run, where the default's adaptive search cost more than the rest of the
+    // output step. Encoded straight into the file, without an in-memory copy.
+    write_atomic_with(path, |f| {
+        let mut out = std::io::BufWriter::with_capacity(1 << 16, f);
+        image::codecs::png::PngEncoder::new_with_quality(
+            &mut out,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Sub,
+        )
+        .write_image(bytes, width as u32, height as u32, color)
+        .map_err(|e| std::io::Error::other(format!("cannot encode PNG: {e}")))?;
+        std::io::Write::flush(&mut out)
+    })
 }
 
 /// A reader of a file in a recognised format, positioned at its start.
@@ -347,6 +369,28 @@ mod tests {
         let p = dir.path().join("r.png");
         Image::filled(7, 3, 0.5).unwrap().save_png(&p).unwrap();
         assert_eq!(Image::dimensions(&p).unwrap(), (7, 3));
+    }
+
+    #[test]
+    fn eight_bit_pictures_round_trip_and_check_their_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("rgb.png");
+        let bytes: Vec<u8> = (0..2 * 3 * 3).map(|i| (i * 14) as u8).collect();
+        save_png_u8(&p, &bytes, 2, 3, 3).unwrap();
+        let back = Image::load(&p).unwrap();
+        assert_eq!((back.width(), back.height(), back.channels()), (2, 3, 3));
+        assert!(back
+            .data()
+            .iter()
+            .zip(&bytes)
+            .all(|(&v, &b)| quantize(v) == b));
+        let e = save_png_u8(dir.path().join("short.png"), &bytes[1..], 2, 3, 3).unwrap_err();
+        assert!(e.to_string().contains("short.png"), "{e}");
+        assert!(save_png_u8(&p, &bytes, 3, 3, 2).is_err());
+        assert_eq!(
+            (quantize(-1.0), quantize(0.5), quantize(2.0)),
+            (0, 128, 255)
+        );
     }
 
     #[test]
