@@ -230,68 +230,6 @@ fn first_pass(
     }
 }
 
-/// Copies entries `cols` of every line of `src` (lines of `len`) into `blk`, transposed: entry
-/// `b0 + c` of line `r` goes to `blk[c · stride + r]`; all-zero lines give zeros (their
-/// entries in `src` were never written).
-fn gather_block(
-    src: &[Cplx],
-    len: usize,
-    zero_lines: &[bool],
-    cols: std::ops::Range<usize>,
-    blk: &mut [Cplx],
-    stride: usize,
-) {
-    const ZERO: [Cplx; BLOCK] = [Cplx::new(0.0, 0.0); BLOCK];
-    let nb = cols.len();
-    let row = |r: usize| -> &[Cplx] {
-        if zero_lines[r] {
-            &ZERO[..nb]
-        } else {
-            &src[r * len..][cols.clone()]
-        }
-    };
-    for r in 0..zero_lines.len() {
-        for (c, &v) in row(r).iter().enumerate() {
-            blk[c * stride + r] = v;
-        }
-    }
-}
-
-/// Asks the cache for entries `cols` of the non-zero lines `rows` of `data` (lines of
-/// `len`), ahead of their use.
-fn prefetch_entries(
-    data: &[Cplx],
-    len: usize,
-    zero_lines: &[bool],
-    rows: std::ops::Range<usize>,
-    cols: std::ops::Range<usize>,
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if cols.is_empty() {
-            return;
-        }
-        // Four complex f64 per cache line.
-        const PER_LINE: usize = 4;
-        for r in rows {
-            if zero_lines[r] {
-                continue;
-            }
-            let line = &data[r * len..][cols.clone()];
-            for chunk in line.chunks(PER_LINE) {
-                // SAFETY: a prefetch never faults and has no effect on the program's state.
-                unsafe {
-                    std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(
-                        chunk.as_ptr().cast(),
-                    )
-                };
-            }
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (data, len, zero_lines, rows, cols);
-}
-
 /// Output lines per second-pass block: the blocks of all scales stay in L2.
 const BLOCK: usize = 16;
 
@@ -340,20 +278,19 @@ fn orientation_pc(
     let bases: Vec<usize> = (0..ns).map(|s| s * BLOCK * stride).collect();
     for b0 in (0..len).step_by(BLOCK) {
         let nb = BLOCK.min(len - b0);
-        for (s, blk) in block.chunks_exact_mut(BLOCK * stride).enumerate() {
-            gather_block(&first[s], len, zero_lines, b0..b0 + nb, blk, stride);
-            // The entries the next gather reads are far apart (one line each), so the hardware
-            // does not prefetch them: ask for a share of them before each transform, so that
-            // their loads overlap this scale's arithmetic.
-            let (next_src, next_cols) = if s + 1 < ns {
-                (&first[s + 1], b0..b0 + nb)
-            } else {
-                (&first[0], b0 + BLOCK..len.min(b0 + 2 * BLOCK))
-            };
-            let share = lines.div_ceil(nb);
-            for (c, out) in blk.chunks_exact_mut(stride).take(nb).enumerate() {
-                let rows = c * share..lines.min((c + 1) * share);
-                prefetch_entries(next_src, len, zero_lines, rows, next_cols.clone());
+        for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
+            for (r, line) in src.chunks_exact(len).enumerate() {
+                if zero_lines[r] {
+                    for c in 0..nb {
+                        blk[c * stride + r] = Cplx::default();
+                    }
+                    continue;
+                }
+                for (c, &v) in line[b0..b0 + nb].iter().enumerate() {
+                    blk[c * stride + r] = v;
+                }
+            }
+            for out in blk.chunks_exact_mut(stride).take(nb) {
                 second.process_with_scratch(&mut out[..lines], fft);
             }
         }
