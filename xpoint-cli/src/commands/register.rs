@@ -50,14 +50,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     super::apply_weights(&mut cfg, args.weights.as_deref())?;
     let pipeline = Pipeline::from_config(&cfg, &ctx)?;
     // The detector's size-dependent state (RIFT2's filter bank) needs only the sizes in the
-    // headers: it is built while both images decode.
+    // headers: it is built while both images decode. A header that cannot be read is left for
+    // the load to report, and a huge size waits for the decode to confirm it, so that a
+    // corrupt header never makes a giant bank.
+    const EARLY_MAX_PIXELS: usize = 1 << 24;
     let ((a, b), prepared) = rayon::join(
         || rayon::join(|| Image::load(&args.a), || Image::load(&args.b)),
         || -> Result<()> {
-            // A header that cannot be read is left for the load to report.
             for path in [&args.a, &args.b] {
-                if let Ok((w, h)) = Image::dimensions(path) {
-                    pipeline.detector.prepare(w, h)?;
+                match Image::dimensions(path) {
+                    Ok((w, h)) if w.saturating_mul(h) <= EARLY_MAX_PIXELS => {
+                        pipeline.detector.prepare(w, h)?
+                    }
+                    _ => {}
                 }
             }
             Ok(())

@@ -190,6 +190,22 @@ fn register_runs_across_the_thermal_visible_gap() {
     }
 }
 
+/// PNG's chunk checksum (CRC-32, polynomial 0xEDB88320).
+fn crc32(data: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in data {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
 #[test]
 fn bad_inputs_give_clear_errors_without_panics() {
     let data = root().join("data/thermal-optical");
@@ -211,6 +227,30 @@ fn bad_inputs_give_clear_errors_without_panics() {
     assert!(!o.status.success());
     assert!(
         text(&o).contains("corrupt.png") && !text(&o).contains("panicked"),
+        "{}",
+        text(&o)
+    );
+    // A valid header that claims 60000×60000 pixels, then nothing: a clear error, and no
+    // size-dependent state built for the claimed size.
+    let huge = dir.path().join("huge.png");
+    let chunk = |kind: &[u8], data: &[u8]| {
+        let body = [kind, data].concat();
+        let len = (data.len() as u32).to_be_bytes();
+        [&len[..], &body, &crc32(&body).to_be_bytes()].concat()
+    };
+    let side = 60000u32.to_be_bytes();
+    let bytes = [
+        &b"\x89PNG\r\n\x1a\n"[..],
+        &chunk(b"IHDR", &[&side[..], &side, &[8, 0, 0, 0, 0]].concat()),
+        &chunk(b"IDAT", &[0x78, 0x9c, 0x63, 0x60]),
+    ]
+    .concat();
+    std::fs::write(&huge, &bytes).unwrap();
+    assert_eq!(Image::dimensions(&huge).unwrap(), (60000, 60000));
+    let o = xpoint(&["register", s(&huge), s(&good), "--out", s(&out)]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("huge.png") && !text(&o).contains("panicked"),
         "{}",
         text(&o)
     );
