@@ -4,6 +4,7 @@
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
+use crate::geometry::floor_i;
 use crate::warp::grid_sample::{taps, GridSampleOptions, Padding};
 use crate::{Error, Homography, Image, Result};
 
@@ -105,13 +106,6 @@ pub(crate) fn source_position(inv: &Matrix3<f64>, x: f64, y: f64) -> (f64, f64) 
         }
     };
     (clamp(v.x * s), clamp(v.y * s))
-}
-
-/// `⌊x⌋` for `|x| ≤ COORD_LIMIT`, without a call: x86-64's baseline has no rounding
-/// instruction, and libm's `floor` per tap was a large part of a warp.
-fn floor_i(x: f64) -> i64 {
-    let t = x as i64;
-    t - i64::from((t as f64) > x)
 }
 
 /// The source index read for index `i` on an axis of length `n`; `None` for a constant border.

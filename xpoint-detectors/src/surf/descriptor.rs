@@ -9,8 +9,9 @@
 //! L2-normalised. Patch rows run along the keypoint direction rotated by −90°, as OpenCV lays
 //! them out, so descriptors are comparable with OpenCV's element by element.
 
-use super::integral::{floor_i, round_i};
+use super::integral::round_i;
 use super::orientation::gaussian_kernel;
+use xpoint_core::geometry::floor_i;
 
 /// Side of the gradient grid.
 const PATCH: usize = 20;

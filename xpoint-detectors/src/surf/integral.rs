@@ -92,13 +92,6 @@ pub(crate) fn round_i(v: f32) -> i32 {
     }
 }
 
-/// `floor` of a finite f64 as an integer, without a library call.
-#[inline]
-pub(crate) fn floor_i(v: f64) -> i64 {
-    let t = v as i64;
-    t - i64::from(v < t as f64)
-}
-
 /// Scales a pattern given as `[x1, y1, x2, y2, weight]` boxes on a `base`-pixel grid to a
 /// `size`-pixel grid, with corners rounded to the nearest pixel and weights normalised by the
 /// rounded area.
@@ -136,8 +129,6 @@ mod tests {
         for k in -4000..4000 {
             let v = k as f32 * 0.25 + 0.001 * (k % 3) as f32;
             assert_eq!(round_i(v), v.round_ties_even() as i32, "{v}");
-            let d = f64::from(v);
-            assert_eq!(floor_i(d), d.floor() as i64, "{d}");
         }
         assert_eq!(round_i(2.5), 2);
         assert_eq!(round_i(-2.5), -2);

@@ -222,31 +222,3 @@ fn compat_samples_at_the_spec_position() {
     }
     assert!(checked > w * h / 2);
 }
-
-#[test]
-fn integer_floor_matches_floor() {
-    let edge = |x: f64| {
-        [
-            x,
-            f64::from_bits(x.to_bits() + 1),
-            f64::from_bits(x.to_bits() - 1),
-        ]
-    };
-    let mut xs = vec![
-        0.0,
-        -0.0,
-        0.5,
-        -0.5,
-        1e-300,
-        -1e-300,
-        COORD_LIMIT,
-        -COORD_LIMIT,
-    ];
-    for k in [1.0, 2.0, 3.0, 1e6, 2f64.powi(39)] {
-        xs.extend(edge(k));
-        xs.extend(edge(-k));
-    }
-    for x in xs {
-        assert_eq!(floor_i(x), x.floor() as i64, "{x:e}");
-    }
-}

@@ -15,8 +15,9 @@ mod sampler;
 mod wide;
 
 pub use sampler::IndexMap;
-use sampler::{categories, floor_i, representative, Counts, RowKernel};
+use sampler::{categories, representative, Counts, RowKernel};
 use wide::{segments, wide_fits, Segment};
+use xpoint_core::geometry::floor_i;
 
 /// Descriptor settings shared by every keypoint.
 #[derive(Clone, Copy, Debug)]

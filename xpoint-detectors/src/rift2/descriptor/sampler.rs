@@ -10,6 +10,7 @@
 #[cfg(test)]
 use super::wide::{segments, wide_fits};
 use super::wide::{Segment, WIDE};
+use xpoint_core::geometry::floor_i;
 
 /// Neighbouring samples usually share a category: counting them into separate lanes keeps the
 /// increments from waiting on each other through memory.
@@ -59,14 +60,6 @@ impl Counts {
 
 /// Bytes after the last pixel, so a four-byte load at any valid tap stays inside.
 const PAD: usize = 4;
-
-/// `floor(v)` for finite `v` of moderate size, without a libm call (baseline x86-64 has no
-/// rounding instruction); the result equals `v.floor()`.
-#[inline]
-pub(super) fn floor_i(v: f64) -> i64 {
-    let t = v as i64;
-    t - i64::from(v < t as f64)
-}
 
 /// Number of sample categories for `nbin` bins: `2v ∈ [0, 2·nbin]` gives `2·(2·nbin + 1)`
 /// (whole or not), plus one for out-of-image samples (the last).
