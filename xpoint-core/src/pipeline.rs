@@ -108,18 +108,14 @@ impl Pipeline {
         Ok(pipeline.with_min_inliers(infer.min_inliers))
     }
 
-    /// Detects keypoints in both images (in parallel).
+    /// Detects keypoints in both images (through the detector's [`BaseDetector::detect_pair`]).
     pub fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
         // Size-dependent state is built before the two detections race to build it twice.
         self.detector.prepare(first.width(), first.height())?;
         if (first.width(), first.height()) != (second.width(), second.height()) {
             self.detector.prepare(second.width(), second.height())?;
         }
-        let (a, b) = rayon::join(
-            || self.detector.detect(first),
-            || self.detector.detect(second),
-        );
-        Ok((a?, b?))
+        self.detector.detect_pair(first, second)
     }
 
     /// Registers `first` onto `second`. Images may differ in size. "No homography" is a value

@@ -15,6 +15,14 @@ pub trait BaseDetector: Send + Sync + std::fmt::Debug {
     fn prepare(&self, _width: usize, _height: usize) -> Result<()> {
         Ok(())
     }
+
+    /// Detects keypoints in two images (a registration's pair); the default runs both
+    /// detections at the same time. A detector may order the work differently, with the same
+    /// results as two [`detect`](Self::detect) calls.
+    fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
+        let (a, b) = rayon::join(|| self.detect(first), || self.detect(second));
+        Ok((a?, b?))
+    }
 }
 
 /// A dense per-pixel map (row-major `height × width`), used for detection probabilities,

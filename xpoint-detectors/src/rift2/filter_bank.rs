@@ -50,6 +50,8 @@ pub(crate) struct FilterBank {
     pub(crate) workspaces: Pool<Workspace>,
     /// `H·W` maps of earlier runs (per orientation: energy, frequency spread and amplitude).
     pub(crate) maps: Pool<Vec<f64>>,
+    /// `H·W` spectra of earlier runs (the image's, in both layouts).
+    pub(crate) spectra: Pool<Vec<Cplx>>,
 }
 
 impl FilterBank {
@@ -321,25 +323,33 @@ pub(crate) fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
         fft_scratch_len,
         workspaces: Pool::new(p.norient),
         maps: Pool::new(3 * p.norient),
+        spectra: Pool::new(2),
     }
 }
 
 /// Transposes a `rows × cols` row-major buffer into `cols × rows`, in cache-friendly tiles
-/// (each tile's source lines stay in L1 while its output runs are written in order).
-pub(crate) fn transpose<T: Copy>(src: &[T], dst: &mut [T], rows: usize, cols: usize) {
+/// (each tile's source lines stay in L1 while its output runs are written in order), bands of
+/// output lines in parallel.
+pub(crate) fn transpose<T: Copy + Send + Sync>(src: &[T], dst: &mut [T], rows: usize, cols: usize) {
     const TILE: usize = 16;
+    if rows == 0 || cols == 0 {
+        return;
+    }
     let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
-    for r0 in (0..rows).step_by(TILE) {
-        let r1 = (r0 + TILE).min(rows);
-        for c0 in (0..cols).step_by(TILE) {
-            for c in c0..(c0 + TILE).min(cols) {
-                let out = &mut dst[c * rows + r0..c * rows + r1];
-                for (k, o) in out.iter_mut().enumerate() {
-                    *o = src[(r0 + k) * cols + c];
+    dst.par_chunks_mut(TILE * rows)
+        .enumerate()
+        .for_each(|(band, out_lines)| {
+            let c0 = band * TILE;
+            for r0 in (0..rows).step_by(TILE) {
+                let r1 = (r0 + TILE).min(rows);
+                for (dc, line) in out_lines.chunks_exact_mut(rows).enumerate() {
+                    let c = c0 + dc;
+                    for (k, o) in line[r0..r1].iter_mut().enumerate() {
+                        *o = src[(r0 + k) * cols + c];
+                    }
                 }
             }
-        }
-    }
+        });
 }
 
 #[cfg(test)]
@@ -472,5 +482,20 @@ mod tests {
         assert_eq!(t[1], src[7]);
         transpose(&t, &mut back, 7, 5);
         assert_eq!(back, src);
+        // Several parallel bands of output lines, with partial tiles in both directions.
+        for (rows, cols) in [(37, 50), (50, 37), (16, 33), (1, 40), (40, 1)] {
+            let src: Vec<u32> = (0..(rows * cols) as u32).collect();
+            let mut t = vec![0; rows * cols];
+            transpose(&src, &mut t, rows, cols);
+            for r in 0..rows {
+                for c in 0..cols {
+                    assert_eq!(
+                        t[c * rows + r],
+                        src[r * cols + c],
+                        "{rows}x{cols} ({r}, {c})"
+                    );
+                }
+            }
+        }
     }
 }

@@ -233,14 +233,14 @@ pub fn gray_levels(image: &Image) -> Vec<f64> {
     if image.channels() == 3 {
         image
             .data()
-            .chunks_exact(3)
+            .par_chunks_exact(3)
             .map(|p| {
                 let (r, g, b) = (q(p[0]) as u32, q(p[1]) as u32, q(p[2]) as u32);
                 f64::from((r * 4899 + g * 9617 + b * 1868 + (1 << 13)) >> 14)
             })
             .collect()
     } else {
-        image.data().iter().map(|&v| q(v)).collect()
+        image.data().par_iter().map(|&v| q(v)).collect()
     }
 }
 
@@ -252,14 +252,23 @@ pub fn compute_maps(image: &Image, cfg: &Rift2Config) -> Option<Rift2Maps> {
     if hi <= lo {
         return None;
     }
-    let pc = phase_congruency::phase_congruency(&gray, w, h, &cfg.pc_params());
+    let pc = phase_congruency::phase_congruency(gray, w, h, &cfg.pc_params());
     let (lo, hi) = min_max(&pc.max_moment);
     if hi.is_nan() || hi <= lo {
         return None;
     }
     let scale = 1.0 / (hi - lo);
-    let pc_max: Vec<f64> = pc.max_moment.iter().map(|&v| (v - lo) * scale).collect();
-    let pc_u8 = pc_max.iter().map(|&v| (v * 255.0) as u8).collect();
+    let mut pc_max = pc.max_moment;
+    let mut pc_u8 = vec![0u8; w * h];
+    pc_max
+        .par_chunks_mut(1 << 14)
+        .zip(pc_u8.par_chunks_mut(1 << 14))
+        .for_each(|(m, u)| {
+            for (v, u) in m.iter_mut().zip(u) {
+                *v = (*v - lo) * scale;
+                *u = (*v * 255.0) as u8;
+            }
+        });
     Some(Rift2Maps {
         width: w,
         height: h,
@@ -269,11 +278,13 @@ pub fn compute_maps(image: &Image, cfg: &Rift2Config) -> Option<Rift2Maps> {
     })
 }
 
+/// The smallest and largest value, NaNs ignored, by chunks in parallel: `min` and `max` are
+/// associative, so this is the sequential scan's pair (up to the sign of a zero).
 fn min_max(v: &[f64]) -> (f64, f64) {
-    v.iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
-            (lo.min(x), hi.max(x))
-        })
+    let none = (f64::INFINITY, f64::NEG_INFINITY);
+    v.par_chunks(1 << 14)
+        .map(|c| c.iter().fold(none, |(lo, hi), &x| (lo.min(x), hi.max(x))))
+        .reduce(|| none, |a, b| (a.0.min(b.0), a.1.max(b.1)))
 }
 
 /// FAST corners of the u8 map, strongest first (stable, so ties keep row-major order),
@@ -307,6 +318,17 @@ impl Rift2Detector {
     /// The config in use.
     pub fn config(&self) -> &Rift2Config {
         &self.cfg
+    }
+
+    /// The features of an image given its maps; none for an image without structure.
+    fn features_of(&self, maps: Option<&Rift2Maps>) -> Result<Features> {
+        match maps {
+            Some(maps) => self.describe_maps(maps),
+            None => Features::new(
+                Vec::new(),
+                Some(Descriptors::empty(self.cfg.descriptor_dim())),
+            ),
+        }
     }
 
     /// Orientation and description, given the maps of the image.
@@ -363,16 +385,33 @@ impl BaseDetector for Rift2Detector {
         Ok(())
     }
 
+    /// Phase congruency of one image after the other, each on every thread, so that the
+    /// second reuses the first's buffers (a third less memory than both at once, and fewer
+    /// fresh pages to fault in); then both descriptions at the same time. The same features as
+    /// two [`detect`](BaseDetector::detect) calls.
+    fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
+        for image in [first, second] {
+            check_finite(image)?;
+        }
+        let maps = [first, second].map(|image| compute_maps(image, &self.cfg));
+        let [ma, mb] = &maps;
+        let (a, b) = rayon::join(
+            || self.features_of(ma.as_ref()),
+            || self.features_of(mb.as_ref()),
+        );
+        Ok((a?, b?))
+    }
+
     fn detect(&self, image: &Image) -> Result<Features> {
-        if !image.is_finite() {
-            return Err(Error::NonFinite("RIFT2 input image".into()));
-        }
-        match compute_maps(image, &self.cfg) {
-            Some(maps) => self.describe_maps(&maps),
-            None => Features::new(
-                Vec::new(),
-                Some(Descriptors::empty(self.cfg.descriptor_dim())),
-            ),
-        }
+        check_finite(image)?;
+        self.features_of(compute_maps(image, &self.cfg).as_ref())
+    }
+}
+
+fn check_finite(image: &Image) -> Result<()> {
+    if image.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::NonFinite("RIFT2 input image".into()))
     }
 }

@@ -74,17 +74,18 @@ pub fn build_filter_bank(w: usize, h: usize, p: &PcParams) -> usize {
     super::filter_bank::build_bank(w, h, p).bytes()
 }
 
-/// Runs phase congruency on a gray `w × h` image (values 0..255).
-pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> PhaseCongruency {
+/// Runs phase congruency on a gray `w × h` image (values 0..255). The image's buffer becomes
+/// the maximum moment, so that the run needs no fresh `H·W` map for it.
+pub fn phase_congruency(gray: Vec<f64>, w: usize, h: usize, p: &PcParams) -> PhaseCongruency {
     let n = w * h;
     let bank = filter_bank(w, h, p);
-    // Forward 2-D FFT, kept in both layouts so each orientation can start from either.
-    let mut rows: Vec<Cplx> = gray.iter().map(|&v| Cplx::new(v, 0.0)).collect();
-    lines_fft(&bank, &bank.fft_w, &mut rows, w);
-    let mut spec_t = vec![Cplx::default(); n];
-    transpose(&rows, &mut spec_t, h, w);
-    lines_fft(&bank, &bank.fft_h, &mut spec_t, h);
-    let mut spec_n = rows;
+    // Forward 2-D FFT, kept in both layouts so each orientation can start from either. Both
+    // buffers are overwritten whole, so stale contents from the pool are fine.
+    let take = || sized(bank.spectra.take(), n, Cplx::default());
+    let (mut spec_n, mut spec_t) = (take(), take());
+    lines_fft(&bank, &bank.fft_w, &mut spec_n, w, Some(&gray));
+    transpose(&spec_n, &mut spec_t, h, w);
+    lines_fft(&bank, &bank.fft_h, &mut spec_t, h, None);
     transpose(&spec_t, &mut spec_n, w, h);
     let spec = Spectrum {
         natural: &spec_n,
@@ -92,22 +93,12 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
     };
 
     // Every pixel of these maps is written below, so stale contents from the pool are fine.
-    let mut maps: Vec<OrientMaps> = (0..p.norient)
-        .map(|_| {
-            let take = || {
-                let mut m = bank.maps.take();
-                m.resize(n, 0.0);
-                m
-            };
-            OrientMaps {
-                energy: take(),
-                width: take(),
-                amp: take(),
-                threshold: 0.0,
-            }
-        })
-        .collect();
+    // They are taken (and fresh ones first touched) by the thread that fills them.
+    let mut maps: Vec<OrientMaps> = (0..p.norient).map(|_| OrientMaps::default()).collect();
     maps.par_iter_mut().enumerate().for_each(|(o, m)| {
+        for map in [&mut m.energy, &mut m.width, &mut m.amp] {
+            *map = sized(bank.maps.take(), n, 0.0);
+        }
         let mut ws = bank.workspaces.take();
         m.threshold = orientation_pc(&spec, &bank, o, w, h, p, &mut ws, m);
         bank.workspaces.give(ws);
@@ -128,7 +119,8 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         g: p.g,
         cut_off: p.cut_off,
     };
-    let mut max_moment = vec![0.0; n];
+    // `combine` writes every pixel.
+    let mut max_moment = gray;
     let mut mim = vec![0u8; n];
     const CHUNK: usize = 4096;
     max_moment
@@ -137,6 +129,8 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
         .enumerate()
         .for_each(|(c, (m_out, i_out))| combine(&orients, sig, c * CHUNK, m_out, i_out));
     drop(orients);
+    bank.spectra.give(spec_n);
+    bank.spectra.give(spec_t);
     for m in maps {
         bank.maps.give(m.energy);
         bank.maps.give(m.width);
@@ -150,8 +144,19 @@ pub fn phase_congruency(gray: &[f64], w: usize, h: usize, p: &PcParams) -> Phase
     }
 }
 
+/// `v` resized to `n` values; when it must change size, it is refilled with `fill` on all
+/// threads, so that a fresh buffer's page faults are not taken by one thread alone.
+fn sized<T: Copy + Send + Sync>(mut v: Vec<T>, n: usize, fill: T) -> Vec<T> {
+    if v.len() != n {
+        v.clear();
+        v.par_extend(rayon::iter::repeat_n(fill, n));
+    }
+    v
+}
+
 /// The per-pixel results of one orientation (natural layout) from which its phase congruency
 /// follows once the noise threshold is known.
+#[derive(Default)]
 struct OrientMaps {
     /// Energy `Σ_s (e·m̂e + o·m̂o − |e·m̂o − o·m̂e|)` before the noise threshold.
     energy: Vec<f64>,
@@ -163,12 +168,27 @@ struct OrientMaps {
     threshold: f64,
 }
 
-/// In-place FFT of every `len`-long line of `data`, lines in parallel.
-fn lines_fft(bank: &FilterBank, fft: &Arc<dyn Fft<f64>>, data: &mut [Cplx], len: usize) {
+/// In-place FFT of every `len`-long line of `data`, lines in parallel; with `real`, the lines
+/// are first filled from it (same layout).
+fn lines_fft(
+    bank: &FilterBank,
+    fft: &Arc<dyn Fft<f64>>,
+    data: &mut [Cplx],
+    len: usize,
+    real: Option<&[f64]>,
+) {
     const LINES: usize = 32;
-    data.par_chunks_mut(len * LINES).for_each_init(
+    data.par_chunks_mut(len * LINES).enumerate().for_each_init(
         || vec![Cplx::default(); bank.fft_scratch_len],
-        |scratch, chunk| fft.process_with_scratch(chunk, scratch),
+        |scratch, (i, chunk)| {
+            if let Some(real) = real {
+                let src = &real[i * len * LINES..][..chunk.len()];
+                for (c, &v) in chunk.iter_mut().zip(src) {
+                    *c = Cplx::new(v, 0.0);
+                }
+            }
+            fft.process_with_scratch(chunk, scratch)
+        },
     );
 }
 
@@ -197,8 +217,9 @@ struct Spectrum<'a> {
 }
 
 /// The first inverse pass of filter `(o, s)`: the spectrum times the filter, transformed along
-/// the lines of the orientation's filter layout, into `out` (all-zero lines are skipped and
-/// left unwritten).
+/// the lines of the orientation's filter layout, into `out`. All-zero lines are skipped and
+/// not stored: `out` holds the other lines one after the other, so that about half of each
+/// response's pages are never touched.
 fn first_pass(
     spec: &Spectrum,
     bank: &FilterBank,
@@ -216,13 +237,13 @@ fn first_pass(
         (spec.natural, &bank.radial_n[s], &bank.ifft_w, w, h)
     };
     let half = len / 2 + 1;
-    out.resize(w * h, Cplx::default());
-    for (l, line) in out.chunks_exact_mut(len).enumerate() {
-        // An all-zero line is never read (the second pass writes its zeros itself), so it
-        // keeps whatever the buffer held.
-        if of.zero_lines[l] {
-            continue;
-        }
+    let used = of.zero_lines.iter().filter(|&&z| !z).count();
+    // A longer buffer from an earlier orientation keeps its tail, which is not read.
+    if out.len() < used * len {
+        out.resize(used * len, Cplx::default());
+    }
+    let nonzero = (0..lines).filter(|&l| !of.zero_lines[l]);
+    for (l, line) in nonzero.zip(out.chunks_exact_mut(len)) {
         let j = l * len..(l + 1) * len;
         let g = &radial[fold(l, lines) * half..][..half];
         folded_line(line, &spectrum[j.clone()], g, &of.spread[j]);
@@ -279,13 +300,14 @@ fn orientation_pc(
     for b0 in (0..len).step_by(BLOCK) {
         let nb = BLOCK.min(len - b0);
         for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
-            for (r, line) in src.chunks_exact(len).enumerate() {
-                if zero_lines[r] {
-                    for c in 0..nb {
-                        blk[c * stride + r] = Cplx::default();
-                    }
-                    continue;
+            for r in (0..lines).filter(|&r| zero_lines[r]) {
+                for c in 0..nb {
+                    blk[c * stride + r] = Cplx::default();
                 }
+            }
+            // The first pass stored the non-zero lines one after the other.
+            let nonzero = (0..lines).filter(|&r| !zero_lines[r]);
+            for (r, line) in nonzero.zip(src.chunks_exact(len)) {
                 for (c, &v) in line[b0..b0 + nb].iter().enumerate() {
                     blk[c * stride + r] = v;
                 }

@@ -258,3 +258,39 @@ fn rift2_rotation_by_90_degrees_keeps_descriptors() {
         "{good} of {found} descriptors match"
     );
 }
+
+/// The pair path (one phase congruency after the other, buffers reused) gives exactly the
+/// features of two separate detections, also for images of different sizes, a blank image and
+/// the compat mode.
+#[test]
+fn rift2_detect_pair_equals_two_detections() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let thermal = Image::load(root.join("data/thermal-optical/thermal.png")).unwrap();
+    let visible = Image::load(root.join("data/thermal-optical/visible.png")).unwrap();
+    let crop = Image::from_gray(
+        200,
+        150,
+        (0..150)
+            .flat_map(|y| (0..200).map(move |x| (x, y)))
+            .map(|(x, y)| thermal.get(x + 100, y + 50, 0))
+            .collect(),
+    )
+    .unwrap();
+    let blank = Image::filled(64, 48, 0.5).unwrap();
+    for compat in [false, true] {
+        let det = Rift2Detector::new(Rift2Config {
+            python_compat: compat,
+            ..Rift2Config::default()
+        })
+        .unwrap();
+        for (a, b) in [(&thermal, &visible), (&crop, &visible), (&visible, &blank)] {
+            let (pa, pb) = det.detect_pair(a, b).unwrap();
+            assert_eq!(pa, det.detect(a).unwrap(), "compat {compat}");
+            assert_eq!(pb, det.detect(b).unwrap(), "compat {compat}");
+        }
+    }
+    let nan = Image::from_gray(2, 1, vec![f32::NAN, 0.0]).unwrap();
+    let det = Rift2Detector::new(Rift2Config::default()).unwrap();
+    assert!(det.detect_pair(&thermal, &nan).is_err());
+    assert!(det.detect_pair(&nan, &thermal).is_err());
+}
