@@ -5,6 +5,7 @@
 //! iteration count adapts to the inlier ratio under `threshold`, which also defines the
 //! returned inlier mask (forward reprojection error below it).
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::geometry::dlt_weighted;
 use xpoint_core::registry::{BuildContext, RejectorConfig};
@@ -172,6 +173,33 @@ impl MagsacRejector {
     }
 }
 
+/// A minimal model and its quality.
+type Hypothesis = (Homography, f64);
+
+/// Hypotheses in the first batch; each next batch is twice as large, up to [`MAX_BATCH`]. The
+/// first ones run one at a time, as the scan finds its first good bound (which makes later
+/// scores stop early); easy sets, which stop after a few dozen, draw few in vain.
+const FIRST_BATCH: usize = 1;
+const MAX_BATCH: usize = 1024;
+/// Hypotheses per parallel task (each costs one to a few microseconds); smaller batches run
+/// on the calling thread.
+const MIN_PER_TASK: usize = 32;
+
+/// Whether a hypothesis scored against the best quality at its batch's start (`stale`) wins
+/// against the best at its turn in the sequential order. The score's partial sums only grow,
+/// so a model abandoned against the stale bound is abandoned against the lower current one,
+/// and a completed score `q` survives the current bound exactly when the scan's own test,
+/// `q >= bound`, fails.
+fn take_in_order(scored: Option<Hypothesis>, best: Option<&Hypothesis>) -> Option<Hypothesis> {
+    let (h, q) = scored?;
+    let bound = best.map_or(f64::INFINITY, |b| b.1);
+    if q >= bound {
+        None
+    } else {
+        Some((h, q))
+    }
+}
+
 /// Scratch space of the reweighted fits.
 #[derive(Default)]
 struct Buffers {
@@ -201,20 +229,54 @@ impl OutlierRejector for MagsacRejector {
         let mut best: Option<(Homography, f64)> = None;
         let mut limit = cap;
         let mut iterations = 0;
-        while iterations < limit {
-            iterations += 1;
-            let Some(idx) = sampler.sample() else { break };
-            let Some(h) = solve_four(&idx.map(|i| src[i]), &idx.map(|i| dst[i])) else {
-                continue;
+        // Hypotheses are drawn, solved and scored in batches on all threads, then taken in
+        // their draw order exactly as a sequential scan would (see `take_in_order`), so the
+        // result does not depend on the thread count. The sampler's sequence does not depend
+        // on the results, and a batch never runs past the current iteration limit.
+        let mut size = FIRST_BATCH;
+        let mut batch: Vec<Option<[usize; 4]>> = Vec::new();
+        'scan: while iterations < limit {
+            batch.clear();
+            for _ in 0..size.min(limit - iterations) {
+                let idx = sampler.sample();
+                batch.push(idx);
+                if idx.is_none() {
+                    break;
+                }
+            }
+            let stale = best.as_ref().map_or(f64::INFINITY, |b| b.1);
+            let score = |idx: &Option<[usize; 4]>| {
+                let idx = idx.as_ref()?;
+                let h = solve_four(&idx.map(|i| src[i]), &idx.map(|i| dst[i]))?;
+                let quality = self.loss.score(&h, src, dst, stale)?;
+                Some((h, quality))
             };
-            let bound = best.as_ref().map_or(f64::INFINITY, |b| b.1);
-            let Some(quality) = self.loss.score(&h, src, dst, bound) else {
-                continue;
+            let scored: Vec<Option<Hypothesis>> = if batch.len() <= MIN_PER_TASK {
+                batch.iter().map(score).collect()
+            } else {
+                batch
+                    .par_iter()
+                    .with_min_len(MIN_PER_TASK)
+                    .map(score)
+                    .collect()
             };
-            let polished = self.polish((h, quality), src, dst, rounds, &mut buf);
-            let count = self.inlier_count(&polished.0, src, dst);
-            limit = adaptive_iterations(count, n, self.config.confidence, cap).max(iterations);
-            best = Some(polished);
+            for (idx, hypothesis) in batch.iter().zip(scored) {
+                if iterations >= limit {
+                    break 'scan;
+                }
+                iterations += 1;
+                if idx.is_none() {
+                    break 'scan;
+                }
+                let Some(h) = take_in_order(hypothesis, best.as_ref()) else {
+                    continue;
+                };
+                let polished = self.polish(h, src, dst, rounds, &mut buf);
+                let count = self.inlier_count(&polished.0, src, dst);
+                limit = adaptive_iterations(count, n, self.config.confidence, cap).max(iterations);
+                best = Some(polished);
+            }
+            size = (size * 2).min(MAX_BATCH);
         }
         let Some(found) = best else {
             return Ok(Estimate::none(n, iterations, REASON_DEGENERATE));
@@ -235,3 +297,7 @@ impl OutlierRejector for MagsacRejector {
         })
     }
 }
+
+#[cfg(test)]
+#[path = "magsac_tests.rs"]
+mod tests;
