@@ -182,14 +182,8 @@ fn spread_nonzero(dtheta: f64) -> bool {
 }
 
 /// The angular part of orientation `o` in the layout whose all-zero lines save more work.
-/// `theta` and `theta_t` are the frequency angles in the natural and transposed layouts.
-fn orient_filter(
-    theta: &[f64],
-    theta_t: &[f64],
-    (w, h): (usize, usize),
-    o: usize,
-    p: &PcParams,
-) -> OrientFilter {
+/// `theta` holds the frequency angles in the natural layout.
+fn orient_filter(theta: &[f64], (w, h): (usize, usize), o: usize, p: &PcParams) -> OrientFilter {
     let phi = o as f64 * PI / p.norient as f64;
     let norient = p.norient as f64;
     let mut row_used = vec![false; h];
@@ -207,23 +201,18 @@ fn orient_filter(
     let saved_n = zero_n.iter().filter(|&&z| z).count() * w;
     let saved_t = zero_t.iter().filter(|&&z| z).count() * h;
     let transposed = saved_t >= saved_n;
-    let (angles, zero_lines, len) = if transposed {
-        (theta_t, zero_t, h)
-    } else {
-        (theta, zero_n, w)
-    };
+    let (zero_lines, len) = if transposed { (zero_t, h) } else { (zero_n, w) };
     // Zero lines are never read, so their (zeroed, untouched) pages are never faulted in.
     let mut spread = vec![0.0; w * h];
-    for ((line, t), &zero) in spread
-        .chunks_exact_mut(len)
-        .zip(angles.chunks_exact(len))
-        .zip(&zero_lines)
-    {
+    for (l, (line, &zero)) in spread.chunks_exact_mut(len).zip(&zero_lines).enumerate() {
         if zero {
             continue;
         }
-        for (v, &t) in line.iter_mut().zip(t) {
-            *v = spread_value(angular_offset(t, phi, norient));
+        // Line `l` is column `l` of the natural grid in the transposed layout, else row `l`
+        // (a column's angles are read with a stride: its cache lines serve the next columns).
+        let (start, step) = if transposed { (l, w) } else { (l * w, 1) };
+        for (k, v) in line.iter_mut().enumerate() {
+            *v = spread_value(angular_offset(theta[start + k * step], phi, norient));
         }
     }
     OrientFilter {
@@ -273,32 +262,35 @@ fn folded_radial(w: usize, h: usize, p: &PcParams) -> Vec<Vec<f64>> {
 
 pub(crate) fn build_bank(w: usize, h: usize, p: &PcParams) -> FilterBank {
     let n = w * h;
-    // Built once per image size, but inside `register`'s time: the parts run on all cores.
-    let mut theta = vec![0.0; n];
-    theta.par_chunks_mut(w).enumerate().for_each(|(iy, row)| {
-        let fy = freq(iy, h);
-        for (ix, t) in row.iter_mut().enumerate() {
-            *t = (-fy).atan2(freq(ix, w));
-        }
-    });
-    let mut theta_t = vec![0.0; n];
-    let ((), radial_n) = rayon::join(
-        || transpose(&theta, &mut theta_t, h, w),
-        || folded_radial(w, h, p),
-    );
-    let (qw, qh) = (w / 2 + 1, h / 2 + 1);
-    let radial_t = radial_n
-        .iter()
-        .map(|g| {
-            let mut t = vec![0.0; g.len()];
-            transpose(g, &mut t, qh, qw);
-            t
-        })
-        .collect();
-    let orient = (0..p.norient)
-        .into_par_iter()
-        .map(|o| orient_filter(&theta, &theta_t, (w, h), o, p))
-        .collect();
+    // Built once per image size, but inside `register`'s time: the parts run on all cores,
+    // the radial part beside the angular ones.
+    let angular = || {
+        let mut theta = vec![0.0; n];
+        theta.par_chunks_mut(w).enumerate().for_each(|(iy, row)| {
+            let fy = freq(iy, h);
+            for (ix, t) in row.iter_mut().enumerate() {
+                *t = (-fy).atan2(freq(ix, w));
+            }
+        });
+        (0..p.norient)
+            .into_par_iter()
+            .map(|o| orient_filter(&theta, (w, h), o, p))
+            .collect()
+    };
+    let radial = || {
+        let radial_n = folded_radial(w, h, p);
+        let (qw, qh) = (w / 2 + 1, h / 2 + 1);
+        let radial_t: Vec<Vec<f64>> = radial_n
+            .iter()
+            .map(|g| {
+                let mut t = vec![0.0; g.len()];
+                transpose(g, &mut t, qh, qw);
+                t
+            })
+            .collect();
+        (radial_n, radial_t)
+    };
+    let ((radial_n, radial_t), orient) = rayon::join(radial, angular);
     let mut planner = FftPlanner::<f64>::new();
     let plans = [
         planner.plan_fft_forward(w),
