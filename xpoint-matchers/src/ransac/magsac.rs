@@ -173,6 +173,38 @@ impl MagsacRejector {
     }
 }
 
+impl MagsacRejector {
+    /// The scan's result: the best model polished once more with more rounds, and its inlier
+    /// mask; none when no sample gave a model.
+    fn finish(
+        &self,
+        best: Option<Hypothesis>,
+        iterations: usize,
+        src: &[Point],
+        dst: &[Point],
+        buf: &mut Buffers,
+    ) -> Estimate {
+        let Some(found) = best else {
+            return Estimate::none(src.len(), iterations, REASON_DEGENERATE);
+        };
+        let rounds = self.config.irls_iterations * FINAL_POLISH_FACTOR;
+        let (h, _) = self.polish(found, src, dst, rounds, buf);
+        let t2 = self.config.threshold * self.config.threshold;
+        let e = entries(&h);
+        let inliers = src
+            .iter()
+            .zip(dst)
+            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
+            .collect();
+        Estimate {
+            homography: Some(h),
+            inliers,
+            iterations,
+            reason: None,
+        }
+    }
+}
+
 /// A minimal model and its quality.
 type Hypothesis = (Homography, f64);
 
@@ -278,23 +310,7 @@ impl OutlierRejector for MagsacRejector {
             }
             size = (size * 2).min(MAX_BATCH);
         }
-        let Some(found) = best else {
-            return Ok(Estimate::none(n, iterations, REASON_DEGENERATE));
-        };
-        let (h, _) = self.polish(found, src, dst, rounds * FINAL_POLISH_FACTOR, &mut buf);
-        let t2 = self.config.threshold * self.config.threshold;
-        let e = entries(&h);
-        let inliers = src
-            .iter()
-            .zip(dst)
-            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
-            .collect();
-        Ok(Estimate {
-            homography: Some(h),
-            inliers,
-            iterations,
-            reason: None,
-        })
+        Ok(self.finish(best, iterations, src, dst, &mut buf))
     }
 }
 

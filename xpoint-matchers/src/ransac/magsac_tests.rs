@@ -30,22 +30,7 @@ fn sequential(r: &MagsacRejector, src: &[Point], dst: &[Point]) -> Estimate {
         limit = adaptive_iterations(count, n, r.config.confidence, cap).max(iterations);
         best = Some(polished);
     }
-    let Some(found) = best else {
-        return Estimate::none(n, iterations, REASON_DEGENERATE);
-    };
-    let (h, _) = r.polish(found, src, dst, rounds * FINAL_POLISH_FACTOR, &mut buf);
-    let t2 = r.config.threshold * r.config.threshold;
-    let e = entries(&h);
-    Estimate {
-        homography: Some(h),
-        inliers: src
-            .iter()
-            .zip(dst)
-            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
-            .collect(),
-        iterations,
-        reason: None,
-    }
+    r.finish(best, iterations, src, dst, &mut buf)
 }
 
 /// `n` pairs in a 640×512 frame: a fraction `inliers` on a random homography with 1 px noise,
