@@ -4,7 +4,7 @@
 
 use crate::common;
 
-use common::{root, s, text, xpoint};
+use common::{assert_clear_failure, root, s, text, xpoint};
 
 use std::path::{Path, PathBuf};
 
@@ -49,13 +49,7 @@ fn validate_config_exit_codes() {
     let bad = dir.path().join("bad.yaml");
     std::fs::write(&bad, "infer:\n  matcher: { type: nope }\n").unwrap();
     let o = xpoint(&["validate-config", s(&bad)]);
-    assert!(!o.status.success());
-    let t = text(&o);
-    assert!(
-        t.contains("bad.yaml") && t.contains("infer.matcher") && t.contains("mnn"),
-        "{t}"
-    );
-    assert!(!t.contains("panicked"), "{t}");
+    assert_clear_failure(&o, &["bad.yaml", "infer.matcher", "mnn"]);
 }
 
 fn read_h(path: &Path) -> Homography {
@@ -214,22 +208,12 @@ fn bad_inputs_give_clear_errors_without_panics() {
     let out = dir.path().join("out");
     // Missing file.
     let o = xpoint(&["register", "no/such/image.png", s(&good), "--out", s(&out)]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o).contains("no/such/image.png") && !text(&o).contains("panicked"),
-        "{}",
-        text(&o)
-    );
+    assert_clear_failure(&o, &["no/such/image.png"]);
     // Corrupt file.
     let corrupt = dir.path().join("corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\n garbage").unwrap();
     let o = xpoint(&["register", s(&corrupt), s(&good), "--out", s(&out)]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o).contains("corrupt.png") && !text(&o).contains("panicked"),
-        "{}",
-        text(&o)
-    );
+    assert_clear_failure(&o, &["corrupt.png"]);
     // A valid header that claims 60000×60000 pixels, then nothing: a clear error, and no
     // size-dependent state built for the claimed size.
     let huge = dir.path().join("huge.png");
@@ -248,12 +232,7 @@ fn bad_inputs_give_clear_errors_without_panics() {
     std::fs::write(&huge, &bytes).unwrap();
     assert_eq!(Image::dimensions(&huge).unwrap(), (60000, 60000));
     let o = xpoint(&["register", s(&huge), s(&good), "--out", s(&out)]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o).contains("huge.png") && !text(&o).contains("panicked"),
-        "{}",
-        text(&o)
-    );
+    assert_clear_failure(&o, &["huge.png"]);
     // Blank image: no keypoints, so no homography; the JSON still says why.
     let blank = dir.path().join("blank.png");
     Image::filled(320, 256, 0.5)

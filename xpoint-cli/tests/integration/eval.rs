@@ -5,7 +5,7 @@
 
 use crate::common;
 
-use common::{s, text, xpoint};
+use common::{assert_clear_failure, s, text, xpoint};
 
 use std::path::{Path, PathBuf};
 
@@ -165,12 +165,7 @@ fn bad_input_fails_with_a_message() {
         s(&out),
     ];
     let o = xpoint(&[&eval[..], &["--weights", "w.safetensors"]].concat());
-    assert!(!o.status.success());
-    let t = text(&o);
-    assert!(
-        t.contains("w.safetensors") && !t.contains("panicked"),
-        "{t}"
-    );
+    assert_clear_failure(&o, &["w.safetensors"]);
     for cmd in ["make-test-set", "eval"] {
         let o = xpoint(&[cmd, "--help"]);
         assert!(

@@ -31,3 +31,13 @@ pub fn text(o: &Output) -> String {
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
+
+/// The run failed with a clear error: its output names each of `names` and shows no panic.
+pub fn assert_clear_failure(o: &Output, names: &[&str]) {
+    let t = text(o);
+    assert!(!o.status.success(), "{t}");
+    for name in names {
+        assert!(t.contains(name), "no {name:?} in: {t}");
+    }
+    assert!(!t.contains("panicked"), "{t}");
+}
