@@ -30,6 +30,13 @@ pub(crate) struct OrientFilter {
     pub(crate) zero_lines: Vec<bool>,
 }
 
+impl OrientFilter {
+    /// The number of lines whose first pass runs.
+    pub(crate) fn used_lines(&self) -> usize {
+        self.zero_lines.iter().filter(|&&z| !z).count()
+    }
+}
+
 /// Radial and angular filter parts for one image size.
 pub(crate) struct FilterBank {
     /// Log-Gabor × low-pass / (H·W) per scale, folded for natural lines: `(H/2 + 1) ×
@@ -66,12 +73,13 @@ impl FilterBank {
     }
 }
 
-/// The buffers of one orientation's phase congruency: the first-pass lines of every scale,
-/// one block of second-pass lines per scale, the FFT scratch and the smallest scale's
+/// The buffers of one orientation's phase congruency: the first-pass lines of all scales
+/// (tiled) and the line being transformed, one block of second-pass lines per scale, the FFT scratch and the smallest scale's
 /// amplitude (for the noise estimate's median).
 #[derive(Default)]
 pub(crate) struct Workspace {
-    pub(crate) lines: Vec<Vec<Cplx>>,
+    pub(crate) first: Vec<Cplx>,
+    pub(crate) line: Vec<Cplx>,
     pub(crate) block: Vec<Cplx>,
     pub(crate) fft: Vec<Cplx>,
     pub(crate) a0: Vec<f64>,

@@ -216,38 +216,53 @@ struct Spectrum<'a> {
     transposed: &'a [Cplx],
 }
 
-/// The first inverse pass of filter `(o, s)`: the spectrum times the filter, transformed along
-/// the lines of the orientation's filter layout, into `out`. All-zero lines are skipped and
-/// not stored: `out` holds the other lines one after the other, so that about half of each
-/// response's pages are never touched.
+/// The first inverse passes of orientation `o`, every scale: the spectrum times the filter,
+/// transformed along the lines of the orientation's filter layout, into `out`. Each line
+/// serves all scales while its spectrum and spread are in cache. All-zero lines are skipped
+/// and not stored, so that about half of the responses' pages are never touched.
+///
+/// `out` is tiled for the second pass, in rows of `BLOCK` entries: row `(t·used + k)·ns + s`
+/// holds entries `t·BLOCK..(t + 1)·BLOCK` of stored line `k` at scale `s`. A second-pass
+/// block reads one contiguous run, and each line's writes stay on a few pages.
 fn first_pass(
     spec: &Spectrum,
     bank: &FilterBank,
     o: usize,
-    s: usize,
     (w, h): (usize, usize),
     fft_scratch: &mut [Cplx],
+    line: &mut Vec<Cplx>,
     out: &mut Vec<Cplx>,
 ) {
     let of = &bank.orient[o];
     // Lines of length `len`, `lines` of them; the radial part is folded along both axes.
     let (spectrum, radial, fft, len, lines) = if of.transposed {
-        (spec.transposed, &bank.radial_t[s], &bank.ifft_h, h, w)
+        (spec.transposed, &bank.radial_t, &bank.ifft_h, h, w)
     } else {
-        (spec.natural, &bank.radial_n[s], &bank.ifft_w, w, h)
+        (spec.natural, &bank.radial_n, &bank.ifft_w, w, h)
     };
-    let half = len / 2 + 1;
-    let used = of.zero_lines.iter().filter(|&&z| !z).count();
+    let (half, ns, used) = (len / 2 + 1, radial.len(), of.used_lines());
     // A longer buffer from an earlier orientation keeps its tail, which is not read.
-    if out.len() < used * len {
-        out.resize(used * len, Cplx::default());
+    let size = len.div_ceil(BLOCK) * used * ns * BLOCK;
+    if out.len() < size {
+        out.resize(size, Cplx::default());
     }
+    line.resize(len, Cplx::default());
+    let (rows, _) = out.as_chunks_mut::<BLOCK>();
     let nonzero = (0..lines).filter(|&l| !of.zero_lines[l]);
-    for (l, line) in nonzero.zip(out.chunks_exact_mut(len)) {
+    for (k, l) in nonzero.enumerate() {
         let j = l * len..(l + 1) * len;
-        let g = &radial[fold(l, lines) * half..][..half];
-        folded_line(line, &spectrum[j.clone()], g, &of.spread[j]);
-        fft.process_with_scratch(line, fft_scratch);
+        for (s, radial) in radial.iter().enumerate() {
+            let g = &radial[fold(l, lines) * half..][..half];
+            folded_line(line, &spectrum[j.clone()], g, &of.spread[j.clone()]);
+            fft.process_with_scratch(line, fft_scratch);
+            let (parts, rest) = line.as_chunks::<BLOCK>();
+            for (t, part) in parts.iter().enumerate() {
+                rows[(t * used + k) * ns + s] = *part;
+            }
+            if !rest.is_empty() {
+                rows[(parts.len() * used + k) * ns + s][..rest.len()].copy_from_slice(rest);
+            }
+        }
     }
 }
 
@@ -270,18 +285,17 @@ fn orientation_pc(
     let n = w * h;
     let ns = p.nscale;
     let Workspace {
-        lines: first,
+        first,
+        line,
         block,
         fft,
         a0,
     } = ws;
     fft.resize(bank.fft_scratch_len, Cplx::default());
-    first.resize_with(ns, Vec::new);
-    for (s, out) in first.iter_mut().enumerate() {
-        first_pass(spec, bank, o, s, (w, h), fft, out);
-    }
+    first_pass(spec, bank, o, (w, h), fft, line, first);
     let transposed = bank.orient[o].transposed;
     let zero_lines = &bank.orient[o].zero_lines;
+    let used = bank.orient[o].used_lines();
     // First-pass lines have length `len`; `lines` of them. The second pass runs along the other
     // axis: output line `b` of `len` has `lines` entries.
     let (second, len, lines) = if transposed {
@@ -299,49 +313,72 @@ fn orientation_pc(
     let bases: Vec<usize> = (0..ns).map(|s| s * BLOCK * stride).collect();
     for b0 in (0..len).step_by(BLOCK) {
         let nb = BLOCK.min(len - b0);
-        for (src, blk) in first.iter().zip(block.chunks_exact_mut(BLOCK * stride)) {
+        for blk in block.chunks_exact_mut(BLOCK * stride) {
             for r in (0..lines).filter(|&r| zero_lines[r]) {
                 for c in 0..nb {
                     blk[c * stride + r] = Cplx::default();
                 }
             }
-            // The first pass stored the non-zero lines one after the other.
-            let nonzero = (0..lines).filter(|&r| !zero_lines[r]);
-            for (r, line) in nonzero.zip(src.chunks_exact(len)) {
-                for (c, &v) in line[b0..b0 + nb].iter().enumerate() {
-                    blk[c * stride + r] = v;
+        }
+        // The first pass stored this block's columns of the non-zero lines as one tile.
+        let (rows, _) = first.as_chunks::<BLOCK>();
+        let tile = &rows[b0 / BLOCK * used * ns..][..used * ns];
+        let nonzero = (0..lines).filter(|&r| !zero_lines[r]);
+        for (r, scales) in nonzero.zip(tile.chunks_exact(ns)) {
+            for (part, &base) in scales.iter().zip(&bases) {
+                for (c, &v) in part[..nb].iter().enumerate() {
+                    block[base + c * stride + r] = v;
                 }
             }
+        }
+        for blk in block.chunks_exact_mut(BLOCK * stride) {
             for out in blk.chunks_exact_mut(stride).take(nb) {
                 second.process_with_scratch(&mut out[..lines], fft);
             }
         }
-        for c in 0..nb {
-            // Output line `b0 + c` is a natural row when the filter is transposed, else a
-            // natural column.
-            let (start, step) = if transposed {
-                ((b0 + c) * w, 1)
+        let mut put = |i: usize, t: PixelTerms| {
+            a0[i] = t.a0;
+            maps.energy[i] = t.energy;
+            maps.width[i] = t.width;
+            maps.amp[i] = t.amp;
+        };
+        // Entry `r` of output line `b0 + c` is pixel `(r, b0 + c)` of a natural row when the
+        // filter is transposed, else of a natural column. Pixels are written in row order
+        // either way: a column at a time, rows would be revisited after their cache lines
+        // were gone.
+        let at = |r: usize, c: usize| {
+            if transposed {
+                (b0 + c) * w + r
             } else {
-                (b0 + c, w)
-            };
-            let mut put = |r: usize, t: PixelTerms| {
-                let i = start + r * step;
-                a0[i] = t.a0;
-                maps.energy[i] = t.energy;
-                maps.width[i] = t.width;
-                maps.amp[i] = t.amp;
-            };
-            let quads = lines / 4 * 4;
+                r * w + b0 + c
+            }
+        };
+        let quads = lines / 4 * 4;
+        if transposed {
+            for c in 0..nb {
+                for r in (0..quads).step_by(4) {
+                    let terms = pixels4(block, &bases, c * stride + r, ne);
+                    for (k, t) in terms.into_iter().enumerate() {
+                        put(at(r + k, c), t);
+                    }
+                }
+                for r in quads..lines {
+                    put(at(r, c), pixel(block, &bases, c * stride + r, ne));
+                }
+            }
+        } else {
             for r in (0..quads).step_by(4) {
-                for (k, t) in pixels4(block, &bases, c * stride + r, ne)
-                    .into_iter()
-                    .enumerate()
-                {
-                    put(r + k, t);
+                for c in 0..nb {
+                    let terms = pixels4(block, &bases, c * stride + r, ne);
+                    for (k, t) in terms.into_iter().enumerate() {
+                        put(at(r + k, c), t);
+                    }
                 }
             }
             for r in quads..lines {
-                put(r, pixel(block, &bases, c * stride + r, ne));
+                for c in 0..nb {
+                    put(at(r, c), pixel(block, &bases, c * stride + r, ne));
+                }
             }
         }
     }
