@@ -11,11 +11,12 @@
 //! whether `2v` is whole, or out-of-image) counted per cell, and both histograms follow from
 //! the per-cell category counts through small lookup tables.
 
+mod index_map;
 mod sampler;
 mod wide;
 
-pub use sampler::IndexMap;
-use sampler::{categories, representative, Counts, RowKernel};
+pub use index_map::IndexMap;
+use sampler::{categories, patch_inside, representative, Counts, RowKernel};
 use wide::{segments, wide_fits, Segment};
 use xpoint_core::geometry::floor_i;
 
@@ -88,6 +89,9 @@ fn cell_bounds(side: usize, grid: usize, python_compat: bool) -> Vec<usize> {
 pub struct Scratch {
     xu: Vec<f64>,
     yu: Vec<f64>,
+    /// Per patch row `v`: `v sin t` and `v cos t`.
+    vs: Vec<f64>,
+    vc: Vec<f64>,
     counts: Counts,
     cells: Vec<u32>,
 }
@@ -174,13 +178,15 @@ impl Describer {
         let (s, c) = angle_deg.to_radians().sin_cos();
         // `x + u cos t − v sin t` evaluates as `(x + u cos t) − v sin t`: the first sum per
         // column is shared by every row, and positions stay bit-identical to the formula.
+        let steps = || (0..2 * p.radius + 1).map(|i| i as f64 - rf);
         scratch.xu.clear();
         scratch.yu.clear();
-        for ui in 0..2 * p.radius + 1 {
-            let u = ui as f64 - rf;
-            scratch.xu.push(x + u * c);
-            scratch.yu.push(y + u * s);
-        }
+        scratch.xu.extend(steps().map(|u| x + u * c));
+        scratch.yu.extend(steps().map(|u| y + u * s));
+        scratch.vs.clear();
+        scratch.vc.clear();
+        scratch.vs.extend(steps().map(|v| v * s));
+        scratch.vc.extend(steps().map(|v| v * c));
         // The Python port reads out-of-image samples as index 0 (which its histograms then
         // mostly ignore); the MATLAB variant uses 1-based indices and leaves such samples out
         // (NaN).
@@ -196,6 +202,11 @@ impl Describer {
             col_cell: &self.col_cell,
             segments: &self.segments,
             wide: self.wide,
+            inside: patch_inside(
+                (&scratch.xu, &scratch.yu),
+                (&scratch.vs, &scratch.vc),
+                (map.width(), map.height()),
+            ),
             outside,
             offset,
             nan_cat: ncat - 1,
@@ -204,10 +215,11 @@ impl Describer {
         scratch
             .counts
             .reset(p.grid * p.grid, ncat, kernel.uses_wide());
-        for (vi, &row_base) in self.row_cell.iter().enumerate() {
-            let v = vi as f64 - rf;
-            kernel.count_row(v * s, v * c, row_base, &mut scratch.counts);
-        }
+        let rows = scratch.vs.iter().zip(&scratch.vc).zip(&self.row_cell);
+        kernel.count_rows(
+            rows.map(|((&vs, &vc), &row_base)| (vs, vc, row_base)),
+            &mut scratch.counts,
+        );
         scratch.counts.per_cell(ncat, &mut scratch.cells);
         let cells = &scratch.cells;
         let mut dominant = vec![0u32; nbin];

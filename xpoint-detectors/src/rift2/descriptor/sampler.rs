@@ -2,11 +2,14 @@
 //! index map on the grid `(x + u cos t − v sin t, y + u sin t + v cos t)`, each sorted into a
 //! category (see the parent module) and counted per descriptor cell.
 //!
-//! Shapes: the map is row-major `H × W` u8 (padded by [`PAD`] bytes so four-byte gathers stay
-//! inside); the scalar and AVX2 rows count into `cells × categories × LANES` u32, the AVX-512
-//! rows into `cells × WIDE` u64 ([`Counts`]). Every path computes the same IEEE operations in
-//! the same order, so all give identical counts.
+//! Shapes: the map is an [`IndexMap`]; the scalar and AVX2 rows count into
+//! `cells × categories × LANES` u32, the AVX-512 rows into `cells × WIDE` u64 ([`Counts`]).
+//! Every path computes exactly the same sample values (the AVX-512 rows twice them, by exact
+//! scalings), so all give identical counts.
 
+use super::index_map::IndexMap;
+#[cfg(any(target_arch = "x86_64", test))]
+use super::wide::counted;
 #[cfg(test)]
 use super::wide::{segments, wide_fits};
 use super::wide::{Segment, WIDE};
@@ -58,9 +61,6 @@ impl Counts {
     }
 }
 
-/// Bytes after the last pixel, so a four-byte load at any valid tap stays inside.
-const PAD: usize = 4;
-
 /// Number of sample categories for `nbin` bins: `2v ∈ [0, 2·nbin]` gives `2·(2·nbin + 1)`
 /// (whole or not), plus one for out-of-image samples (the last).
 pub(super) fn categories(nbin: usize) -> usize {
@@ -94,38 +94,30 @@ pub(super) fn category(v: f64, nan_cat: usize, top: i64) -> usize {
     }
 }
 
-/// The maximum index map, padded for the sampler.
-pub struct IndexMap {
-    pub(super) values: Vec<u8>,
-    /// The largest value.
-    pub(super) max: u8,
-    pub(super) width: usize,
-    pub(super) height: usize,
-}
-
-impl IndexMap {
-    /// A padded copy of the row-major `w × h` map `mim` (which must hold `w · h` values).
-    pub fn new(mim: &[u8], w: usize, h: usize) -> Self {
-        let mut values = Vec::with_capacity(w * h + PAD);
-        values.extend_from_slice(&mim[..w * h]);
-        values.resize(w * h + PAD, 0);
-        IndexMap {
-            max: values.iter().copied().max().unwrap_or(0),
-            values,
-            width: w,
-            height: h,
-        }
-    }
-
-    /// Width.
-    pub fn width(&self) -> usize {
-        self.width
-    }
-
-    /// Height.
-    pub fn height(&self) -> usize {
-        self.height
-    }
+/// Whether every sample `(xu[u] − vs[v], yu[u] + vc[v])` has all four bilinear taps in a
+/// `w × h` image (`0 ≤ px < w − 1`, `0 ≤ py < h − 1`). Rounding is monotone, so the extreme
+/// columns and rows bound every rounded sample position.
+pub(super) fn patch_inside(
+    (xu, yu): (&[f64], &[f64]),
+    (vs, vc): (&[f64], &[f64]),
+    (w, h): (usize, usize),
+) -> bool {
+    let range = |v: &[f64]| {
+        v.iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+                (lo.min(x), hi.max(x))
+            })
+    };
+    let ((x0, x1), (y0, y1), (s0, s1), (c0, c1)) = (range(xu), range(yu), range(vs), range(vc));
+    // NaN positions fail every comparison, so they are never inside.
+    let finite = [xu, yu, vs, vc]
+        .iter()
+        .all(|v| v.iter().all(|x| x.is_finite()));
+    finite
+        && x0 - s1 >= 0.0
+        && x1 - s0 < w as f64 - 1.0
+        && y0 + c0 >= 0.0
+        && y1 + c1 < h as f64 - 1.0
 }
 
 /// Everything one patch row needs.
@@ -140,6 +132,8 @@ pub(super) struct RowKernel<'a> {
     pub segments: &'a [Segment],
     /// Whether the layout suits the AVX-512 counters (see [`wide_fits`]).
     pub wide: bool,
+    /// Whether every sample of the patch lies in the image (see [`patch_inside`]).
+    pub inside: bool,
     /// Value of out-of-image samples, and the offset added to the others.
     pub outside: f64,
     pub offset: f64,
@@ -148,12 +142,16 @@ pub(super) struct RowKernel<'a> {
 }
 
 impl RowKernel<'_> {
-    /// Whether [`Self::count_row`] counts into the AVX-512 counters (`Counts::reset` needs
+    /// Whether [`Self::count_rows`] counts into the AVX-512 counters (`Counts::reset` needs
     /// to know).
     pub fn uses_wide(&self) -> bool {
         #[cfg(target_arch = "x86_64")]
+        // `⌊2v⌋` never exceeds `top`, so that the counters need no clamp.
+        let unclamped =
+            self.offset >= 0.0 && 2.0 * (f64::from(self.map.max) + self.offset) <= self.top as f64;
         if self.wide
             && self.map.max < 8
+            && unclamped
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
             && std::arch::is_x86_feature_detected!("avx512bw")
@@ -163,25 +161,51 @@ impl RowKernel<'_> {
         false
     }
 
-    /// Counts the row at `(−v sin t, v cos t)` whose cell row starts at `row_base`, into
-    /// counts reset for [`Self::uses_wide`].
-    pub fn count_row(&self, vs: f64, vc: f64, row_base: u32, counts: &mut Counts) {
+    /// Counts the rows `(vs, vc, row_base)`, each at `(−v sin t, v cos t)` with its cell row
+    /// starting at `row_base`, into counts reset for [`Self::uses_wide`].
+    pub fn count_rows(&self, rows: impl Iterator<Item = (f64, f64, u32)>, counts: &mut Counts) {
         #[cfg(target_arch = "x86_64")]
         if self.uses_wide() {
-            // SAFETY: `uses_wide` holds; the counts' cells are sliced with bounds checks.
-            unsafe { self.row_avx512(vs, vc, row_base, &mut counts.wide) };
+            // Values lie in `[offset, max + offset]` (a rounded convex combination may end
+            // just past the top, hence its fractional category).
+            let (cat, outside) = (
+                |v: f64| category(v, self.nan_cat, self.top),
+                category(self.outside, self.nan_cat, self.top),
+            );
+            let (lo, hi) = (
+                cat(self.offset),
+                cat(f64::from(self.map.max) + self.offset) + 1,
+            );
+            let (base, groups) = counted(lo.min(outside), hi.max(outside));
+            let wide = &mut counts.wide;
+            for (vs, vc, row_base) in rows {
+                // SAFETY: `uses_wide` holds, and `inside` picks the bounds test; the counts'
+                // cells are sliced with bounds checks.
+                unsafe {
+                    match (self.inside, groups) {
+                        (true, 3) => self.row_avx512::<true, 3>(base, vs, vc, row_base, wide),
+                        (false, 3) => self.row_avx512::<false, 3>(base, vs, vc, row_base, wide),
+                        (true, _) => self.row_avx512::<true, 4>(base, vs, vc, row_base, wide),
+                        (false, _) => self.row_avx512::<false, 4>(base, vs, vc, row_base, wide),
+                    }
+                };
+            }
             return;
         }
         let counts = &mut counts.lanes;
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: AVX2 is present; the kernel's loads stay inside the padded map (see
-            // `row_avx2`).
-            let done = unsafe { self.row_avx2(vs, vc, row_base, counts) };
-            self.row_scalar(done, vs, vc, row_base, counts);
+            for (vs, vc, row_base) in rows {
+                // SAFETY: AVX2 is present; the kernel's loads stay inside the padded map (see
+                // `row_avx2`).
+                let done = unsafe { self.row_avx2(vs, vc, row_base, counts) };
+                self.row_scalar(done, vs, vc, row_base, counts);
+            }
             return;
         }
-        self.row_scalar(0, vs, vc, row_base, counts);
+        for (vs, vc, row_base) in rows {
+            self.row_scalar(0, vs, vc, row_base, counts);
+        }
     }
 
     /// Columns `from..` of the row, one sample at a time.
@@ -312,8 +336,15 @@ mod tests {
     /// including rows that leave the image.
     #[test]
     fn vector_rows_equal_scalar_rows() {
+        // Six bins count three groups of categories in the AVX-512 rows, seven bins four.
+        for nbin in [6, 7] {
+            rows_equal_scalar_rows(nbin);
+        }
+    }
+
+    fn rows_equal_scalar_rows(nbin: usize) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let (w, h, nbin) = (41, 37, 6);
+        let (w, h) = (41, 37);
         let mim: Vec<u8> = (0..w * h)
             .map(|_| rng.random_range(0..nbin as u8))
             .collect();
@@ -324,6 +355,7 @@ mod tests {
         let segs = segments(&col_cell);
         assert_eq!(segs.len(), 6);
         assert_eq!((segs[5].start, segs[5].end), (20, 23));
+        let mut insides = 0;
         for (outside, offset) in [(0.0, 0.0), (f64::NAN, 1.0)] {
             for trial in 0..60 {
                 // The first trials put whole-pixel samples on the image's last rows and columns.
@@ -335,7 +367,12 @@ mod tests {
                         if trial < 4 { (0.0, 1.0) } else { (1.0, 0.0) },
                     )
                 } else {
-                    let (x, y) = (rng.random_range(-5.0..45.0), rng.random_range(-5.0..40.0));
+                    // A third of the patches lie inside the image whatever their angle.
+                    let (x, y) = if trial % 3 == 0 {
+                        (rng.random_range(16.0..24.0), rng.random_range(16.0..20.0))
+                    } else {
+                        (rng.random_range(-5.0..45.0), rng.random_range(-5.0..40.0))
+                    };
                     (
                         x,
                         y,
@@ -344,6 +381,10 @@ mod tests {
                 };
                 let xu: Vec<f64> = (0..side).map(|u| x + (u as f64 - 11.0) * c).collect();
                 let yu: Vec<f64> = (0..side).map(|u| y + (u as f64 - 11.0) * s).collect();
+                let vs: Vec<f64> = (-11..=11).map(|v| v as f64 * s).collect();
+                let vc: Vec<f64> = (-11..=11).map(|v| v as f64 * c).collect();
+                let inside = patch_inside((&xu, &yu), (&vs, &vc), (w, h));
+                insides += usize::from(inside);
                 let k = RowKernel {
                     map: &map,
                     xu: &xu,
@@ -351,19 +392,27 @@ mod tests {
                     col_cell: &col_cell,
                     segments: &segs,
                     wide: wide_fits(ncat, &segs),
+                    inside,
                     outside,
                     offset,
                     nan_cat: ncat - 1,
                     top: 2 * nbin as i64,
                 };
-                let (mut fast, mut plain, mut avx2) =
-                    (Counts::default(), Counts::default(), Counts::default());
+                let tested = RowKernel { inside: false, ..k };
+                let (mut fast, mut bounded, mut plain, mut avx2) = (
+                    Counts::default(),
+                    Counts::default(),
+                    Counts::default(),
+                    Counts::default(),
+                );
                 fast.reset(6, ncat, k.uses_wide());
+                bounded.reset(6, ncat, k.uses_wide());
                 plain.reset(6, ncat, false);
                 avx2.reset(6, ncat, false);
-                for v in -11..=11 {
-                    let (vs, vc) = (v as f64 * s, v as f64 * c);
-                    k.count_row(vs, vc, 0, &mut fast);
+                let rows = || vs.iter().zip(&vc).map(|(&s, &c)| (s, c, 0));
+                k.count_rows(rows(), &mut fast);
+                tested.count_rows(rows(), &mut bounded);
+                for (&vs, &vc) in vs.iter().zip(&vc) {
                     k.row_scalar(0, vs, vc, 0, &mut plain.lanes);
                     #[cfg(target_arch = "x86_64")]
                     if std::arch::is_x86_feature_detected!("avx2") {
@@ -381,9 +430,40 @@ mod tests {
                 };
                 let want = per_cell(&plain);
                 assert_eq!(per_cell(&fast), want);
+                assert_eq!(per_cell(&bounded), want);
                 assert_eq!(per_cell(&avx2), want);
                 assert_eq!(want.iter().sum::<u32>() as usize, side * side);
             }
         }
+        // Both kinds of patch were tested.
+        assert!((10..110).contains(&insides), "{insides} patches inside");
+    }
+
+    #[test]
+    fn counted_categories() {
+        // MATLAB's layout for six bins: values 1..=6 (categories 4..=25) and NaN (26).
+        assert_eq!(counted(4, 26), (4, 3));
+        assert_eq!(counted(0, 23), (0, 3));
+        assert_eq!(counted(4, 28), (0, 4));
+        assert_eq!(counted(9, 20), (0, 4));
+    }
+
+    #[test]
+    fn patches_inside_the_image() {
+        let steps: Vec<f64> = (-3..=3).map(f64::from).collect();
+        let zeros = vec![0.0; 7];
+        // Unrotated 7 × 7 patch centred at (x, y) in a 10 × 8 image: taps need x + 3 < 9.
+        let at = |x: f64, y: f64| {
+            let xu: Vec<f64> = steps.iter().map(|u| x + u).collect();
+            let yu = vec![y; 7];
+            patch_inside((&xu, &yu), (&zeros, &steps), (10, 8))
+        };
+        assert!(at(3.0, 3.0));
+        assert!(at(5.9, 3.9));
+        assert!(!at(6.0, 3.0));
+        assert!(!at(3.0, 4.0));
+        assert!(!at(2.9, 3.0));
+        assert!(!at(3.0, 2.9));
+        assert!(!at(f64::NAN, 3.0));
     }
 }

@@ -42,6 +42,17 @@ pub(super) fn wide_fits(ncat: usize, segments: &[Segment]) -> bool {
     ncat <= WIDE && segments.iter().all(|s| s.end - s.start <= 8 * 255)
 }
 
+/// The counted category range of the AVX-512 rows: `(base, groups)` for categories
+/// `base..base + 8 · groups` within the `WIDE` slots, three groups where the categories that
+/// occur (`lo..=hi`) fit them.
+pub(super) fn counted(lo: usize, hi: usize) -> (usize, usize) {
+    if hi - lo < 24 && lo + 24 <= WIDE {
+        (lo, 3)
+    } else {
+        (0, 4)
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 impl RowKernel<'_> {
     /// The whole row, eight columns of one cell column at a time, counted without memory
@@ -52,15 +63,25 @@ impl RowKernel<'_> {
     /// memory would each wait for the previous one.
     ///
     /// Same arithmetic as [`Self::row_scalar`]: `0 ≤ ⌊px⌋ ≤ W − 2 ⇔ 0 ≤ px < W − 1`, and
-    /// sample values are never negative, so the truncation of `2v` is its floor.
+    /// sample values are never negative, so the truncation of `2v` is its floor. `INSIDE`
+    /// skips the image bounds test, for patches that [`Self::inside`] says lie inside.
     ///
     /// # Safety
     /// [`Self::uses_wide`] must hold (AVX-512 F, VL and BW, a layout that passes
-    /// [`wide_fits`], map values below 8); `wide` is sliced with bounds checks. Gathers
-    /// are masked to in-image lanes, whose four-byte loads start at flat indices in
-    /// `[0, W·H − 2]`, within the padded map; column loads are masked to the segment.
+    /// [`wide_fits`], map values below 8, so the quads are built), and `INSIDE` only with
+    /// [`Self::inside`]; `wide` is sliced with
+    /// bounds checks. Gathers are masked to in-image lanes, whose four-byte loads start at
+    /// quads `[0, W·H − W − 2]`, within the padded quads; column loads are masked to the
+    /// segment.
     #[target_feature(enable = "avx512f,avx512vl,avx512bw")]
-    pub(super) unsafe fn row_avx512(&self, vs: f64, vc: f64, row_base: u32, wide: &mut [u64]) {
+    pub(super) unsafe fn row_avx512<const INSIDE: bool, const GROUPS: usize>(
+        &self,
+        base: usize,
+        vs: f64,
+        vc: f64,
+        row_base: u32,
+        wide: &mut [u64],
+    ) {
         use std::arch::x86_64::*;
         // Byte `p` of `MATCH[q]` is category `8q + p / 8`: against eight sample categories
         // repeated eight times, bit `p` of the comparison says whether sample `p % 8` is it.
@@ -77,8 +98,10 @@ impl RowKernel<'_> {
             }
             m
         };
-        let (w, values) = (self.map.width, &self.map.values);
-        let ptr = values.as_ptr().cast::<i32>();
+        // Adding 2^52 to a whole number below 2^52 leaves it in the low mantissa bits.
+        const MAGIC: f64 = 4_503_599_627_370_496.0;
+        let w = self.map.width;
+        let qptr = self.map.quads.as_ptr().cast::<i32>();
         let ncat = self.nan_cat as u32 + 1;
         let zero = _mm512_setzero_pd();
         let one = _mm512_set1_pd(1.0);
@@ -86,23 +109,23 @@ impl RowKernel<'_> {
         let wlim = _mm512_set1_pd(w as f64 - 1.0);
         let hlim = _mm512_set1_pd(self.map.height as f64 - 1.0);
         let (vs8, vc8) = (_mm512_set1_pd(vs), _mm512_set1_pd(vc));
-        let offset = _mm512_set1_pd(self.offset);
-        let top = _mm256_set1_epi32(self.top as i32);
-        let outside_cat = _mm256_set1_epi32(category(self.outside, self.nan_cat, self.top) as i32);
+        let offset2 = _mm512_set1_pd(2.0 * self.offset);
+        // Counted categories are `base..base + 8 · GROUPS`, as bytes from zero.
+        let magic = _mm512_set1_pd(MAGIC - base as f64);
+        let outside_cat = category(self.outside, self.nan_cat, self.top) as f64;
+        let outside = _mm512_set1_pd(MAGIC + outside_cat - base as f64);
         // Lanes past the segment's end get a category that matches nothing.
-        let no_cat = _mm256_set1_epi32(0xFF);
+        let no_cat = _mm512_set1_pd(MAGIC + 255.0);
         let values_f = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        let one_i = _mm256_set1_epi32(1);
-        let wi = _mm256_set1_epi32(w as i32);
         let wf = _mm512_set1_pd(w as f64);
         let none = _mm256_setzero_si256();
-        let ones8 = _mm512_set1_epi8(1);
         let zero8 = _mm512_setzero_si512();
+        let ones8 = _mm512_set1_epi8(1);
         // SAFETY: each table row holds 64 bytes.
-        let cats: [__m512i; 4] =
+        let cats: [__m512i; GROUPS] =
             std::array::from_fn(|q| unsafe { _mm512_loadu_si512(MATCH[q].as_ptr().cast()) });
         for seg in self.segments {
-            let mut acc = [zero8; 4];
+            let mut acc = [zero8; GROUPS];
             for u in (seg.start..seg.end).step_by(8) {
                 let valid = (0xFFu32 >> (8 - (seg.end - u).min(8))) as __mmask8;
                 // SAFETY: the masked loads read only columns `u..seg.end` of the arrays.
@@ -114,57 +137,54 @@ impl RowKernel<'_> {
                 };
                 let px = _mm512_sub_pd(xu, vs8);
                 let py = _mm512_add_pd(yu, vc8);
-                let inb = _mm512_mask_cmp_pd_mask::<_CMP_GE_OQ>(valid, px, zero)
-                    & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(py, zero)
-                    & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(px, wlim)
-                    & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(py, hlim);
+                let inb = if INSIDE {
+                    valid
+                } else {
+                    _mm512_mask_cmp_pd_mask::<_CMP_GE_OQ>(valid, px, zero)
+                        & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(py, zero)
+                        & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(px, wlim)
+                        & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(py, hlim)
+                };
                 const FLOOR: i32 = _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC;
+                const CEIL: i32 = _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC;
                 let fx = _mm512_roundscale_pd::<FLOOR>(px);
                 let fy = _mm512_roundscale_pd::<FLOOR>(py);
                 let (ax, ay) = (_mm512_sub_pd(px, fx), _mm512_sub_pd(py, fy));
                 // `fy · W + fx` is a whole number below 2^31, exact with one rounding.
                 let flat = _mm512_cvttpd_epi32(_mm512_fmadd_pd(fy, wf, fx));
-                // SAFETY: only in-image lanes load (the mask), inside the padded map.
-                let (upper, lower) = unsafe {
-                    (
-                        _mm256_mmask_i32gather_epi32::<1>(none, inb, flat, ptr),
-                        _mm256_mmask_i32gather_epi32::<1>(
-                            none,
-                            inb,
-                            _mm256_add_epi32(flat, wi),
-                            ptr,
-                        ),
-                    )
-                };
-                // Map values are below 8 (see `uses_wide`), and a permute reads only the low
-                // three bits of each index: one permute turns a tap byte into its f64.
-                let bytes01 = |v: __m256i| {
-                    let q = _mm512_cvtepu32_epi64(v);
-                    (
-                        _mm512_permutexvar_pd(q, values_f),
-                        _mm512_permutexvar_pd(_mm512_srli_epi64::<8>(q), values_f),
-                    )
-                };
-                let (q0, q1) = bytes01(upper);
-                let (q2, q3) = bytes01(lower);
+                // SAFETY: only in-image lanes load (the mask); their four bytes lie inside
+                // the padded quads.
+                let code = unsafe { _mm256_mmask_i32gather_epi32::<2>(none, inb, flat, qptr) };
+                // Taps are below 8 (see `uses_wide`), and a permute reads only the low three
+                // bits of each index: one shift and one permute turn a tap into its f64.
+                let code = _mm512_cvtepu32_epi64(code);
+                let q0 = _mm512_permutexvar_pd(code, values_f);
+                let q1 = _mm512_permutexvar_pd(_mm512_srli_epi64::<3>(code), values_f);
+                let q2 = _mm512_permutexvar_pd(_mm512_srli_epi64::<6>(code), values_f);
+                let q3 = _mm512_permutexvar_pd(_mm512_srli_epi64::<9>(code), values_f);
                 let omx = _mm512_sub_pd(one, ax);
                 let t = _mm512_add_pd(_mm512_mul_pd(q0, omx), _mm512_mul_pd(q1, ax));
                 let b = _mm512_add_pd(_mm512_mul_pd(q2, omx), _mm512_mul_pd(q3, ax));
-                let val = _mm512_add_pd(
+                // `2v = (t · 2(1 − ay) + b · 2ay) + 2·offset`: `1 − ay` is exact, and scaling
+                // by two commutes with every rounding, so this is twice the scalar `v`.
+                let ay2 = _mm512_add_pd(ay, ay);
+                let t2 = _mm512_add_pd(
                     _mm512_add_pd(
-                        _mm512_mul_pd(t, _mm512_sub_pd(one, ay)),
-                        _mm512_mul_pd(b, ay),
+                        _mm512_mul_pd(t, _mm512_sub_pd(two, ay2)),
+                        _mm512_mul_pd(b, ay2),
                     ),
-                    offset,
+                    offset2,
                 );
-                let t2 = _mm512_mul_pd(two, val);
-                let k = _mm512_cvttpd_epi32(t2);
-                let frac = _mm512_cmp_pd_mask::<_CMP_NEQ_OQ>(_mm512_cvtepi32_pd(k), t2);
-                let k2 = _mm256_slli_epi32::<1>(_mm256_min_epi32(k, top));
-                let cat = _mm256_mask_add_epi32(k2, frac, k2, one_i);
-                let cat = _mm256_mask_blend_epi32(inb, outside_cat, cat);
-                let cat = _mm256_mask_blend_epi32(valid, no_cat, cat);
-                let eight = _mm512_broadcastq_epi64(_mm256_cvtepi32_epi8(cat));
+                // `⌊2v⌋ + ⌈2v⌉` is `2⌊2v⌋` plus one when `2v` is not whole: the category, as
+                // `⌊2v⌋ ≤ top` here (see `uses_wide`).
+                let cat = _mm512_add_pd(
+                    _mm512_roundscale_pd::<FLOOR>(t2),
+                    _mm512_roundscale_pd::<CEIL>(t2),
+                );
+                let rest = _mm512_mask_blend_pd(valid, no_cat, outside);
+                let cat = _mm512_mask_add_pd(rest, inb, cat, magic);
+                let cat = _mm512_cvtepi64_epi8(_mm512_castpd_si512(cat));
+                let eight = _mm512_broadcastq_epi64(cat);
                 for (a, &c) in acc.iter_mut().zip(&cats) {
                     *a = _mm512_mask_add_epi8(*a, _mm512_cmpeq_epi8_mask(eight, c), *a, ones8);
                 }
@@ -172,9 +192,9 @@ impl RowKernel<'_> {
             // A byte counter sees one sample per eight columns of the segment (see
             // `wide_fits`).
             let cell = ((row_base + seg.col_off) / ncat) as usize;
-            let out = &mut wide[cell * WIDE..(cell + 1) * WIDE];
+            let out = &mut wide[cell * WIDE + base..][..8 * GROUPS];
             for (q, a) in acc.iter().enumerate() {
-                // SAFETY: `out` holds `WIDE = 4 · 8` u64, so lanes `8q..8q + 8` are inside.
+                // SAFETY: `out` holds `8 · GROUPS` u64, so lanes `8q..8q + 8` are inside.
                 unsafe {
                     let at = out.as_mut_ptr().add(8 * q).cast::<__m512i>();
                     let sum = _mm512_sad_epu8(*a, zero8);
