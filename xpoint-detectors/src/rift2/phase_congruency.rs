@@ -313,21 +313,18 @@ fn orientation_pc(
     let bases: Vec<usize> = (0..ns).map(|s| s * BLOCK * stride).collect();
     for b0 in (0..len).step_by(BLOCK) {
         let nb = BLOCK.min(len - b0);
-        for blk in block.chunks_exact_mut(BLOCK * stride) {
-            for r in (0..lines).filter(|&r| zero_lines[r]) {
-                for c in 0..nb {
-                    blk[c * stride + r] = Cplx::default();
-                }
-            }
-        }
-        // The first pass stored this block's columns of the non-zero lines as one tile.
+        // The first pass stored this block's columns of the non-zero lines as one tile; the
+        // zero lines are zero again in every block (the transforms overwrite them).
         let (rows, _) = first.as_chunks::<BLOCK>();
-        let tile = &rows[b0 / BLOCK * used * ns..][..used * ns];
-        let nonzero = (0..lines).filter(|&r| !zero_lines[r]);
-        for (r, scales) in nonzero.zip(tile.chunks_exact(ns)) {
-            for (part, &base) in scales.iter().zip(&bases) {
-                for (c, &v) in part[..nb].iter().enumerate() {
-                    block[base + c * stride + r] = v;
+        let mut tile = rows[b0 / BLOCK * used * ns..][..used * ns].chunks_exact(ns);
+        let mut blocks: Vec<&mut [Cplx]> = block.chunks_exact_mut(BLOCK * stride).collect();
+        for (r, &zero) in zero_lines.iter().enumerate() {
+            let scales = if zero { None } else { tile.next() };
+            for (s, blk) in blocks.iter_mut().enumerate() {
+                let column = blk[r..].iter_mut().step_by(stride).take(nb);
+                match scales {
+                    Some(scales) => column.zip(&scales[s]).for_each(|(d, &v)| *d = v),
+                    None => column.for_each(|d| *d = Cplx::default()),
                 }
             }
         }
