@@ -11,6 +11,7 @@ pub mod error;
 pub mod geometry;
 pub mod image;
 pub mod io;
+pub mod memory;
 pub mod metrics;
 pub mod model;
 pub mod pipeline;

@@ -28,6 +28,8 @@ fn bench(c: &mut Criterion) {
         });
     }
     let x = Tensor::rand(0f32, 1., (4, 3, 256, 256), &Device::Cpu).unwrap();
+    // As `xpoint train` runs: freed tensors are reused without fresh page faults.
+    xpoint_core::memory::reuse_freed_memory();
     g.bench_function("forward_backward_4x3x256x256", |b| {
         b.iter(|| {
             let y = enc.forward_t(&x, true).unwrap();

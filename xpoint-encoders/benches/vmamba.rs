@@ -35,6 +35,8 @@ fn forward(c: &mut Criterion) {
 }
 
 fn forward_backward(c: &mut Criterion) {
+    // As `xpoint train` runs: freed tensors are reused without fresh page faults.
+    xpoint_core::memory::reuse_freed_memory();
     let enc = encoder();
     let x = Tensor::rand(0f32, 1., (4, 3, 256, 256), &Device::Cpu).unwrap();
     let mut g = c.benchmark_group("vmamba");

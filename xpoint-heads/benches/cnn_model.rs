@@ -46,6 +46,8 @@ fn forward(c: &mut Criterion) {
 }
 
 fn train_step(c: &mut Criterion) {
+    // As `xpoint train` runs: freed tensors are reused without fresh page faults.
+    xpoint_core::memory::reuse_freed_memory();
     let b: usize = std::env::var("XPOINT_BENCH_BATCH")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -44,6 +44,8 @@ pub struct Args {
 
 /// Trains and reports where the run stands.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    // Every step frees and reallocates the same tensors: keep their memory for reuse.
+    xpoint_core::memory::reuse_freed_memory();
     let (mut cfg, ctx) = super::load_config(Some(&args.config))?;
     let model_cfg = cfg
         .model
