@@ -74,8 +74,8 @@ impl FilterBank {
 }
 
 /// The buffers of one orientation's phase congruency: the first-pass lines of all scales
-/// (tiled) and the line being transformed, one block of second-pass lines per scale, the FFT scratch and the smallest scale's
-/// amplitude (for the noise estimate's median).
+/// (tiled) and the line being transformed, one block of second-pass lines per scale, the FFT
+/// scratch and the smallest scale's amplitude (for the noise estimate's median).
 #[derive(Default)]
 pub(crate) struct Workspace {
     pub(crate) first: Vec<Cplx>,

@@ -32,13 +32,13 @@ impl IndexMap {
         let mut quads = Vec::new();
         if max < 8 && w > 0 {
             quads.resize(w * h + 1, 0u16);
-            let rows = values
-                .chunks_exact(w)
-                .zip(values[w.min(w * h)..].chunks_exact(w));
-            quads
+            // The last row and column keep zeros: their taps would leave the image.
+            let rows = h.saturating_sub(1);
+            quads[..rows * w]
                 .par_chunks_mut(w)
-                .zip(rows.collect::<Vec<_>>())
-                .for_each(|(out, (top, bottom))| {
+                .enumerate()
+                .for_each(|(y, out)| {
+                    let (top, bottom) = (&values[y * w..][..w], &values[(y + 1) * w..][..w]);
                     let pairs = top.windows(2).zip(bottom.windows(2));
                     for (q, (t, b)) in out.iter_mut().zip(pairs) {
                         let tap = |v: u8, shift: u16| u16::from(v) << shift;

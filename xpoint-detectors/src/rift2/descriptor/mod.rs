@@ -212,11 +212,9 @@ impl Describer {
             nan_cat: ncat - 1,
             top: 2 * nbin as i64,
         };
-        scratch
-            .counts
-            .reset(p.grid * p.grid, ncat, kernel.uses_wide());
         let rows = scratch.vs.iter().zip(&scratch.vc).zip(&self.row_cell);
         kernel.count_rows(
+            p.grid * p.grid,
             rows.map(|((&vs, &vc), &row_base)| (vs, vc, row_base)),
             &mut scratch.counts,
         );

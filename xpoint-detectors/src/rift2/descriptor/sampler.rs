@@ -102,18 +102,17 @@ pub(super) fn patch_inside(
     (vs, vc): (&[f64], &[f64]),
     (w, h): (usize, usize),
 ) -> bool {
+    // Infinite or NaN positions are never inside (`min` and `max` would pass NaN over).
     let range = |v: &[f64]| {
-        v.iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
-                (lo.min(x), hi.max(x))
-            })
+        v.iter().fold(
+            (f64::INFINITY, f64::NEG_INFINITY, true),
+            |(lo, hi, ok), &x| (lo.min(x), hi.max(x), ok && x.is_finite()),
+        )
     };
-    let ((x0, x1), (y0, y1), (s0, s1), (c0, c1)) = (range(xu), range(yu), range(vs), range(vc));
-    // NaN positions fail every comparison, so they are never inside.
-    let finite = [xu, yu, vs, vc]
-        .iter()
-        .all(|v| v.iter().all(|x| x.is_finite()));
-    finite
+    let [(x0, x1, fx), (y0, y1, fy), (s0, s1, fs), (c0, c1, fc)] = [xu, yu, vs, vc].map(range);
+    fx && fy
+        && fs
+        && fc
         && x0 - s1 >= 0.0
         && x1 - s0 < w as f64 - 1.0
         && y0 + c0 >= 0.0
@@ -162,10 +161,17 @@ impl RowKernel<'_> {
     }
 
     /// Counts the rows `(vs, vc, row_base)`, each at `(−v sin t, v cos t)` with its cell row
-    /// starting at `row_base`, into counts reset for [`Self::uses_wide`].
-    pub fn count_rows(&self, rows: impl Iterator<Item = (f64, f64, u32)>, counts: &mut Counts) {
+    /// starting at `row_base`, into `counts`, first reset for `cells` cells and the path taken.
+    pub fn count_rows(
+        &self,
+        cells: usize,
+        rows: impl Iterator<Item = (f64, f64, u32)>,
+        counts: &mut Counts,
+    ) {
+        let wide = self.uses_wide();
+        counts.reset(cells, self.nan_cat + 1, wide);
         #[cfg(target_arch = "x86_64")]
-        if self.uses_wide() {
+        if wide {
             // Values lie in `[offset, max + offset]` (a rounded convex combination may end
             // just past the top, hence its fractional category).
             let (cat, outside) = (
@@ -405,13 +411,11 @@ mod tests {
                     Counts::default(),
                     Counts::default(),
                 );
-                fast.reset(6, ncat, k.uses_wide());
-                bounded.reset(6, ncat, k.uses_wide());
                 plain.reset(6, ncat, false);
                 avx2.reset(6, ncat, false);
                 let rows = || vs.iter().zip(&vc).map(|(&s, &c)| (s, c, 0));
-                k.count_rows(rows(), &mut fast);
-                tested.count_rows(rows(), &mut bounded);
+                k.count_rows(6, rows(), &mut fast);
+                tested.count_rows(6, rows(), &mut bounded);
                 for (&vs, &vc) in vs.iter().zip(&vc) {
                     k.row_scalar(0, vs, vc, 0, &mut plain.lanes);
                     #[cfg(target_arch = "x86_64")]

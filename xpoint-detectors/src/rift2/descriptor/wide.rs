@@ -69,10 +69,9 @@ impl RowKernel<'_> {
     /// # Safety
     /// [`Self::uses_wide`] must hold (AVX-512 F, VL and BW, a layout that passes
     /// [`wide_fits`], map values below 8, so the quads are built), and `INSIDE` only with
-    /// [`Self::inside`]; `wide` is sliced with
-    /// bounds checks. Gathers are masked to in-image lanes, whose four-byte loads start at
-    /// quads `[0, W·H − W − 2]`, within the padded quads; column loads are masked to the
-    /// segment.
+    /// [`Self::inside`]; `wide` is sliced with bounds checks. Gathers are masked to in-image
+    /// lanes, whose four-byte loads start at quads `[0, W·H − W − 2]`, within the padded
+    /// quads; column loads are masked to the segment.
     #[target_feature(enable = "avx512f,avx512vl,avx512bw")]
     pub(super) unsafe fn row_avx512<const INSIDE: bool, const GROUPS: usize>(
         &self,
