@@ -4,8 +4,9 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rand::Rng;
+use rayon::prelude::*;
 
-use super::util::{ensure_cpu_f32, f32_slice};
+use super::util::{ensure_cpu_f32, f32_slice, with_f32};
 use crate::{Error, Result};
 
 /// Above this, softplus is the identity (PyTorch's default threshold, beta 1).
@@ -140,10 +141,69 @@ pub fn relu(x: &Tensor) -> Result<Tensor> {
     Ok((x * mask)?)
 }
 
+/// `x·Φ(x)` with candle's arithmetic (its `gelu_erf` forward, bit for bit).
+#[inline]
+pub(crate) fn gelu_scalar(v: f32) -> f32 {
+    (candle_core::cpu::erf::erf_f32(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5 * v
+}
+
+/// Elements per rayon task of the elementwise ops.
+const CHUNK: usize = 1 << 14;
+
+struct Gelu;
+
+impl CustomOp1 for Gelu {
+    fn name(&self) -> &'static str {
+        "gelu-erf"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        let mut out = vec![0f32; x.len()];
+        out.par_chunks_mut(CHUNK)
+            .zip(x.par_chunks(CHUNK))
+            .for_each(|(o, x)| o.iter_mut().zip(x).for_each(|(o, &v)| *o = gelu_scalar(v)));
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        // d/dx x·Φ(x) = Φ(x) + x·φ(x), in one pass.
+        let (arg, grad) = (arg.contiguous()?, grad.contiguous()?);
+        let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
+        with_f32(&arg, self.name(), |x| {
+            out.par_chunks_mut(CHUNK)
+                .zip(x.par_chunks(CHUNK))
+                .for_each(|(o, x)| {
+                    for (o, &v) in o.iter_mut().zip(x) {
+                        let cdf = 0.5
+                            * (1.0
+                                + candle_core::cpu::erf::erf_f32(
+                                    v * std::f32::consts::FRAC_1_SQRT_2,
+                                ));
+                        let pdf = (-0.5 * v * v).exp() * INV_SQRT_2PI;
+                        *o *= cdf + v * pdf;
+                    }
+                })
+        })?;
+        Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))
+    }
+}
+
+/// `1/√(2π)`.
+const INV_SQRT_2PI: f32 = 0.398_942_3;
+
 /// GELU in its exact form `x·Φ(x) = x/2·(1 + erf(x/√2))`, PyTorch's default `nn.GELU()`
-/// (not the tanh approximation that candle's `gelu` computes). candle's `gelu_erf` has a
-/// backward (`Φ(x) + x·φ(x)`), so this is a named entry point to it.
+/// (not the tanh approximation that candle's `gelu` computes). f32 CPU tensors take one
+/// parallel pass each way; others candle's `gelu_erf`, whose backward is a dozen ops.
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+        return Ok(x.contiguous()?.apply_op1(Gelu)?);
+    }
     Ok(x.gelu_erf()?)
 }
 

@@ -181,9 +181,7 @@ pub fn add_rows(mut a: Vec<f32>, b: &[f32]) -> Result<Vec<f32>> {
 pub fn gelu_in_place(x: &mut [f32]) {
     x.par_chunks_mut(1 << 14).for_each(|c| {
         for v in c {
-            *v = (candle_core::cpu::erf::erf_f32(*v * std::f32::consts::FRAC_1_SQRT_2) + 1.0)
-                * 0.5
-                * *v;
+            *v = super::activation::gelu_scalar(*v);
         }
     });
 }

@@ -221,7 +221,7 @@ impl Linear {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let y = x.matmul(&self.weight.t()?)?;
         match &self.bias {
-            Some(b) => Ok(y.broadcast_add(b)?),
+            Some(b) => super::add_bias(&y, b),
             None => Ok(y),
         }
     }

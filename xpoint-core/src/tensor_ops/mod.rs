@@ -11,6 +11,7 @@
 //! to candle's ops where one exists, or are reported as errors).
 
 mod activation;
+mod bias;
 mod bn_train;
 mod conv;
 mod conv_block;
@@ -32,6 +33,7 @@ mod small_matmul;
 mod util;
 
 pub use activation::{drop_path, dropout, gelu, relu, silu, softmax, softplus};
+pub use bias::add_bias;
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
 pub use eval::{add_rows, gelu_in_place, layer_norm_rows, linear_rows, linear_rows_into, F32View};

@@ -16,10 +16,11 @@
 
 use candle_core::Tensor;
 use xpoint_core::tensor_ops::{
-    l2_normalize, linear_rows, relu, softmax, F32View, ParamInit, Scope,
+    add_bias, l2_normalize, linear_rows, relu, softmax, F32View, ParamInit, Scope,
 };
 use xpoint_core::Result;
 
+use super::attn_op::WindowAttnCore;
 use super::fused::{attend, Geometry, Logits};
 
 /// The `eps` of v2's unit q and k rows (`F.normalize`'s default).
@@ -41,7 +42,7 @@ pub(crate) fn init_weight() -> ParamInit {
 pub(crate) fn linear2d(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     let y = x.matmul(&w.t()?)?;
     Ok(match b {
-        Some(b) => y.broadcast_add(b)?,
+        Some(b) => add_bias(&y, b)?,
         None => y,
     })
 }
@@ -308,8 +309,39 @@ impl WindowAttention {
         linear_rows(&out, self.dim, pw.as_slice(), Some(pb.as_slice()))
     }
 
-    /// Attends within windows `x` (`B'×N×C`, `N = w²`); `mask` (`nW×N×N`, 0 or −100) separates
-    /// the regions of shifted windows, `B'` being a multiple of `nW`.
+    /// Attends within the `w×w` windows of the token grid `x` (`B×H×W×C`, `H` and `W`
+    /// multiples of `g.window`) cyclically shifted by `g.shift`, with the region mask when the
+    /// shift is non-zero, through the fused op of [`super::attn_op`] (f32 CPU tensors); the
+    /// result is on the grid, unshifted.
+    pub(crate) fn forward_grid(&self, x: &Tensor, g: Geometry) -> Result<Tensor> {
+        let (b, h, w, c) = x.dims4()?;
+        let qkv = self
+            .qkv(&x.reshape((b * h * w, c))?)?
+            .reshape((b, h, w, 3 * c))?;
+        let scale = match &self.logit_scale {
+            Some(ls) => ls.minimum(100f64.ln())?.exp()?.flatten_all()?,
+            None => Tensor::full(((c / self.heads) as f32).powf(-0.5), self.heads, x.device())?,
+        };
+        let op = WindowAttnCore {
+            geometry: g,
+            cosine_eps: self.logit_scale.as_ref().map(|_| COSINE_EPS),
+        };
+        let out = qkv.contiguous()?.apply_op3(
+            &self.position_bias(g.window)?,
+            &scale.contiguous()?,
+            op,
+        )?;
+        Ok(linear2d(
+            &out.reshape((b * h * w, c))?,
+            &self.proj_w,
+            Some(&self.proj_b),
+        )?
+        .reshape((b, h, w, c))?)
+    }
+
+    /// Attends within windows `x` (`B'×N×C`, `N = w²`), composed of differentiable candle ops;
+    /// `mask` (`nW×N×N`, 0 or −100) separates the regions of shifted windows, `B'` being a
+    /// multiple of `nW`.
     pub(crate) fn forward(&self, x: &Tensor, w: usize, mask: Option<&Tensor>) -> Result<Tensor> {
         let (bw, n, c) = x.dims3()?;
         let (h, d) = (self.heads, self.dim / self.heads);

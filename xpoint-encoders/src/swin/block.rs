@@ -12,7 +12,7 @@
 
 use std::sync::Mutex;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use rand::rngs::StdRng;
 use xpoint_core::tensor_ops::{
     add_rows, drop_path, gelu, gelu_in_place, layer_norm, layer_norm_rows, linear_rows, F32View,
@@ -154,8 +154,44 @@ impl SwinBlock {
         }
     }
 
-    /// Window attention over `x` (`B×H×W×C`), padding, shifting and masking as needed.
+    /// Window attention over `x` (`B×H×W×C`), padding, shifting and masking as needed:
+    /// f32 CPU tensors through the fused op, others through candle ops.
     fn window_attention(&self, x: &Tensor) -> Result<Tensor> {
+        if x.dtype() == DType::F32 && x.device().is_cpu() {
+            self.window_attention_fused(x)
+        } else {
+            self.window_attention_composed(x)
+        }
+    }
+
+    /// [`Self::window_attention`] through [`WindowAttention::forward_grid`].
+    fn window_attention_fused(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = x.dims4()?;
+        let (ws, shift) = self.window_shift(h, w);
+        let (hp, wp) = (h.div_ceil(ws) * ws, w.div_ceil(ws) * ws);
+        let t = x
+            .pad_with_zeros(1, 0, hp - h)?
+            .pad_with_zeros(2, 0, wp - w)?;
+        let g = Geometry {
+            b,
+            h: hp,
+            w: wp,
+            c,
+            heads: self.attn.heads(),
+            window: ws,
+            shift,
+        };
+        let t = self.attn.forward_grid(&t, g)?;
+        Ok(if hp != h || wp != w {
+            t.narrow(1, 0, h)?.narrow(2, 0, w)?
+        } else {
+            t
+        })
+    }
+
+    /// [`Self::window_attention`] composed of candle ops: pad, roll, partition, attend,
+    /// reverse, roll back.
+    fn window_attention_composed(&self, x: &Tensor) -> Result<Tensor> {
         let (b, h, w, _) = x.dims4()?;
         let (ws, shift) = self.window_shift(h, w);
         let (hp, wp) = (h.div_ceil(ws) * ws, w.div_ceil(ws) * ws);
@@ -315,6 +351,77 @@ mod tests {
                 let d = (op - fused).unwrap().abs().unwrap().max_all().unwrap();
                 let d = d.to_scalar::<f32>().unwrap();
                 assert!(d < 1e-5, "v2 {v2}, shifted {shifted}: max |Δ| {d}");
+            }
+        }
+    }
+
+    /// The fused training op against the composed candle ops: the output and every gradient
+    /// (input, qkv and projection weights and biases, logit scale, position bias), for v1 and
+    /// v2, plain and shifted windows, and a grid that needs padding.
+    #[test]
+    fn fused_window_attention_matches_the_composed_path_and_its_gradients() {
+        use xpoint_core::tensor_ops::ParamStore;
+        let dev = Device::Cpu;
+        for v2 in [false, true] {
+            for (shifted, (h, w)) in [(false, (8, 12)), (true, (8, 12)), (true, (7, 10))] {
+                let store = ParamStore::new(5);
+                let spec = BlockSpec {
+                    dim: 12,
+                    heads: 3,
+                    window: 4,
+                    mlp_hidden: 24,
+                    shifted,
+                    drop_path: 0.0,
+                    v2,
+                };
+                let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
+                for (name, v) in store.trainable().unwrap() {
+                    let r = Tensor::rand(-0.6f32, 0.6, v.dims(), &dev).unwrap();
+                    store.set(&name, &r).unwrap();
+                }
+                if v2 {
+                    // Sharp heads, where the mask's magnitude matters.
+                    let ls = Tensor::new(&[[[1.0f32]], [[3.0]], [[5.0]]], &dev).unwrap();
+                    store.set("b.attn.logit_scale", &ls).unwrap();
+                }
+                let x = candle_core::Var::rand(-1f32, 1., (2, h, w, 12), &dev).unwrap();
+                let r = Tensor::rand(-1f32, 1., (2, h, w, 12), &dev).unwrap();
+                let run = |fused: bool| {
+                    let y = if fused {
+                        block.window_attention_fused(x.as_tensor())
+                    } else {
+                        block.window_attention_composed(x.as_tensor())
+                    }
+                    .unwrap();
+                    let g = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                    let mut out = vec![("output".to_string(), y.flatten_all().unwrap())];
+                    let mut vars = vec![("x".to_string(), x.clone())];
+                    vars.extend(
+                        store
+                            .trainable()
+                            .unwrap()
+                            .into_iter()
+                            .filter(|(n, _)| n.contains("attn")),
+                    );
+                    for (name, v) in vars {
+                        let gv = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name}"));
+                        out.push((name, gv.flatten_all().unwrap()));
+                    }
+                    out
+                };
+                let (fused, composed) = (run(true), run(false));
+                assert_eq!(fused.len(), composed.len());
+                for ((name, a), (_, b)) in fused.iter().zip(&composed) {
+                    let a: Vec<f32> = a.to_vec1().unwrap();
+                    let b: Vec<f32> = b.to_vec1().unwrap();
+                    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+                    for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                        assert!(
+                            (p - q).abs() <= 2e-5 * scale + 1e-6,
+                            "v2 {v2} shifted {shifted} {h}×{w} {name}[{i}]: {p} vs {q}"
+                        );
+                    }
+                }
             }
         }
     }

@@ -14,6 +14,7 @@
 
 mod adapter;
 mod attention;
+mod attn_op;
 mod block;
 mod config;
 mod fused;

@@ -1,0 +1,466 @@
+//! The training path's (shifted-)window attention core of Swin (Liu et al., arXiv 2103.14030;
+//! v2: arXiv 2111.09883), spec §4.3, as one custom op with an analytic backward: per window
+//! and head, `softmax(scale·(q̂·k̂ᵀ) + bias + mask)·v`, where v2 takes unit rows
+//! (`x / max(‖x‖, eps)`) and v1 the raw ones. The cyclic shift and the window partition are
+//! index arithmetic on the token grid and the region mask is evaluated from the token
+//! positions, so that the rolls, partition and reverse copies of the composed form (and their
+//! backward passes) disappear with its half a dozen `B'×h×N×N` intermediates; nothing of size
+//! `N×N` outlives one window, and the backward recomputes the probabilities.
+//!
+//! Shapes: qkv `B×H×W×3C` channel-last on the (padded) grid, each token `(q | k | v) × heads ×
+//! d`; bias `h×N×N` (`N = w²`); scale `h`; output `B×H×W×C`, each token `heads × d`.
+//!
+//! Backward, with `P` the probabilities, `S = q̂·k̂ᵀ` and `G` the output gradient of a head:
+//! `dv = Pᵀ·G`, `dL = P ⊙ (G·vᵀ − rowsum(P ⊙ G·vᵀ))`, `dbias = Σ_windows dL`,
+//! `dscale = Σ dL ⊙ S`, `dq̂ = scale·dL·k̂`, `dk̂ = scale·dLᵀ·q̂`, and through the unit rows
+//! `dq = (dq̂ − q̂·(q̂·dq̂)) / ‖q‖` (`dq̂ / eps` where the norm is clamped).
+
+use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
+use rayon::prelude::*;
+use xpoint_core::tensor_ops::{matmul_small, F32View};
+
+use super::fused::{region, Geometry, MASK};
+
+/// The op: the grid geometry (shift included) and the logit form.
+pub(crate) struct WindowAttnCore {
+    pub geometry: Geometry,
+    /// Unit q and k rows with this `eps` (v2); raw rows when `None` (v1).
+    pub cosine_eps: Option<f32>,
+}
+
+fn msg(m: impl std::fmt::Display) -> candle_core::Error {
+    candle_core::Error::Msg(format!("swin window attention: {m}"))
+}
+
+/// Per-worker buffers of one window and head.
+struct Scratch {
+    /// Grid index of each window token, and its mask region.
+    src: Vec<usize>,
+    ids: Vec<usize>,
+    /// `N×d`: unit (v2) or raw (v1) q and k, v, and the output gradient.
+    q: Vec<f32>,
+    k: Vec<f32>,
+    v: Vec<f32>,
+    g: Vec<f32>,
+    /// Norms of the q and k rows before clamping (v2).
+    qn: Vec<f32>,
+    kn: Vec<f32>,
+    /// `d×N` transposes.
+    t: Vec<f32>,
+    /// `N×N`: `S`, `P`, and a third for the gradients.
+    s: Vec<f32>,
+    p: Vec<f32>,
+    w: Vec<f32>,
+    /// `N×d` products.
+    o: Vec<f32>,
+    o2: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(n: usize, d: usize) -> Self {
+        let z = |len| vec![0f32; len];
+        Scratch {
+            src: vec![0; n],
+            ids: vec![0; n],
+            q: z(n * d),
+            k: z(n * d),
+            v: z(n * d),
+            g: z(n * d),
+            qn: z(n),
+            kn: z(n),
+            t: z(n * d),
+            s: z(n * n),
+            p: z(n * n),
+            w: z(n * n),
+            o: z(n * d),
+            o2: z(n * d),
+        }
+    }
+}
+
+/// Transposes `src` (`rows×cols`) into `dst` (`cols×rows`).
+fn transpose(dst: &mut [f32], src: &[f32], rows: usize, cols: usize) {
+    for (r, row) in src.chunks_exact(cols).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            dst[c * rows + r] = v;
+        }
+    }
+}
+
+/// Scales `x` to unit length as `x / max(‖x‖, eps)`; returns `‖x‖`.
+fn unit(x: &mut [f32], eps: f32) -> f32 {
+    let norm = x.iter().map(|a| a * a).sum::<f32>().sqrt();
+    let r = norm.max(eps);
+    x.iter_mut().for_each(|a| *a /= r);
+    norm
+}
+
+impl WindowAttnCore {
+    fn n(&self) -> usize {
+        self.geometry.window * self.geometry.window
+    }
+
+    fn d(&self) -> usize {
+        self.geometry.c / self.geometry.heads
+    }
+
+    fn windows(&self) -> usize {
+        let g = &self.geometry;
+        g.b * (g.h / g.window) * (g.w / g.window)
+    }
+
+    fn check_geometry(&self) -> candle_core::Result<()> {
+        let g = &self.geometry;
+        let grid_ok = g.window > 0 && g.h.is_multiple_of(g.window) && g.w.is_multiple_of(g.window);
+        if !grid_ok || g.heads == 0 || !g.c.is_multiple_of(g.heads) || g.shift >= g.window.max(1) {
+            return Err(msg(format!("bad geometry {g:?}")));
+        }
+        Ok(())
+    }
+
+    fn check(&self, qkv: &[usize], bias: &[usize], scale: &[usize]) -> candle_core::Result<()> {
+        self.check_geometry()?;
+        let (g, n) = (&self.geometry, self.n());
+        if qkv != [g.b, g.h, g.w, 3 * g.c] {
+            return Err(msg(format!("qkv {qkv:?} for geometry {g:?}")));
+        }
+        if bias != [g.heads, n, n] || scale.iter().product::<usize>() != g.heads {
+            return Err(msg(format!(
+                "bias {bias:?} and scale {scale:?} for {} heads of {n} tokens",
+                g.heads
+            )));
+        }
+        Ok(())
+    }
+
+    /// Grid index of token `t` of window `win`, and its mask region: the shifted frame's
+    /// position `i` holds the grid position `(i + s) mod len`.
+    fn locate(&self, win: usize, t: usize) -> (usize, usize) {
+        let Geometry {
+            h,
+            w,
+            window: ws,
+            shift: s,
+            ..
+        } = self.geometry;
+        let (nwy, nwx) = (h / ws, w / ws);
+        let (bi, wy, wx) = (win / (nwy * nwx), win / nwx % nwy, win % nwx);
+        let (iy, ix) = (wy * ws + t / ws, wx * ws + t % ws);
+        let src = (bi * h + (iy + s) % h) * w + (ix + s) % w;
+        let id = if s > 0 {
+            3 * region(iy, h, ws, s) + region(ix, w, ws, s)
+        } else {
+            0
+        };
+        (src, id)
+    }
+
+    /// Loads head `head` of window `win` into the scratch and leaves `S` in `s` and `P` in `p`.
+    fn probabilities(
+        &self,
+        sc: &mut Scratch,
+        (qkv, bias, scale): (&[f32], &[f32], &[f32]),
+        win: usize,
+        head: usize,
+    ) -> candle_core::Result<()> {
+        let (n, d, c) = (self.n(), self.d(), self.geometry.c);
+        for t in 0..n {
+            (sc.src[t], sc.ids[t]) = self.locate(win, t);
+            let tok = &qkv[sc.src[t] * 3 * c..(sc.src[t] + 1) * 3 * c];
+            let (q, k) = (&mut sc.q[t * d..(t + 1) * d], &mut sc.k[t * d..(t + 1) * d]);
+            q.copy_from_slice(&tok[head * d..(head + 1) * d]);
+            k.copy_from_slice(&tok[c + head * d..c + (head + 1) * d]);
+            if let Some(eps) = self.cosine_eps {
+                sc.qn[t] = unit(q, eps);
+                sc.kn[t] = unit(k, eps);
+            }
+            sc.v[t * d..(t + 1) * d]
+                .copy_from_slice(&tok[2 * c + head * d..2 * c + (head + 1) * d]);
+        }
+        transpose(&mut sc.t, &sc.k, n, d);
+        matmul_small(&mut sc.s, &sc.q, &sc.t, (n, n, d)).map_err(msg)?;
+        let hs = scale[head];
+        let hb = &bias[head * n * n..(head + 1) * n * n];
+        for i in 0..n {
+            let row = &mut sc.p[i * n..(i + 1) * n];
+            let s = &sc.s[i * n..(i + 1) * n];
+            let b = &hb[i * n..(i + 1) * n];
+            for ((p, &s), &b) in row.iter_mut().zip(s).zip(b) {
+                *p = s * hs + b;
+            }
+            if self.geometry.shift > 0 {
+                let id = sc.ids[i];
+                for (p, &jd) in row.iter_mut().zip(&sc.ids) {
+                    if jd != id {
+                        *p += MASK;
+                    }
+                }
+            }
+            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            row.iter_mut().for_each(|p| *p = (*p - max).exp());
+            let sum: f32 = row.iter().sum();
+            // Masked logits give subnormal probabilities, which would slow the products by an
+            // order of magnitude; they are flushed to zero (as the inference path does).
+            row.iter_mut().for_each(|p| {
+                let v = *p / sum;
+                *p = if v < f32::MIN_POSITIVE { 0.0 } else { v };
+            });
+        }
+        Ok(())
+    }
+
+    /// Moves per-(window, head) rows (`windows × heads × N × parts·d`, each token's `parts`
+    /// blocks of `d`) to their grid positions (`parts·C` channels: part-major, then head).
+    fn scatter(&self, buf: &[f32], parts: usize) -> Vec<f32> {
+        let Geometry {
+            h,
+            w,
+            c,
+            heads,
+            window: ws,
+            shift: s,
+            ..
+        } = self.geometry;
+        let (n, d) = (self.n(), self.d());
+        let mut out = vec![0f32; buf.len()];
+        out.par_chunks_mut((w * parts * c).max(1))
+            .enumerate()
+            .for_each(|(r, line)| {
+                let (bi, y) = (r / h, r % h);
+                let iy = (y + h - s) % h;
+                for x in 0..w {
+                    let ix = (x + w - s) % w;
+                    let win = (bi * (h / ws) + iy / ws) * (w / ws) + ix / ws;
+                    let t = (iy % ws) * ws + ix % ws;
+                    for head in 0..heads {
+                        let from = ((win * heads + head) * n + t) * parts * d;
+                        for part in 0..parts {
+                            let to = (x * parts + part) * c + head * d;
+                            line[to..to + d]
+                                .copy_from_slice(&buf[from + part * d..from + (part + 1) * d]);
+                        }
+                    }
+                }
+            });
+        out
+    }
+
+    /// The forward pass on plain data: qkv on the grid, bias `h×N×N`, scale `h`; the output on
+    /// the grid. Shared by the inference path, which builds no autograd graph.
+    pub(crate) fn forward_slices(
+        &self,
+        inputs: (&[f32], &[f32], &[f32]),
+    ) -> candle_core::Result<Vec<f32>> {
+        self.check_geometry()?;
+        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
+        let g = &self.geometry;
+        if inputs.0.len() != g.b * g.h * g.w * 3 * g.c
+            || inputs.1.len() != heads * n * n
+            || inputs.2.len() != heads
+        {
+            return Err(msg("input sizes"));
+        }
+        let mut buf = vec![0f32; self.windows() * heads * n * d];
+        buf.par_chunks_mut((n * d).max(1))
+            .enumerate()
+            .try_for_each_init(
+                || Scratch::new(n, d),
+                |sc, (task, dst)| -> candle_core::Result<()> {
+                    self.probabilities(sc, inputs, task / heads, task % heads)?;
+                    matmul_small(dst, &sc.p, &sc.v, (n, d, n)).map_err(msg)
+                },
+            )?;
+        Ok(self.scatter(&buf, 1))
+    }
+}
+
+/// The contiguous f32 data of a tensor, with the op's error type.
+fn view<'a>(t: &'a Tensor, what: &str) -> candle_core::Result<F32View<'a>> {
+    F32View::new(t, what).map_err(msg)
+}
+
+fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
+    let (a, b) = l
+        .contiguous_offsets()
+        .ok_or_else(|| msg("needs contiguous inputs"))?;
+    Ok(&s.as_slice::<f32>()?[a..b])
+}
+
+impl CustomOp3 for WindowAttnCore {
+    fn name(&self) -> &'static str {
+        "swin-window-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        self.check(l1.dims(), l2.dims(), l3.dims())?;
+        let inputs = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let Geometry { b, h, w, c, .. } = self.geometry;
+        Ok((
+            CpuStorage::F32(self.forward_slices(inputs)?),
+            Shape::from((b, h, w, c)),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        qkv_t: &Tensor,
+        bias_t: &Tensor,
+        scale_t: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        self.check(qkv_t.dims(), bias_t.dims(), scale_t.dims())?;
+        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
+        let (qkv_t, bias_t, scale_t) = (
+            qkv_t.contiguous()?,
+            bias_t.contiguous()?,
+            scale_t.contiguous()?,
+        );
+        let grad = grad.contiguous()?;
+        let (qkv_v, bias_v, scale_v) = (
+            view(&qkv_t, "qkv")?,
+            view(&bias_t, "bias")?,
+            view(&scale_t, "scale")?,
+        );
+        let grad_v = view(&grad, "output gradient")?;
+        let inputs = (qkv_v.as_slice(), bias_v.as_slice(), scale_v.as_slice());
+        let gout = grad_v.as_slice();
+        let mut dbuf = vec![0f32; self.windows() * heads * n * 3 * d];
+        // Per worker: the bias and scale gradients summed over its tasks, and its scratch.
+        let (dbias, dscale) = dbuf
+            .par_chunks_mut((n * 3 * d).max(1))
+            .enumerate()
+            .try_fold(
+                || {
+                    (
+                        vec![0f32; heads * n * n],
+                        vec![0f64; heads],
+                        Scratch::new(n, d),
+                    )
+                },
+                |(mut db, mut ds, mut sc), (task, dst)| -> candle_core::Result<_> {
+                    let (wi, head) = (task / heads, task % heads);
+                    self.head_backward(
+                        &mut sc,
+                        (inputs, gout),
+                        (wi, head),
+                        (
+                            dst,
+                            &mut db[head * n * n..(head + 1) * n * n],
+                            &mut ds[head],
+                        ),
+                    )?;
+                    Ok((db, ds, sc))
+                },
+            )
+            .map(|r| r.map(|(db, ds, _)| (db, ds)))
+            .try_reduce(
+                || (vec![0f32; heads * n * n], vec![0f64; heads]),
+                |(mut a, mut x), (b, y)| {
+                    a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                    x.iter_mut().zip(&y).for_each(|(x, y)| *x += y);
+                    Ok((a, x))
+                },
+            )?;
+        let dev = qkv_t.device();
+        let dscale: Vec<f32> = dscale.iter().map(|&v| v as f32).collect();
+        Ok((
+            Some(Tensor::from_vec(
+                self.scatter(&dbuf, 3),
+                qkv_t.shape(),
+                dev,
+            )?),
+            Some(Tensor::from_vec(dbias, (heads, n, n), dev)?),
+            Some(Tensor::from_vec(dscale, scale_t.shape(), dev)?),
+        ))
+    }
+}
+
+/// The inputs of the backward: qkv, bias and scale, and the output gradient.
+type BwdInputs<'a> = ((&'a [f32], &'a [f32], &'a [f32]), &'a [f32]);
+
+impl WindowAttnCore {
+    /// One head of one window: writes its q, k, v gradients into `dst` (`N×3d`, each token
+    /// `dq | dk | dv`) and adds its bias and scale gradients to `db` and `ds`.
+    fn head_backward(
+        &self,
+        sc: &mut Scratch,
+        (inputs, gout): BwdInputs<'_>,
+        (win, head): (usize, usize),
+        (dst, db, ds): (&mut [f32], &mut [f32], &mut f64),
+    ) -> candle_core::Result<()> {
+        let (n, d, c) = (self.n(), self.d(), self.geometry.c);
+        self.probabilities(sc, inputs, win, head)?;
+        for t in 0..n {
+            let at = sc.src[t] * c + head * d;
+            sc.g[t * d..(t + 1) * d].copy_from_slice(&gout[at..at + d]);
+        }
+        // dv = Pᵀ·G, into the v columns.
+        transpose(&mut sc.w, &sc.p, n, n);
+        matmul_small(&mut sc.o, &sc.w, &sc.g, (n, d, n)).map_err(msg)?;
+        for t in 0..n {
+            dst[(3 * t + 2) * d..(3 * t + 3) * d].copy_from_slice(&sc.o[t * d..(t + 1) * d]);
+        }
+        // dP = G·vᵀ, then the softmax backward in place: dL = P ⊙ (dP − rowsum(P ⊙ dP)).
+        transpose(&mut sc.t, &sc.v, n, d);
+        matmul_small(&mut sc.w, &sc.g, &sc.t, (n, n, d)).map_err(msg)?;
+        let mut dscale = 0f64;
+        for i in 0..n {
+            let (w, p) = (&mut sc.w[i * n..(i + 1) * n], &sc.p[i * n..(i + 1) * n]);
+            let r: f32 = w.iter().zip(p).map(|(w, p)| w * p).sum();
+            let s = &sc.s[i * n..(i + 1) * n];
+            let b = &mut db[i * n..(i + 1) * n];
+            let mut row = 0f32;
+            for (((w, &p), &s), b) in w.iter_mut().zip(p).zip(s).zip(b.iter_mut()) {
+                *w = p * (*w - r);
+                *b += *w;
+                row += *w * s;
+            }
+            dscale += f64::from(row);
+        }
+        *ds += dscale;
+        let hs = inputs.2[head];
+        // dq̂ = scale·dL·k̂ and dk̂ = scale·dLᵀ·q̂, then through the unit rows.
+        matmul_small(&mut sc.o, &sc.w, &sc.k, (n, d, n)).map_err(msg)?;
+        transpose(&mut sc.p, &sc.w, n, n);
+        matmul_small(&mut sc.o2, &sc.p, &sc.q, (n, d, n)).map_err(msg)?;
+        for t in 0..n {
+            let rows = [
+                (
+                    &sc.o[t * d..(t + 1) * d],
+                    &sc.q[t * d..(t + 1) * d],
+                    sc.qn[t],
+                    0,
+                ),
+                (
+                    &sc.o2[t * d..(t + 1) * d],
+                    &sc.k[t * d..(t + 1) * d],
+                    sc.kn[t],
+                    1,
+                ),
+            ];
+            for (g, u, norm, part) in rows {
+                let out = &mut dst[(3 * t + part) * d..(3 * t + part + 1) * d];
+                match self.cosine_eps {
+                    Some(eps) if norm > eps => {
+                        let dot: f32 = g.iter().zip(u).map(|(g, u)| g * u).sum::<f32>() * hs;
+                        for ((o, &g), &u) in out.iter_mut().zip(g).zip(u) {
+                            *o = (g * hs - u * dot) / norm;
+                        }
+                    }
+                    Some(eps) => out.iter_mut().zip(g).for_each(|(o, &g)| *o = g * hs / eps),
+                    None => out.iter_mut().zip(g).for_each(|(o, &g)| *o = g * hs),
+                }
+            }
+        }
+        Ok(())
+    }
+}
