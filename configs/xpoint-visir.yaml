@@ -3,7 +3,7 @@
 # with weights shipped in weights/. Run with:
 #   xpoint register A B --out DIR --config configs/xpoint-visir.yaml
 model:
-  encoder: { type: cnn, channels: [1, 64, 64, 128, 128], reflection_pad: true }
+  encoder: { type: cnn, channels: [1, 32, 64, 96, 128], reflection_pad: true }
   heads:
     interest_point: { type: cell65, final_batch_norm: true, reflection_pad: true }
     descriptor: { type: dense, dim: 256 }
