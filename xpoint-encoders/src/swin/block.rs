@@ -317,33 +317,44 @@ mod tests {
         assert_eq!(v[3][0][1], 0.0);
     }
 
+    /// A block of width 12 (3 heads, window 4) with parameters uniform in `±amplitude`; v2's
+    /// heads are sharp (logit scales e¹, e³, e⁵), where the mask's magnitude matters.
+    fn random_block(
+        seed: u64,
+        v2: bool,
+        shifted: bool,
+        amplitude: f32,
+    ) -> (xpoint_core::tensor_ops::ParamStore, SwinBlock) {
+        let store = xpoint_core::tensor_ops::ParamStore::new(seed);
+        let spec = BlockSpec {
+            dim: 12,
+            heads: 3,
+            window: 4,
+            mlp_hidden: 24,
+            shifted,
+            drop_path: 0.0,
+            v2,
+        };
+        let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
+        for (name, v) in store.trainable().unwrap() {
+            let r = Tensor::rand(-amplitude, amplitude, v.dims(), &Device::Cpu).unwrap();
+            store.set(&name, &r).unwrap();
+        }
+        if v2 {
+            let ls = Tensor::new(&[[[1.0f32]], [[3.0]], [[5.0]]], &Device::Cpu).unwrap();
+            store.set("b.attn.logit_scale", &ls).unwrap();
+        }
+        (store, block)
+    }
+
     /// The fused inference path gives the op-by-op path's output (v1 and v2, plain and shifted
     /// windows, batch 2, a non-square grid, random parameters).
     #[test]
     fn fused_inference_matches_the_op_path() {
         use rand::SeedableRng;
-        use xpoint_core::tensor_ops::ParamStore;
         for v2 in [false, true] {
             for shifted in [false, true] {
-                let store = ParamStore::new(3);
-                let spec = BlockSpec {
-                    dim: 12,
-                    heads: 3,
-                    window: 4,
-                    mlp_hidden: 24,
-                    shifted,
-                    drop_path: 0.0,
-                    v2,
-                };
-                let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
-                for (name, v) in store.trainable().unwrap() {
-                    let r = Tensor::rand(-0.8f32, 0.8, v.dims(), &Device::Cpu).unwrap();
-                    store.set(&name, &r).unwrap();
-                }
-                if v2 {
-                    let ls = Tensor::new(&[[[1.0f32]], [[3.0]], [[5.0]]], &Device::Cpu).unwrap();
-                    store.set("b.attn.logit_scale", &ls).unwrap();
-                }
+                let (_, block) = random_block(3, v2, shifted, 0.8);
                 let x = Tensor::rand(-1f32, 1., (2, 8, 12, 12), &Device::Cpu).unwrap();
                 let mut rng = StdRng::seed_from_u64(0);
                 let op = block.forward(&x, true, &mut rng).unwrap();
@@ -360,30 +371,10 @@ mod tests {
     /// v2, plain and shifted windows, and a grid that needs padding.
     #[test]
     fn fused_window_attention_matches_the_composed_path_and_its_gradients() {
-        use xpoint_core::tensor_ops::ParamStore;
         let dev = Device::Cpu;
         for v2 in [false, true] {
             for (shifted, (h, w)) in [(false, (8, 12)), (true, (8, 12)), (true, (7, 10))] {
-                let store = ParamStore::new(5);
-                let spec = BlockSpec {
-                    dim: 12,
-                    heads: 3,
-                    window: 4,
-                    mlp_hidden: 24,
-                    shifted,
-                    drop_path: 0.0,
-                    v2,
-                };
-                let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
-                for (name, v) in store.trainable().unwrap() {
-                    let r = Tensor::rand(-0.6f32, 0.6, v.dims(), &dev).unwrap();
-                    store.set(&name, &r).unwrap();
-                }
-                if v2 {
-                    // Sharp heads, where the mask's magnitude matters.
-                    let ls = Tensor::new(&[[[1.0f32]], [[3.0]], [[5.0]]], &dev).unwrap();
-                    store.set("b.attn.logit_scale", &ls).unwrap();
-                }
+                let (store, block) = random_block(5, v2, shifted, 0.6);
                 let x = candle_core::Var::rand(-1f32, 1., (2, h, w, 12), &dev).unwrap();
                 let r = Tensor::rand(-1f32, 1., (2, h, w, 12), &dev).unwrap();
                 let run = |fused: bool| {
