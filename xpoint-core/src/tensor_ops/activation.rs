@@ -141,10 +141,16 @@ pub fn relu(x: &Tensor) -> Result<Tensor> {
     Ok((x * mask)?)
 }
 
+/// The standard normal CDF `Φ(x) = (1 + erf(x/√2))/2`, with candle's erf.
+#[inline]
+fn normal_cdf(v: f32) -> f32 {
+    (candle_core::cpu::erf::erf_f32(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5
+}
+
 /// `x·Φ(x)` with candle's arithmetic (its `gelu_erf` forward, bit for bit).
 #[inline]
 pub(crate) fn gelu_scalar(v: f32) -> f32 {
-    (candle_core::cpu::erf::erf_f32(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5 * v
+    normal_cdf(v) * v
 }
 
 /// Elements per rayon task of the elementwise ops.
@@ -180,13 +186,8 @@ impl CustomOp1 for Gelu {
                 .zip(x.par_chunks(CHUNK))
                 .for_each(|(o, x)| {
                     for (o, &v) in o.iter_mut().zip(x) {
-                        let cdf = 0.5
-                            * (1.0
-                                + candle_core::cpu::erf::erf_f32(
-                                    v * std::f32::consts::FRAC_1_SQRT_2,
-                                ));
                         let pdf = (-0.5 * v * v).exp() * INV_SQRT_2PI;
-                        *o *= cdf + v * pdf;
+                        *o *= normal_cdf(v) + v * pdf;
                     }
                 })
         })?;

@@ -51,3 +51,4 @@ pub use selective_scan::{
 };
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};
 pub use small_matmul::matmul_small;
+pub use util::f32_slice;

@@ -2,8 +2,9 @@
 
 use candle_core::{CpuStorage, Layout, Tensor};
 
-/// The contiguous f32 slice that `layout` describes inside `storage`.
-pub(crate) fn f32_slice<'a>(
+/// The contiguous f32 slice that `layout` describes inside `storage` (the view a custom op's
+/// CPU kernel reads its inputs through).
+pub fn f32_slice<'a>(
     storage: &'a CpuStorage,
     layout: &Layout,
     op: &'static str,

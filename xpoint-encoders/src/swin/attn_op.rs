@@ -17,7 +17,7 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
-use xpoint_core::tensor_ops::{matmul_small, F32View};
+use xpoint_core::tensor_ops::{f32_slice, matmul_small, F32View};
 
 use super::fused::{region, Geometry, MASK};
 
@@ -279,13 +279,6 @@ fn view<'a>(t: &'a Tensor, what: &str) -> candle_core::Result<F32View<'a>> {
     F32View::new(t, what).map_err(msg)
 }
 
-fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
-    let (a, b) = l
-        .contiguous_offsets()
-        .ok_or_else(|| msg("needs contiguous inputs"))?;
-    Ok(&s.as_slice::<f32>()?[a..b])
-}
-
 impl CustomOp3 for WindowAttnCore {
     fn name(&self) -> &'static str {
         "swin-window-attention"
@@ -301,7 +294,12 @@ impl CustomOp3 for WindowAttnCore {
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         self.check(l1.dims(), l2.dims(), l3.dims())?;
-        let inputs = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let name = self.name();
+        let inputs = (
+            f32_slice(s1, l1, name)?,
+            f32_slice(s2, l2, name)?,
+            f32_slice(s3, l3, name)?,
+        );
         let Geometry { b, h, w, c, .. } = self.geometry;
         Ok((
             CpuStorage::F32(self.forward_slices(inputs)?),
