@@ -69,8 +69,18 @@ pub fn drop_path(x: &Tensor, p: f64, train: bool, rng: &mut impl Rng) -> Result<
         return Ok(x.clone());
     }
     let b = x.dim(0)?;
+    let mask = drop_path_scales(b, p, rng);
+    let mut shape = vec![1usize; x.rank()];
+    shape[0] = b;
+    let mask = Tensor::from_vec(mask, shape, x.device())?.to_dtype(x.dtype())?;
+    Ok(x.broadcast_mul(&mask)?)
+}
+
+/// The per-sample factors of [`drop_path`] (`1/(1−p)` for a kept sample, 0 for a dropped one),
+/// drawn as it draws them, for ops that apply stochastic depth inside their own kernels.
+pub fn drop_path_scales(b: usize, p: f64, rng: &mut impl Rng) -> Vec<f32> {
     let keep = 1.0 - p;
-    let mask: Vec<f32> = (0..b)
+    (0..b)
         .map(|_| {
             if rng.random::<f64>() < keep {
                 (1.0 / keep) as f32
@@ -78,11 +88,7 @@ pub fn drop_path(x: &Tensor, p: f64, train: bool, rng: &mut impl Rng) -> Result<
                 0.0
             }
         })
-        .collect();
-    let mut shape = vec![1usize; x.rank()];
-    shape[0] = b;
-    let mask = Tensor::from_vec(mask, shape, x.device())?.to_dtype(x.dtype())?;
-    Ok(x.broadcast_mul(&mask)?)
+        .collect()
 }
 
 /// Dropout: in training, zeroes each element with probability `p` and scales the rest by
@@ -181,18 +187,22 @@ impl CustomOp1 for Gelu {
         // d/dx x·Φ(x) = Φ(x) + x·φ(x), in one pass.
         let (arg, grad) = (arg.contiguous()?, grad.contiguous()?);
         let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
-        with_f32(&arg, self.name(), |x| {
-            out.par_chunks_mut(CHUNK)
-                .zip(x.par_chunks(CHUNK))
-                .for_each(|(o, x)| {
-                    for (o, &v) in o.iter_mut().zip(x) {
-                        let pdf = (-0.5 * v * v).exp() * INV_SQRT_2PI;
-                        *o *= normal_cdf(v) + v * pdf;
-                    }
-                })
-        })?;
+        with_f32(&arg, self.name(), |x| gelu_backward_in_place(x, &mut out))?;
         Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))
     }
+}
+
+/// `g ← g·GELU′(x)` elementwise (the exact GELU's derivative `Φ(x) + x·φ(x)`), parallel;
+/// `x` and `g` have the same length.
+pub fn gelu_backward_in_place(x: &[f32], g: &mut [f32]) {
+    g.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(o, x)| {
+            for (o, &v) in o.iter_mut().zip(x) {
+                let pdf = (-0.5 * v * v).exp() * INV_SQRT_2PI;
+                *o *= normal_cdf(v) + v * pdf;
+            }
+        });
 }
 
 /// `1/√(2π)`.

@@ -6,6 +6,7 @@
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::row_grads::column_sums;
 use super::util::{f32_slice, with_f32};
 use crate::{Error, Result};
 
@@ -51,23 +52,7 @@ impl CustomOp2 for AddBias {
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let c = b.elem_count().max(1);
         let grad = grad.contiguous()?;
-        let db = with_f32(&grad, self.name(), |g| {
-            g.par_chunks(c * rows_per_task(c))
-                .map(|rows| {
-                    let mut acc = vec![0f32; c];
-                    for row in rows.chunks_exact(c) {
-                        acc.iter_mut().zip(row).for_each(|(a, &g)| *a += g);
-                    }
-                    acc
-                })
-                .reduce(
-                    || vec![0f32; c],
-                    |mut a, b| {
-                        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                        a
-                    },
-                )
-        })?;
+        let db = with_f32(&grad, self.name(), |g| column_sums(g, c))?;
         Ok((
             Some(grad.clone()),
             Some(Tensor::from_vec(db, b.shape(), b.device())?),

@@ -75,7 +75,7 @@ fn last_forward(x: &[f32], w: &[f32], b: &[f32], c: usize, eps: f64) -> Vec<f32>
 
 type Grads = (Vec<f32>, Vec<f32>, Vec<f32>);
 
-fn last_backward(x: &[f32], w: &[f32], g: &[f32], c: usize, eps: f64) -> Grads {
+pub(super) fn last_backward(x: &[f32], w: &[f32], g: &[f32], c: usize, eps: f64) -> Grads {
     let mut dx = vec![0f32; x.len()];
     let chunk = c * rows_per_task(c);
     let zero = || (vec![0f64; c], vec![0f64; c]);

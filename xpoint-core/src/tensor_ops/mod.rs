@@ -27,12 +27,16 @@ mod optim;
 mod pad;
 mod params;
 mod pool;
+mod row_grads;
 mod selective_scan;
 mod shuffle;
 mod small_matmul;
 mod util;
 
-pub use activation::{drop_path, dropout, gelu, relu, silu, softmax, softplus};
+pub use activation::{
+    drop_path, drop_path_scales, dropout, gelu, gelu_backward_in_place, relu, silu, softmax,
+    softplus,
+};
 pub use bias::add_bias;
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
@@ -45,6 +49,7 @@ pub use optim::{Adam, AdamConfig, LrSchedule};
 pub use pad::reflection_pad2d;
 pub use params::{ParamInit, ParamStore, Scope};
 pub use pool::{max_pool2d, max_pool_nms};
+pub use row_grads::{column_sums, layer_norm_rows_backward, linear_rows_backward, InputGrad};
 pub use selective_scan::{
     cross_merge, cross_merge_channel_last, cross_scan, cross_scan_channel_last, selective_scan,
     selective_scan_reference,

@@ -256,14 +256,53 @@ impl WindowAttention {
 
     /// The qkv projection of tokens `x` (`T×C` → `T×3C`).
     fn qkv(&self, x: &Tensor) -> Result<Tensor> {
-        match (&self.qkv_b, &self.qv_bias) {
-            (Some(b), _) => linear2d(x, &self.qkv_w, Some(b)),
-            (None, Some((q, v))) => {
-                let b = Tensor::cat(&[q, &q.zeros_like()?, v], 0)?;
-                linear2d(x, &self.qkv_w, Some(&b))
-            }
-            (None, None) => linear2d(x, &self.qkv_w, None),
-        }
+        linear2d(x, &self.qkv_w, self.qkv_bias()?.as_ref())
+    }
+
+    /// The qkv projection's bias (`3C`): v1's own, v2's `(q_bias, 0, v_bias)`.
+    fn qkv_bias(&self) -> Result<Option<Tensor>> {
+        Ok(match (&self.qkv_b, &self.qv_bias) {
+            (Some(b), _) => Some(b.clone()),
+            (None, Some((q, v))) => Some(Tensor::cat(&[q, &q.zeros_like()?, v], 0)?),
+            (None, None) => None,
+        })
+    }
+
+    /// The per-head logit scale `h`: v2's `exp(min(τ, ln 100))`, v1's `d^−½`.
+    fn head_scale(&self) -> Result<Tensor> {
+        Ok(match &self.logit_scale {
+            Some(ls) => ls.minimum(100f64.ln())?.exp()?.flatten_all()?,
+            None => Tensor::full(
+                ((self.dim / self.heads) as f32).powf(-0.5),
+                self.heads,
+                self.qkv_w.device(),
+            )?,
+        })
+    }
+
+    /// What the whole-block training op takes of this layer for a `w×w` window: the qkv
+    /// weight and bias (zeros when the layer has none), the projection's weight and bias, the
+    /// per-head bias and logit scale as one `h·N·N + h` tensor, and the cosine `eps` (v2).
+    pub(crate) fn op_inputs(&self, w: usize) -> Result<([Tensor; 4], Tensor, Option<f32>)> {
+        let qkv_b = match self.qkv_bias()? {
+            Some(b) => b,
+            None => Tensor::zeros(3 * self.dim, self.qkv_w.dtype(), self.qkv_w.device())?,
+        };
+        let extras = Tensor::cat(
+            &[self.position_bias(w)?.flatten_all()?, self.head_scale()?],
+            0,
+        )?;
+        let eps = self.logit_scale.as_ref().map(|_| COSINE_EPS);
+        Ok((
+            [
+                self.qkv_w.clone(),
+                qkv_b,
+                self.proj_w.clone(),
+                self.proj_b.clone(),
+            ],
+            extras,
+            eps,
+        ))
     }
 
     /// The inference path, with no autograd graph: attends within the `w×w` windows of the
@@ -318,10 +357,7 @@ impl WindowAttention {
         let qkv = self
             .qkv(&x.reshape((b * h * w, c))?)?
             .reshape((b, h, w, 3 * c))?;
-        let scale = match &self.logit_scale {
-            Some(ls) => ls.minimum(100f64.ln())?.exp()?.flatten_all()?,
-            None => Tensor::full(((c / self.heads) as f32).powf(-0.5), self.heads, x.device())?,
-        };
+        let scale = self.head_scale()?;
         let op = WindowAttnCore {
             geometry: g,
             cosine_eps: self.logit_scale.as_ref().map(|_| COSINE_EPS),

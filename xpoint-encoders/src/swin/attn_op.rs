@@ -316,7 +316,7 @@ impl CustomOp3 for WindowAttnCore {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         self.check(qkv_t.dims(), bias_t.dims(), scale_t.dims())?;
-        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
+        let (n, heads) = (self.n(), self.geometry.heads);
         let (qkv_t, bias_t, scale_t) = (
             qkv_t.contiguous()?,
             bias_t.contiguous()?,
@@ -330,7 +330,34 @@ impl CustomOp3 for WindowAttnCore {
         );
         let grad_v = view(&grad, "output gradient")?;
         let inputs = (qkv_v.as_slice(), bias_v.as_slice(), scale_v.as_slice());
-        let gout = grad_v.as_slice();
+        let (dqkv, dbias, dscale) = self.backward_slices(inputs, grad_v.as_slice())?;
+        let dev = qkv_t.device();
+        Ok((
+            Some(Tensor::from_vec(dqkv, qkv_t.shape(), dev)?),
+            Some(Tensor::from_vec(dbias, (heads, n, n), dev)?),
+            Some(Tensor::from_vec(dscale, scale_t.shape(), dev)?),
+        ))
+    }
+}
+
+impl WindowAttnCore {
+    /// The backward pass on plain data: the gradients of qkv (on the grid), bias and scale for
+    /// the output gradient `gout`, probabilities recomputed per window and head.
+    pub(crate) fn backward_slices(
+        &self,
+        inputs: (&[f32], &[f32], &[f32]),
+        gout: &[f32],
+    ) -> candle_core::Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+        self.check_geometry()?;
+        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
+        let g = &self.geometry;
+        if inputs.0.len() != g.b * g.h * g.w * 3 * g.c
+            || inputs.1.len() != heads * n * n
+            || inputs.2.len() != heads
+            || gout.len() != g.b * g.h * g.w * g.c
+        {
+            return Err(msg("input sizes"));
+        }
         let mut dbuf = vec![0f32; self.windows() * heads * n * 3 * d];
         // Per worker: the bias and scale gradients summed over its tasks, and its scratch.
         let (dbias, dscale) = dbuf
@@ -368,17 +395,8 @@ impl CustomOp3 for WindowAttnCore {
                     Ok((a, x))
                 },
             )?;
-        let dev = qkv_t.device();
-        let dscale: Vec<f32> = dscale.iter().map(|&v| v as f32).collect();
-        Ok((
-            Some(Tensor::from_vec(
-                self.scatter(&dbuf, 3),
-                qkv_t.shape(),
-                dev,
-            )?),
-            Some(Tensor::from_vec(dbias, (heads, n, n), dev)?),
-            Some(Tensor::from_vec(dscale, scale_t.shape(), dev)?),
-        ))
+        let dscale = dscale.iter().map(|&v| v as f32).collect();
+        Ok((self.scatter(&dbuf, 3), dbias, dscale))
     }
 }
 

@@ -15,12 +15,14 @@ use std::sync::Mutex;
 use candle_core::{DType, Device, Tensor};
 use rand::rngs::StdRng;
 use xpoint_core::tensor_ops::{
-    add_rows, drop_path, gelu, gelu_in_place, layer_norm, layer_norm_rows, linear_rows, F32View,
-    ParamInit, Scope,
+    add_rows, drop_path, drop_path_scales, gelu, gelu_in_place, layer_norm, layer_norm_rows,
+    linear_rows, F32View, ParamInit, Scope,
 };
 use xpoint_core::Result;
 
 use super::attention::{linear2d, linear_params, WindowAttention};
+use super::attn_op::WindowAttnCore;
+use super::block_op::SwinBlockOp;
 use super::fused::{region, Geometry, MASK};
 
 /// LayerNorm epsilon of the reference.
@@ -277,13 +279,83 @@ impl SwinBlock {
         Ok(Tensor::from_vec(out, (b, h, w, c), x.device())?)
     }
 
-    /// Runs the block on `x` (`B×H×W×C`).
+    /// The training path as one op ([`super::block_op`]), for f32 CPU grids that need no
+    /// padding; stochastic depth draws its factors as [`drop_path`] does.
+    fn forward_op(&self, x: &Tensor, rng: &mut StdRng) -> Result<Tensor> {
+        let (b, h, w, c) = x.dims4()?;
+        let (ws, shift) = self.window_shift(h, w);
+        let geometry = Geometry {
+            b,
+            h,
+            w,
+            c,
+            heads: self.attn.heads(),
+            window: ws,
+            shift,
+        };
+        let ([qw, qb, pw, pb], extras, cosine_eps) = self.attn.op_inputs(ws)?;
+        let bias = |l: &(Tensor, Option<Tensor>)| match &l.1 {
+            Some(b) => Ok(b.clone()),
+            None => Tensor::zeros(l.0.dim(0)?, l.0.dtype(), l.0.device()),
+        };
+        let parts = [
+            qw,
+            qb,
+            pw,
+            pb,
+            self.norm1.0.clone(),
+            self.norm1.1.clone(),
+            self.fc1.0.clone(),
+            bias(&self.fc1)?,
+            self.fc2.0.clone(),
+            bias(&self.fc2)?,
+            self.norm2.0.clone(),
+            self.norm2.1.clone(),
+        ];
+        let flat = parts
+            .iter()
+            .map(Tensor::flatten_all)
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let packed = Tensor::cat(&flat, 0)?;
+        let p = self.drop_path;
+        if !(0.0..1.0).contains(&p) {
+            return Err(xpoint_core::Error::invalid(
+                "drop_path",
+                p,
+                "must lie in [0, 1)",
+            ));
+        }
+        let mut draw = || (p > 0.0).then(|| drop_path_scales(b, p, rng));
+        let drop = [draw(), draw()];
+        let op = SwinBlockOp::new(
+            WindowAttnCore {
+                geometry,
+                cosine_eps,
+            },
+            self.fc1.0.dim(0)?,
+            self.post_norm,
+            drop,
+        );
+        Ok(x.contiguous()?.apply_op3(&packed, &extras, op)?)
+    }
+
+    /// Runs the block on `x` (`B×H×W×C`): grids that need no padding take the inference path
+    /// or, in training on f32 CPU tensors, the one-op path; others the composed ops.
     pub(crate) fn forward(&self, x: &Tensor, train: bool, rng: &mut StdRng) -> Result<Tensor> {
         let (_, h, w, _) = x.dims4()?;
         let (ws, _) = self.window_shift(h, w);
-        if !train && h % ws == 0 && w % ws == 0 {
+        let plain = h % ws == 0 && w % ws == 0;
+        if plain && !train {
             return self.forward_eval(x);
         }
+        if plain && x.dtype() == DType::F32 && x.device().is_cpu() {
+            return self.forward_op(x, rng);
+        }
+        self.forward_composed(x, train, rng)
+    }
+
+    /// The block composed of differentiable ops (any grid, dtype and device).
+    fn forward_composed(&self, x: &Tensor, train: bool, rng: &mut StdRng) -> Result<Tensor> {
         let ln = |t: &Tensor, n: &(Tensor, Tensor)| layer_norm(t, &n.0, &n.1, LN_EPS);
         let x = if self.post_norm {
             let y = ln(&self.window_attention(x)?, &self.norm1)?;
@@ -325,6 +397,17 @@ mod tests {
         shifted: bool,
         amplitude: f32,
     ) -> (xpoint_core::tensor_ops::ParamStore, SwinBlock) {
+        random_block_with(seed, v2, shifted, amplitude, 0.0)
+    }
+
+    /// [`random_block`] with stochastic depth `drop_path`.
+    fn random_block_with(
+        seed: u64,
+        v2: bool,
+        shifted: bool,
+        amplitude: f32,
+        drop_path: f64,
+    ) -> (xpoint_core::tensor_ops::ParamStore, SwinBlock) {
         let store = xpoint_core::tensor_ops::ParamStore::new(seed);
         let spec = BlockSpec {
             dim: 12,
@@ -332,7 +415,7 @@ mod tests {
             window: 4,
             mlp_hidden: 24,
             shifted,
-            drop_path: 0.0,
+            drop_path,
             v2,
         };
         let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
@@ -357,7 +440,7 @@ mod tests {
                 let (_, block) = random_block(3, v2, shifted, 0.8);
                 let x = Tensor::rand(-1f32, 1., (2, 8, 12, 12), &Device::Cpu).unwrap();
                 let mut rng = StdRng::seed_from_u64(0);
-                let op = block.forward(&x, true, &mut rng).unwrap();
+                let op = block.forward_composed(&x, true, &mut rng).unwrap();
                 let fused = block.forward(&x, false, &mut rng).unwrap();
                 let d = (op - fused).unwrap().abs().unwrap().max_all().unwrap();
                 let d = d.to_scalar::<f32>().unwrap();
@@ -410,6 +493,54 @@ mod tests {
                         assert!(
                             (p - q).abs() <= 2e-5 * scale + 1e-6,
                             "v2 {v2} shifted {shifted} {h}×{w} {name}[{i}]: {p} vs {q}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The one-op training path against the composed ops: the output and the gradients of the
+    /// input and of every parameter, for v1 and v2, plain and shifted windows, with stochastic
+    /// depth (both paths draw the same factors from the same seed; batch 4 at rate 0.4 drops
+    /// some samples and keeps others).
+    #[test]
+    fn block_op_matches_the_composed_block_and_its_gradients() {
+        use rand::SeedableRng;
+        let dev = Device::Cpu;
+        for v2 in [false, true] {
+            for shifted in [false, true] {
+                let (store, block) = random_block_with(9, v2, shifted, 0.5, 0.4);
+                let x = candle_core::Var::rand(-1f32, 1., (4, 8, 12, 12), &dev).unwrap();
+                let r = Tensor::rand(-1f32, 1., (4, 8, 12, 12), &dev).unwrap();
+                let run = |op: bool| {
+                    let mut rng = StdRng::seed_from_u64(11);
+                    let y = if op {
+                        block.forward_op(x.as_tensor(), &mut rng)
+                    } else {
+                        block.forward_composed(x.as_tensor(), true, &mut rng)
+                    }
+                    .unwrap();
+                    let g = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                    let mut out = vec![("output".to_string(), y.flatten_all().unwrap())];
+                    let mut vars = vec![("x".to_string(), x.clone())];
+                    vars.extend(store.trainable().unwrap());
+                    for (name, v) in vars {
+                        let gv = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name}"));
+                        out.push((name, gv.flatten_all().unwrap()));
+                    }
+                    out
+                };
+                let (op, composed) = (run(true), run(false));
+                assert_eq!(op.len(), composed.len());
+                for ((name, a), (_, b)) in op.iter().zip(&composed) {
+                    let a: Vec<f32> = a.to_vec1().unwrap();
+                    let b: Vec<f32> = b.to_vec1().unwrap();
+                    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+                    for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                        assert!(
+                            (p - q).abs() <= 2e-5 * scale + 1e-6,
+                            "v2 {v2} shifted {shifted} {name}[{i}]: {p} vs {q}"
                         );
                     }
                 }

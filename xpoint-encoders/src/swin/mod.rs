@@ -16,6 +16,7 @@ mod adapter;
 mod attention;
 mod attn_op;
 mod block;
+mod block_op;
 mod config;
 mod fused;
 mod merge;

@@ -1,0 +1,252 @@
+//! Backward kernels on plain row-major data (`rows × c`, one token per row), for training ops
+//! that run a whole sequence of layers in one custom op and keep candle's autograd out of
+//! its inside (the Swin block): the linear layer, layer norm over rows and the bias column
+//! sums. Each is one parallel pass or one GEMM; the forward counterparts are in
+//! [`super::eval`].
+
+use gemm::{gemm, Parallelism};
+use rayon::prelude::*;
+
+use super::layer_norm::last_backward;
+use crate::{Error, Result};
+
+/// Rows handled by one rayon task: enough work to amortise the scheduling.
+fn rows_per_task(c: usize) -> usize {
+    (16384 / c.max(1)).max(1)
+}
+
+/// The column sums of `g` (`rows × c`): a bias's gradient.
+pub fn column_sums(g: &[f32], c: usize) -> Vec<f32> {
+    let c = c.max(1);
+    g.par_chunks(c * rows_per_task(c))
+        .map(|rows| {
+            let mut acc = vec![0f32; c];
+            for row in rows.chunks_exact(c) {
+                acc.iter_mut().zip(row).for_each(|(a, &g)| *a += g);
+            }
+            acc
+        })
+        .reduce(
+            || vec![0f32; c],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                a
+            },
+        )
+}
+
+/// What the input gradient of [`linear_rows_backward`] does with its buffer.
+#[derive(Debug)]
+pub enum InputGrad<'a> {
+    /// Not wanted.
+    Skip,
+    /// Overwritten with `g·w`.
+    Write(&'a mut [f32]),
+    /// `g·w` added to what it holds (a residual branch joining).
+    Add(&'a mut [f32]),
+}
+
+/// The gradients of `y = x·wᵀ + b` (`x` `rows × cin`, `w` `cout × cin`) for the output
+/// gradient `g` (`rows × cout`): returns `(dw, db)` (`cout × cin`, `cout`) and writes or adds
+/// `dx = g·w` as `dx` asks.
+pub fn linear_rows_backward(
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    g: &[f32],
+    dx: InputGrad<'_>,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let cout = w.len() / cin.max(1);
+    let rows = x.len() / cin.max(1);
+    let dx_len = match &dx {
+        InputGrad::Skip => None,
+        InputGrad::Write(d) | InputGrad::Add(d) => Some(d.len()),
+    };
+    if cin == 0
+        || cout == 0
+        || x.len() != rows * cin
+        || w.len() != cout * cin
+        || g.len() != rows * cout
+        || dx_len.is_some_and(|n| n != rows * cin)
+    {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "linear backward: input of {} values with {cin} features, weight of {}, output \
+                 gradient of {}, input gradient of {dx_len:?}",
+                x.len(),
+                w.len(),
+                g.len()
+            ),
+        });
+    }
+    let mut dw = vec![0f32; cout * cin];
+    if rows > 0 {
+        // dw = gᵀ·x: gᵀ is g read with column stride cout and row stride 1.
+        // SAFETY: dst is the cout × cin dw (column stride 1, row stride cin), lhs the cout × rows
+        // transpose of g, rhs the rows × cin x; every access lies inside its slice (sizes
+        // checked above).
+        unsafe {
+            gemm(
+                cout,
+                cin,
+                rows,
+                dw.as_mut_ptr(),
+                1,
+                cin as isize,
+                false,
+                g.as_ptr(),
+                cout as isize,
+                1,
+                x.as_ptr(),
+                1,
+                cin as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                Parallelism::Rayon(0),
+            );
+        }
+    }
+    let (dst, read_dst) = match dx {
+        InputGrad::Skip => (None, false),
+        InputGrad::Write(d) => (Some(d), false),
+        InputGrad::Add(d) => (Some(d), true),
+    };
+    if let Some(dst) = dst.filter(|_| rows > 0) {
+        // dx = g·w, rows × cout times cout × cin.
+        // SAFETY: dst is rows × cin (column stride 1, row stride cin), lhs the rows × cout g,
+        // rhs the cout × cin w, all row-major; sizes checked above.
+        unsafe {
+            gemm(
+                rows,
+                cin,
+                cout,
+                dst.as_mut_ptr(),
+                1,
+                cin as isize,
+                read_dst,
+                g.as_ptr(),
+                1,
+                cout as isize,
+                w.as_ptr(),
+                1,
+                cin as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                Parallelism::Rayon(0),
+            );
+        }
+    }
+    Ok((dw, column_sums(g, cout)))
+}
+
+/// The gradients of `LayerNorm(x)·w + b` over rows of `c = w.len()` for the output gradient
+/// `g`: `(dx, dw, db)`, statistics recomputed as the forward computes them.
+pub fn layer_norm_rows_backward(
+    x: &[f32],
+    w: &[f32],
+    g: &[f32],
+    eps: f64,
+) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+    let c = w.len();
+    if c == 0 || x.len() != g.len() || !x.len().is_multiple_of(c) {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "layer norm backward: {} values, weight {c}, gradient {}",
+                x.len(),
+                g.len()
+            ),
+        });
+    }
+    Ok(last_backward(x, w, g, c, eps))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::tensor_ops::{layer_norm, Linear};
+    use candle_core::{Device, Tensor, Var};
+
+    fn vec_of(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (i, (p, q)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (p - q).abs() <= tol * (1.0 + q.abs()),
+                "{what}[{i}]: {p} vs {q}"
+            );
+        }
+    }
+
+    /// The linear and layer-norm kernels give autograd's gradients through the layers'
+    /// differentiable ops, for an output gradient that differs at every position.
+    #[test]
+    fn linear_and_layer_norm_gradients_match_autograd() {
+        let dev = Device::Cpu;
+        let (rows, cin, cout) = (37, 11, 7);
+        let x = Var::randn(0f32, 1., (rows, cin), &dev).unwrap();
+        let w = Var::randn(0f32, 1., (cout, cin), &dev).unwrap();
+        let b = Var::randn(0f32, 1., cout, &dev).unwrap();
+        let r = Tensor::randn(0f32, 1., (rows, cout), &dev).unwrap();
+        let lin = Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone())).unwrap();
+        let y = lin.forward(x.as_tensor()).unwrap();
+        let grads = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let (xs, ws, gs) = (vec_of(x.as_tensor()), vec_of(w.as_tensor()), vec_of(&r));
+        let want_dx = vec_of(grads.get(x.as_tensor()).unwrap());
+        let mut dx = vec![0f32; rows * cin];
+        let (dw, db) = linear_rows_backward(&xs, cin, &ws, &gs, InputGrad::Write(&mut dx)).unwrap();
+        assert_close(&dx, &want_dx, 1e-5, "dx");
+        assert_close(&dw, &vec_of(grads.get(w.as_tensor()).unwrap()), 1e-5, "dw");
+        assert_close(&db, &vec_of(grads.get(b.as_tensor()).unwrap()), 1e-5, "db");
+        // Adding onto a residual gradient.
+        let mut acc = vec![1f32; rows * cin];
+        linear_rows_backward(&xs, cin, &ws, &gs, InputGrad::Add(&mut acc)).unwrap();
+        let shifted: Vec<f32> = want_dx.iter().map(|v| v + 1.0).collect();
+        assert_close(&acc, &shifted, 1e-5, "dx + 1");
+
+        let lw = Var::randn(1f32, 0.3, cout, &dev).unwrap();
+        let lb = Var::randn(0f32, 0.3, cout, &dev).unwrap();
+        let z = Var::randn(0f32, 2., (rows, cout), &dev).unwrap();
+        let n = layer_norm(z.as_tensor(), lw.as_tensor(), lb.as_tensor(), 1e-5).unwrap();
+        let grads = (&n * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let (dz, dlw, dlb) =
+            layer_norm_rows_backward(&vec_of(z.as_tensor()), &vec_of(lw.as_tensor()), &gs, 1e-5)
+                .unwrap();
+        assert_close(&dz, &vec_of(grads.get(z.as_tensor()).unwrap()), 1e-5, "dz");
+        assert_close(
+            &dlw,
+            &vec_of(grads.get(lw.as_tensor()).unwrap()),
+            1e-5,
+            "dlw",
+        );
+        assert_close(
+            &dlb,
+            &vec_of(grads.get(lb.as_tensor()).unwrap()),
+            1e-5,
+            "dlb",
+        );
+    }
+
+    #[test]
+    fn mismatched_sizes_are_errors() {
+        let mut dx = vec![0f32; 5];
+        let r = linear_rows_backward(
+            &[0.0; 6],
+            3,
+            &[0.0; 6],
+            &[0.0; 4],
+            InputGrad::Write(&mut dx),
+        );
+        assert!(r.is_err());
+        assert!(layer_norm_rows_backward(&[0.0; 6], &[1.0; 4], &[0.0; 6], 1e-5).is_err());
+    }
+}

@@ -1,0 +1,393 @@
+//! One Swin block (Liu et al., arXiv 2103.14030; v2 res-post-norm: arXiv 2111.09883, spec
+//! §4.3) as a single training op with an analytic backward, so that candle's autograd
+//! bookkeeping (a zeroed gradient and an add pass per op input, transposes, strided
+//! reductions) stays out of the block: every layer is one GEMM or one parallel pass each way.
+//!
+//! Shapes: input and output `B×H×W×C` (`H`, `W` multiples of the window; padded grids take
+//! the composed path); parameters packed into one vector in [`part_sizes`] order; extras the
+//! per-head bias `h×N×N` followed by the logit scale `h`.
+//! * v2: `x₁ = x + s₁·LN₁(Proj(WA(Qkv(x))))`, `y = x₁ + s₂·LN₂(Fc₂(GELU(Fc₁(x₁))))`.
+//! * v1: `x₁ = x + s₁·Proj(WA(Qkv(LN₁(x))))`, `y = x₁ + s₂·Fc₂(GELU(Fc₁(LN₂(x₁))))`.
+//!
+//! `s` are stochastic depth's per-sample factors (1 without). The forward keeps the
+//! intermediates the backward needs; the attention probabilities are recomputed per window.
+
+use std::sync::Mutex;
+
+use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
+use rayon::prelude::*;
+use xpoint_core::tensor_ops::{
+    f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows, layer_norm_rows_backward,
+    linear_rows, linear_rows_backward, F32View, InputGrad,
+};
+
+use super::attn_op::WindowAttnCore;
+use super::block::LN_EPS;
+
+/// The lengths of the packed parameters for width `c` and MLP width `m`, in their order: qkv
+/// weight and bias, projection weight and bias, norm1 weight and bias, fc1 weight and bias, fc2
+/// weight and bias, norm2 weight and bias.
+fn part_sizes(c: usize, m: usize) -> [usize; 12] {
+    [3 * c * c, 3 * c, c * c, c, c, c, m * c, m, c * m, c, c, c]
+}
+
+/// What the forward keeps for the backward (`rows × width` each).
+struct Saved {
+    qkv: Vec<f32>,
+    attn: Vec<f32>,
+    /// v2: the projection output (LN₁'s input); v1: LN₁'s output (the qkv layer's input).
+    pre1: Vec<f32>,
+    x1: Vec<f32>,
+    /// v2: the MLP output (LN₂'s input); v1: LN₂'s output (fc₁'s input).
+    pre2: Vec<f32>,
+    /// fc₁'s output and its GELU.
+    hidden: Vec<f32>,
+    act: Vec<f32>,
+}
+
+/// The block op (see the module docs).
+pub(crate) struct SwinBlockOp {
+    pub attn: WindowAttnCore,
+    pub mlp_hidden: usize,
+    pub post_norm: bool,
+    /// Stochastic depth's per-sample factors of the attention and MLP branches.
+    pub drop: [Option<Vec<f32>>; 2],
+    saved: Mutex<Option<Saved>>,
+}
+
+fn msg(m: impl std::fmt::Display) -> candle_core::Error {
+    candle_core::Error::Msg(format!("swin block: {m}"))
+}
+
+fn wrap<T>(r: xpoint_core::Result<T>) -> candle_core::Result<T> {
+    r.map_err(msg)
+}
+
+/// `out ← res + s_b·out` per sample of `per_sample` values (`s_b = 1` without factors).
+fn add_branch(out: &mut [f32], res: &[f32], scales: Option<&[f32]>, per_sample: usize) {
+    out.par_chunks_mut(per_sample.max(1))
+        .zip(res.par_chunks(per_sample.max(1)))
+        .enumerate()
+        .for_each(|(b, (o, r))| {
+            let s = scales.map_or(1.0, |s| s[b]);
+            if s == 1.0 {
+                o.iter_mut().zip(r).for_each(|(o, &r)| *o += r);
+            } else {
+                o.iter_mut().zip(r).for_each(|(o, &r)| *o = r + *o * s);
+            }
+        });
+}
+
+/// `g·s_b` per sample (a copy of `g` without factors).
+fn scale_branch(g: &[f32], scales: Option<&[f32]>, per_sample: usize) -> Vec<f32> {
+    let mut out = g.to_vec();
+    if let Some(s) = scales {
+        out.par_chunks_mut(per_sample.max(1))
+            .enumerate()
+            .for_each(|(b, o)| o.iter_mut().for_each(|v| *v *= s[b]));
+    }
+    out
+}
+
+/// `a += b`, parallel.
+fn accumulate(a: &mut [f32], b: &[f32]) {
+    a.par_chunks_mut(1 << 14)
+        .zip(b.par_chunks(1 << 14))
+        .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, &b)| *a += b));
+}
+
+/// The packed parameters split into their parts.
+fn split<'a>(p: &'a [f32], sizes: &[usize; 12]) -> candle_core::Result<[&'a [f32]; 12]> {
+    if p.len() != sizes.iter().sum::<usize>() {
+        return Err(msg(format!(
+            "{} packed parameters, expected {}",
+            p.len(),
+            sizes.iter().sum::<usize>()
+        )));
+    }
+    let mut parts = [&p[..0]; 12];
+    let mut at = 0;
+    for (part, &n) in parts.iter_mut().zip(sizes) {
+        *part = &p[at..at + n];
+        at += n;
+    }
+    Ok(parts)
+}
+
+impl SwinBlockOp {
+    pub(crate) fn new(
+        attn: WindowAttnCore,
+        mlp_hidden: usize,
+        post_norm: bool,
+        drop: [Option<Vec<f32>>; 2],
+    ) -> Self {
+        SwinBlockOp {
+            attn,
+            mlp_hidden,
+            post_norm,
+            drop,
+            saved: Mutex::new(None),
+        }
+    }
+
+    fn sizes(&self) -> [usize; 12] {
+        part_sizes(self.attn.geometry.c, self.mlp_hidden)
+    }
+
+    /// Values per sample.
+    fn per_sample(&self) -> usize {
+        let g = &self.attn.geometry;
+        g.h * g.w * g.c
+    }
+
+    /// The attention's bias and scale out of the extras.
+    fn extras<'a>(&self, e: &'a [f32]) -> candle_core::Result<(&'a [f32], &'a [f32])> {
+        let heads = self.attn.geometry.heads;
+        if e.len() < heads {
+            return Err(msg("extras shorter than the heads"));
+        }
+        Ok(e.split_at(e.len() - heads))
+    }
+
+    fn check(&self, x: &[usize]) -> candle_core::Result<()> {
+        let g = &self.attn.geometry;
+        if x != [g.b, g.h, g.w, g.c] {
+            return Err(msg(format!(
+                "input {x:?} for a {}×{}×{}×{} block",
+                g.b, g.h, g.w, g.c
+            )));
+        }
+        for d in self.drop.iter().flatten() {
+            if d.len() != g.b {
+                return Err(msg("drop-path factors per sample"));
+            }
+        }
+        Ok(())
+    }
+
+    fn forward_slices(&self, x: &[f32], p: &[f32], e: &[f32]) -> candle_core::Result<Vec<f32>> {
+        let [qw, qb, pw, pb, n1w, n1b, f1w, f1b, f2w, f2b, n2w, n2b] = split(p, &self.sizes())?;
+        let (bias, scale) = self.extras(e)?;
+        let (c, m, ps) = (self.attn.geometry.c, self.mlp_hidden, self.per_sample());
+        let (d1, d2) = (self.drop[0].as_deref(), self.drop[1].as_deref());
+        let (y, saved) = if self.post_norm {
+            let qkv = wrap(linear_rows(x, c, qw, Some(qb)))?;
+            let attn = self.attn.forward_slices((&qkv, bias, scale))?;
+            let pre1 = wrap(linear_rows(&attn, c, pw, Some(pb)))?;
+            let mut x1 = wrap(layer_norm_rows(pre1.clone(), None, n1w, n1b, LN_EPS))?;
+            add_branch(&mut x1, x, d1, ps);
+            let hidden = wrap(linear_rows(&x1, c, f1w, Some(f1b)))?;
+            let mut act = hidden.clone();
+            gelu_in_place(&mut act);
+            let pre2 = wrap(linear_rows(&act, m, f2w, Some(f2b)))?;
+            let mut y = wrap(layer_norm_rows(pre2.clone(), None, n2w, n2b, LN_EPS))?;
+            add_branch(&mut y, &x1, d2, ps);
+            let saved = Saved {
+                qkv,
+                attn,
+                pre1,
+                x1,
+                pre2,
+                hidden,
+                act,
+            };
+            (y, saved)
+        } else {
+            let pre1 = wrap(layer_norm_rows(x.to_vec(), None, n1w, n1b, LN_EPS))?;
+            let qkv = wrap(linear_rows(&pre1, c, qw, Some(qb)))?;
+            let attn = self.attn.forward_slices((&qkv, bias, scale))?;
+            let mut x1 = wrap(linear_rows(&attn, c, pw, Some(pb)))?;
+            add_branch(&mut x1, x, d1, ps);
+            let pre2 = wrap(layer_norm_rows(x1.clone(), None, n2w, n2b, LN_EPS))?;
+            let hidden = wrap(linear_rows(&pre2, c, f1w, Some(f1b)))?;
+            let mut act = hidden.clone();
+            gelu_in_place(&mut act);
+            let mut y = wrap(linear_rows(&act, m, f2w, Some(f2b)))?;
+            add_branch(&mut y, &x1, d2, ps);
+            let saved = Saved {
+                qkv,
+                attn,
+                pre1,
+                x1,
+                pre2,
+                hidden,
+                act,
+            };
+            (y, saved)
+        };
+        *self.saved.lock().map_err(|_| msg("saved state poisoned"))? = Some(saved);
+        Ok(y)
+    }
+
+    /// The gradients of the input, the packed parameters and the extras.
+    fn backward_slices(
+        &self,
+        x: &[f32],
+        p: &[f32],
+        e: &[f32],
+        gout: &[f32],
+    ) -> candle_core::Result<[Vec<f32>; 3]> {
+        let guard = self.saved.lock().map_err(|_| msg("saved state poisoned"))?;
+        let s = guard
+            .as_ref()
+            .ok_or_else(|| msg("backward before forward"))?;
+        let [qw, _, pw, _, n1w, _, f1w, _, f2w, _, n2w, _] = split(p, &self.sizes())?;
+        let (bias, scale) = self.extras(e)?;
+        let (c, m, ps) = (self.attn.geometry.c, self.mlp_hidden, self.per_sample());
+        let (d1, d2) = (self.drop[0].as_deref(), self.drop[1].as_deref());
+        let rows = x.len() / c.max(1);
+        let mut dx = gout.to_vec();
+        let mut grads: [Vec<f32>; 12] = Default::default();
+        let da = if self.post_norm {
+            let dn2 = scale_branch(gout, d2, ps);
+            let (dpre2, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.pre2, n2w, &dn2, LN_EPS))?;
+            let mut dact = vec![0f32; rows * m];
+            let (df2w, df2b) = wrap(linear_rows_backward(
+                &s.act,
+                m,
+                f2w,
+                &dpre2,
+                InputGrad::Write(&mut dact),
+            ))?;
+            gelu_backward_in_place(&s.hidden, &mut dact);
+            let (df1w, df1b) = wrap(linear_rows_backward(
+                &s.x1,
+                c,
+                f1w,
+                &dact,
+                InputGrad::Add(&mut dx),
+            ))?;
+            let dn1 = scale_branch(&dx, d1, ps);
+            let (dpre1, dn1w, dn1b) = wrap(layer_norm_rows_backward(&s.pre1, n1w, &dn1, LN_EPS))?;
+            let mut da = vec![0f32; rows * c];
+            let (dpw, dpb) = wrap(linear_rows_backward(
+                &s.attn,
+                c,
+                pw,
+                &dpre1,
+                InputGrad::Write(&mut da),
+            ))?;
+            grads[2..12]
+                .clone_from_slice(&[dpw, dpb, dn1w, dn1b, df1w, df1b, df2w, df2b, dn2w, dn2b]);
+            da
+        } else {
+            let dy2 = scale_branch(gout, d2, ps);
+            let mut dact = vec![0f32; rows * m];
+            let (df2w, df2b) = wrap(linear_rows_backward(
+                &s.act,
+                m,
+                f2w,
+                &dy2,
+                InputGrad::Write(&mut dact),
+            ))?;
+            gelu_backward_in_place(&s.hidden, &mut dact);
+            let mut dpre2 = vec![0f32; rows * c];
+            let (df1w, df1b) = wrap(linear_rows_backward(
+                &s.pre2,
+                c,
+                f1w,
+                &dact,
+                InputGrad::Write(&mut dpre2),
+            ))?;
+            let (dx1, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.x1, n2w, &dpre2, LN_EPS))?;
+            accumulate(&mut dx, &dx1);
+            let dy1 = scale_branch(&dx, d1, ps);
+            let mut da = vec![0f32; rows * c];
+            let (dpw, dpb) = wrap(linear_rows_backward(
+                &s.attn,
+                c,
+                pw,
+                &dy1,
+                InputGrad::Write(&mut da),
+            ))?;
+            grads[2..4].clone_from_slice(&[dpw, dpb]);
+            grads[6..12].clone_from_slice(&[df1w, df1b, df2w, df2b, dn2w, dn2b]);
+            da
+        };
+        let (dqkv, dbias, dscale) = self.attn.backward_slices((&s.qkv, bias, scale), &da)?;
+        if self.post_norm {
+            let (dqw, dqb) = wrap(linear_rows_backward(
+                x,
+                c,
+                qw,
+                &dqkv,
+                InputGrad::Add(&mut dx),
+            ))?;
+            grads[0..2].clone_from_slice(&[dqw, dqb]);
+        } else {
+            let mut dpre1 = vec![0f32; rows * c];
+            let (dqw, dqb) = wrap(linear_rows_backward(
+                &s.pre1,
+                c,
+                qw,
+                &dqkv,
+                InputGrad::Write(&mut dpre1),
+            ))?;
+            let (dx0, dn1w, dn1b) = wrap(layer_norm_rows_backward(x, n1w, &dpre1, LN_EPS))?;
+            accumulate(&mut dx, &dx0);
+            grads[0..2].clone_from_slice(&[dqw, dqb]);
+            grads[4..6].clone_from_slice(&[dn1w, dn1b]);
+        }
+        let mut dextras = dbias;
+        dextras.extend(dscale);
+        Ok([dx, grads.concat(), dextras])
+    }
+}
+
+fn view<'a>(t: &'a Tensor, what: &str) -> candle_core::Result<F32View<'a>> {
+    F32View::new(t, what).map_err(msg)
+}
+
+impl CustomOp3 for SwinBlockOp {
+    fn name(&self) -> &'static str {
+        "swin-block"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        self.check(l1.dims())?;
+        let name = self.name();
+        let y = self.forward_slices(
+            f32_slice(s1, l1, name)?,
+            f32_slice(s2, l2, name)?,
+            f32_slice(s3, l3, name)?,
+        )?;
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        extras: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        self.check(x.dims())?;
+        let (x, params, extras, grad) = (
+            x.contiguous()?,
+            params.contiguous()?,
+            extras.contiguous()?,
+            grad.contiguous()?,
+        );
+        let [dx, dp, de] = self.backward_slices(
+            view(&x, "input")?.as_slice(),
+            view(&params, "parameters")?.as_slice(),
+            view(&extras, "extras")?.as_slice(),
+            view(&grad, "output gradient")?.as_slice(),
+        )?;
+        let dev = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, x.shape(), dev)?),
+            Some(Tensor::from_vec(dp, params.shape(), dev)?),
+            Some(Tensor::from_vec(de, extras.shape(), dev)?),
+        ))
+    }
+}
