@@ -4,10 +4,10 @@
 //! ops compute, without an autograd graph and without one thread-pool round trip per op.
 
 use candle_core::{Layout, Storage, StorageRef, Tensor};
-use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
-use super::layer_norm::row_stats;
+use super::blas::{sgemm, Operand};
+use super::layer_norm::forward_rows;
 use crate::{Error, Result};
 
 /// A borrowed view of a contiguous f32 CPU tensor; several can be held at once.
@@ -92,35 +92,17 @@ pub fn linear_rows_into(
     if rows == 0 || cout == 0 {
         return Ok(());
     }
-    // Computed as outᵀ = w · xᵀ, the weight as gemm's left factor: gemm packs less this way,
-    // which measured 4–8 % faster on the Swin forwards than out = x · wᵀ.
-    // SAFETY: dst is the cout × rows transpose of out (column stride cout, row stride 1), lhs
-    // the cout × cin weight (1, cin), rhs the cin × rows transpose of x (column stride cin, row
-    // stride 1): every access lies inside its slice (sizes checked above).
-    unsafe {
-        gemm(
-            cout,
-            rows,
-            cin,
-            out.as_mut_ptr(),
-            cout as isize,
-            1,
-            b.is_some(),
-            w.as_ptr(),
-            1,
-            cin as isize,
-            x.as_ptr(),
-            cin as isize,
-            1,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::Rayon(0),
-        );
-    }
-    Ok(())
+    let x = Operand {
+        data: x,
+        ld: cin,
+        trans: false,
+    };
+    let w = Operand {
+        data: w,
+        ld: cin,
+        trans: true,
+    };
+    sgemm((rows, cout, cin), x, w, out, b.is_some())
 }
 
 /// `res + LayerNorm(y)·w + b` per row of `c` (Swin V2's res-post-norm), or `LayerNorm(y)·w + b`
@@ -149,17 +131,8 @@ pub fn layer_norm_rows(
     }
     let chunk = c * (8192 / c).max(1);
     y.par_chunks_mut(chunk).enumerate().for_each(|(i, yc)| {
-        let at = i * chunk;
-        for (r, yr) in yc.chunks_mut(c).enumerate() {
-            let (mean, inv) = row_stats(yr, eps);
-            for ((v, &wj), &bj) in yr.iter_mut().zip(w).zip(b) {
-                *v = (*v - mean) * inv * wj + bj;
-            }
-            if let Some(res) = res {
-                let rr = &res[at + r * c..at + (r + 1) * c];
-                yr.iter_mut().zip(rr).for_each(|(o, &v)| *o += v);
-            }
-        }
+        let res = res.map(|r| &r[i * chunk..i * chunk + yc.len()]);
+        forward_rows(yc, res, (w, b), eps);
     });
     Ok(y)
 }

@@ -10,6 +10,7 @@
 //! tensors take the kernels; others a composition of differentiable candle ops.
 
 mod channels_first;
+mod rows;
 #[cfg(test)]
 mod tests;
 
@@ -18,6 +19,7 @@ use rayon::prelude::*;
 
 use super::util::{f32_slice, with_f32};
 use crate::{Error, Result};
+pub(crate) use rows::forward_rows;
 
 /// How the normalised dimension sits in memory.
 #[derive(Clone, Copy, Debug)]
@@ -42,34 +44,10 @@ fn rows_per_task(c: usize) -> usize {
     (8192 / c.max(1)).max(1)
 }
 
-/// Mean and `1/√(var + eps)` of one row, accumulated in f64.
-pub(crate) fn row_stats(x: &[f32], eps: f64) -> (f32, f32) {
-    let n = x.len().max(1) as f64;
-    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = x
-        .iter()
-        .map(|&v| {
-            let d = v as f64 - mean;
-            d * d
-        })
-        .sum::<f64>()
-        / n;
-    (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
-}
-
 fn last_forward(x: &[f32], w: &[f32], b: &[f32], c: usize, eps: f64) -> Vec<f32> {
-    let mut y = vec![0f32; x.len()];
-    let chunk = c * rows_per_task(c);
-    y.par_chunks_mut(chunk)
-        .zip(x.par_chunks(chunk))
-        .for_each(|(yc, xc)| {
-            for (yr, xr) in yc.chunks_mut(c).zip(xc.chunks(c)) {
-                let (mean, inv) = row_stats(xr, eps);
-                for (((o, &v), &wj), &bj) in yr.iter_mut().zip(xr).zip(w).zip(b) {
-                    *o = (v - mean) * inv * wj + bj;
-                }
-            }
-        });
+    let mut y = x.to_vec();
+    y.par_chunks_mut(c * rows_per_task(c))
+        .for_each(|yc| rows::forward_rows(yc, None, (w, b), eps));
     y
 }
 
@@ -79,26 +57,16 @@ pub(super) fn last_backward(x: &[f32], w: &[f32], g: &[f32], c: usize, eps: f64)
     let mut dx = vec![0f32; x.len()];
     let chunk = c * rows_per_task(c);
     let zero = || (vec![0f64; c], vec![0f64; c]);
+    // Per task the weight and bias gradients are summed in f32 over its rows, across tasks in
+    // f64.
     let (dw, db) = dx
         .par_chunks_mut(chunk)
         .zip(x.par_chunks(chunk).zip(g.par_chunks(chunk)))
         .fold(zero, |(mut dw, mut db), (dxc, (xc, gc))| {
-            for ((dxr, xr), gr) in dxc.chunks_mut(c).zip(xc.chunks(c)).zip(gc.chunks(c)) {
-                let (mean, inv) = row_stats(xr, eps);
-                let (mut s1, mut s2) = (0f64, 0f64);
-                for ((&v, &gv), &wj) in xr.iter().zip(gr).zip(w) {
-                    let gw = (gv * wj) as f64;
-                    s1 += gw;
-                    s2 += gw * ((v - mean) * inv) as f64;
-                }
-                let (a1, a2) = ((s1 / c as f64) as f32, (s2 / c as f64) as f32);
-                for (j, ((o, &v), &gv)) in dxr.iter_mut().zip(xr).zip(gr).enumerate() {
-                    let xhat = (v - mean) * inv;
-                    *o = inv * (gv * w[j] - a1 - xhat * a2);
-                    dw[j] += (gv * xhat) as f64;
-                    db[j] += gv as f64;
-                }
-            }
+            let (mut tw, mut tb) = (vec![0f32; c], vec![0f32; c]);
+            rows::backward_rows((xc, gc, w), dxc, (&mut tw, &mut tb), eps);
+            dw.iter_mut().zip(&tw).for_each(|(a, &t)| *a += t as f64);
+            db.iter_mut().zip(&tb).for_each(|(a, &t)| *a += t as f64);
             (dw, db)
         })
         .reduce(zero, |(mut w1, mut b1), (w2, b2)| {

@@ -12,6 +12,7 @@
 
 mod activation;
 mod bias;
+mod blas;
 mod bn_train;
 mod conv;
 mod conv_block;

@@ -4,9 +4,9 @@
 //! sums. Each is one parallel pass or one GEMM; the forward counterparts are in
 //! [`super::eval`].
 
-use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
+use super::blas::{sgemm, Operand};
 use super::layer_norm::last_backward;
 use crate::{Error, Result};
 
@@ -79,68 +79,33 @@ pub fn linear_rows_backward(
             ),
         });
     }
+    let op = |data, ld, trans| Operand { data, ld, trans };
+    // dw = gᵀ·x (cout × rows times rows × cin).
     let mut dw = vec![0f32; cout * cin];
-    if rows > 0 {
-        // dw = gᵀ·x: gᵀ is g read with column stride cout and row stride 1.
-        // SAFETY: dst is the cout × cin dw (column stride 1, row stride cin), lhs the cout × rows
-        // transpose of g, rhs the rows × cin x; every access lies inside its slice (sizes
-        // checked above).
-        unsafe {
-            gemm(
-                cout,
-                cin,
-                rows,
-                dw.as_mut_ptr(),
-                1,
-                cin as isize,
-                false,
-                g.as_ptr(),
-                cout as isize,
-                1,
-                x.as_ptr(),
-                1,
-                cin as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                Parallelism::Rayon(0),
-            );
-        }
-    }
-    let (dst, read_dst) = match dx {
-        InputGrad::Skip => (None, false),
-        InputGrad::Write(d) => (Some(d), false),
-        InputGrad::Add(d) => (Some(d), true),
-    };
-    if let Some(dst) = dst.filter(|_| rows > 0) {
-        // dx = g·w, rows × cout times cout × cin.
-        // SAFETY: dst is rows × cin (column stride 1, row stride cin), lhs the rows × cout g,
-        // rhs the cout × cin w, all row-major; sizes checked above.
-        unsafe {
-            gemm(
-                rows,
-                cin,
-                cout,
-                dst.as_mut_ptr(),
-                1,
-                cin as isize,
-                read_dst,
-                g.as_ptr(),
-                1,
-                cout as isize,
-                w.as_ptr(),
-                1,
-                cin as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                Parallelism::Rayon(0),
-            );
-        }
+    sgemm(
+        (cout, cin, rows),
+        op(g, cout, true),
+        op(x, cin, false),
+        &mut dw,
+        false,
+    )?;
+    // dx = g·w (rows × cout times cout × cin).
+    match dx {
+        InputGrad::Skip => {}
+        InputGrad::Write(d) => sgemm(
+            (rows, cin, cout),
+            op(g, cout, false),
+            op(w, cin, false),
+            d,
+            false,
+        )?,
+        InputGrad::Add(d) => sgemm(
+            (rows, cin, cout),
+            op(g, cout, false),
+            op(w, cin, false),
+            d,
+            true,
+        )?,
     }
     Ok((dw, column_sums(g, cout)))
 }

@@ -1,0 +1,261 @@
+//! Row-major single-precision GEMM `C = op(A)·op(B)` (or `C += …`) for the row kernels of
+//! [`super::eval`] and [`super::row_grads`].
+//!
+//! With the `openblas` feature the product is OpenBLAS's `cblas_sgemm`, one single-threaded
+//! call per block of rows of `C`, the blocks spread over rayon's workers: OpenBLAS's own
+//! thread pool would compete with rayon's for the cores. On two AVX2 cores its kernels ran the
+//! Swin layer shapes 1.3–1.8× faster than the `gemm` crate, which is the fallback.
+
+use crate::{Error, Result};
+
+/// A row-major matrix operand: `data` with leading dimension `ld`, read transposed when
+/// `trans` (then `data` holds `op(X)ᵀ`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Operand<'a> {
+    pub data: &'a [f32],
+    pub ld: usize,
+    pub trans: bool,
+}
+
+impl Operand<'_> {
+    /// Whether `op(X)` of `rows × cols` lies inside `data`.
+    fn fits(&self, rows: usize, cols: usize) -> bool {
+        let (r, c) = if self.trans {
+            (cols, rows)
+        } else {
+            (rows, cols)
+        };
+        r == 0 || c == 0 || (self.ld >= c && (r - 1) * self.ld + c <= self.data.len())
+    }
+}
+
+/// `C (m×n, row-major, tight) = op(A)·op(B)`, or `C += op(A)·op(B)` when `accumulate`;
+/// `op(A)` is `m×k`, `op(B)` `k×n`.
+pub(crate) fn sgemm(
+    (m, n, k): (usize, usize, usize),
+    a: Operand<'_>,
+    b: Operand<'_>,
+    c: &mut [f32],
+    accumulate: bool,
+) -> Result<()> {
+    if !a.fits(m, k) || !b.fits(k, n) || c.len() != m * n {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "gemm {m}×{n}×{k}: operands of {} (ld {}) and {} (ld {}), output of {}",
+                a.data.len(),
+                a.ld,
+                b.data.len(),
+                b.ld,
+                c.len()
+            ),
+        });
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if !accumulate {
+            c.fill(0.0);
+        }
+        return Ok(());
+    }
+    imp::sgemm((m, n, k), a, b, c, accumulate);
+    Ok(())
+}
+
+#[cfg(feature = "openblas")]
+mod imp {
+    use std::os::raw::c_int;
+    use std::sync::Once;
+
+    use rayon::prelude::*;
+
+    use super::Operand;
+
+    const ROW_MAJOR: c_int = 101;
+    const NO_TRANS: c_int = 111;
+    const TRANS: c_int = 112;
+
+    #[link(name = "openblas")]
+    extern "C" {
+        fn cblas_sgemm(
+            order: c_int,
+            trans_a: c_int,
+            trans_b: c_int,
+            m: c_int,
+            n: c_int,
+            k: c_int,
+            alpha: f32,
+            a: *const f32,
+            lda: c_int,
+            b: *const f32,
+            ldb: c_int,
+            beta: f32,
+            c: *mut f32,
+            ldc: c_int,
+        );
+        fn openblas_set_num_threads(n: c_int);
+    }
+
+    static SINGLE_THREADED: Once = Once::new();
+
+    /// Multiply-adds below which one call does the whole product.
+    const SPLIT_WORK: usize = 1 << 18;
+
+    pub(super) fn sgemm(
+        (m, n, k): (usize, usize, usize),
+        a: Operand<'_>,
+        b: Operand<'_>,
+        c: &mut [f32],
+        accumulate: bool,
+    ) {
+        // SAFETY: a documented OpenBLAS entry point taking a plain integer.
+        SINGLE_THREADED.call_once(|| unsafe { openblas_set_num_threads(1) });
+        let tasks = if m * n * k < SPLIT_WORK {
+            1
+        } else {
+            rayon::current_num_threads().clamp(1, m.div_ceil(8))
+        };
+        let rows = m.div_ceil(tasks);
+        c.par_chunks_mut(rows * n)
+            .enumerate()
+            .for_each(|(i, block)| {
+                let (r0, mr) = (i * rows, block.len() / n);
+                // Rows r0.. of op(A): rows of A, or columns of the stored Aᵀ.
+                let a_at = if a.trans { r0 } else { r0 * a.ld };
+                // SAFETY: `Operand::fits` checked every operand against its slice; the block
+                // is rows r0..r0+mr of C, and op(A)'s rows r0..r0+mr start at a_at.
+                unsafe {
+                    cblas_sgemm(
+                        ROW_MAJOR,
+                        if a.trans { TRANS } else { NO_TRANS },
+                        if b.trans { TRANS } else { NO_TRANS },
+                        mr as c_int,
+                        n as c_int,
+                        k as c_int,
+                        1.0,
+                        a.data.as_ptr().add(a_at),
+                        a.ld as c_int,
+                        b.data.as_ptr(),
+                        b.ld as c_int,
+                        if accumulate { 1.0 } else { 0.0 },
+                        block.as_mut_ptr(),
+                        n as c_int,
+                    );
+                }
+            });
+    }
+}
+
+#[cfg(not(feature = "openblas"))]
+mod imp {
+    use gemm::{gemm, Parallelism};
+
+    use super::Operand;
+
+    /// Strides (column, row) of `op(X)`.
+    fn strides(x: &Operand<'_>) -> (isize, isize) {
+        if x.trans {
+            (x.ld as isize, 1)
+        } else {
+            (1, x.ld as isize)
+        }
+    }
+
+    pub(super) fn sgemm(
+        (m, n, k): (usize, usize, usize),
+        a: Operand<'_>,
+        b: Operand<'_>,
+        c: &mut [f32],
+        accumulate: bool,
+    ) {
+        // Computed as Cᵀ = op(B)ᵀ·op(A)ᵀ: with the weight as gemm's left factor gemm packs
+        // less, which measured 4–8 % faster on the Swin forwards than C = op(A)·op(B).
+        let (a_cs, a_rs) = strides(&a);
+        let (b_cs, b_rs) = strides(&b);
+        // SAFETY: dst is the n × m transpose of C (column stride n, row stride 1), lhs op(B)ᵀ
+        // and rhs op(A)ᵀ with their strides swapped; `Operand::fits` checked every access.
+        unsafe {
+            gemm(
+                n,
+                m,
+                k,
+                c.as_mut_ptr(),
+                n as isize,
+                1,
+                accumulate,
+                b.data.as_ptr(),
+                b_rs,
+                b_cs,
+                a.data.as_ptr(),
+                a_rs,
+                a_cs,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                Parallelism::Rayon(0),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// Every transpose combination, with and without accumulation, against a plain triple
+    /// loop, at a size that splits over rows.
+    #[test]
+    fn products_match_the_definition() {
+        let (m, n, k) = (67, 45, 91);
+        let val = |i: usize, s: usize| ((i * s) % 13) as f32 * 0.25 - 1.5;
+        for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
+            let a: Vec<f32> = (0..m * k).map(|i| val(i, 7)).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| val(i, 5)).collect();
+            let at = |i: usize, l: usize| if ta { a[l * m + i] } else { a[i * k + l] };
+            let bt = |l: usize, j: usize| if tb { b[j * k + l] } else { b[l * n + j] };
+            let ops = (
+                Operand {
+                    data: &a,
+                    ld: if ta { m } else { k },
+                    trans: ta,
+                },
+                Operand {
+                    data: &b,
+                    ld: if tb { k } else { n },
+                    trans: tb,
+                },
+            );
+            for accumulate in [false, true] {
+                let mut c = vec![2f32; m * n];
+                sgemm((m, n, k), ops.0, ops.1, &mut c, accumulate).unwrap();
+                for i in 0..m {
+                    for j in 0..n {
+                        let want: f32 = (0..k).map(|l| at(i, l) * bt(l, j)).sum::<f32>()
+                            + if accumulate { 2.0 } else { 0.0 };
+                        let got = c[i * n + j];
+                        assert!(
+                            (got - want).abs() < 1e-3,
+                            "{ta} {tb} {accumulate} ({i}, {j})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn operands_that_do_not_fit_are_errors() {
+        let a = [0f32; 6];
+        let op = Operand {
+            data: &a,
+            ld: 3,
+            trans: false,
+        };
+        let mut c = vec![0f32; 4];
+        assert!(sgemm((2, 2, 3), op, op, &mut c, false).is_err());
+    }
+}
