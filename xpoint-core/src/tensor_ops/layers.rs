@@ -219,11 +219,7 @@ impl Linear {
 
     /// Applies the layer to `B×in`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = x.matmul(&self.weight.t()?)?;
-        match &self.bias {
-            Some(b) => super::add_bias(&y, b),
-            None => Ok(y),
-        }
+        super::linear(x, &self.weight, self.bias.as_ref())
     }
 
     /// Input width.

@@ -23,6 +23,7 @@ pub mod gradcheck;
 mod grid_sample;
 mod layer_norm;
 mod layers;
+mod linear_op;
 mod norm;
 mod optim;
 mod pad;
@@ -45,6 +46,7 @@ pub use eval::{add_rows, gelu_in_place, layer_norm_rows, linear_rows, linear_row
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
+pub use linear_op::linear;
 pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize, relu_batch_norm_train};
 pub use optim::{Adam, AdamConfig, LrSchedule};
 pub use pad::reflection_pad2d;

@@ -16,7 +16,7 @@
 
 use candle_core::Tensor;
 use xpoint_core::tensor_ops::{
-    add_bias, l2_normalize, linear_rows, relu, softmax, F32View, ParamInit, Scope,
+    l2_normalize, linear, linear_rows, relu, softmax, F32View, ParamInit, Scope,
 };
 use xpoint_core::Result;
 
@@ -40,11 +40,7 @@ pub(crate) fn init_weight() -> ParamInit {
 
 /// Applies `x (n×in) · wᵀ (+ b)`.
 pub(crate) fn linear2d(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
-    let y = x.matmul(&w.t()?)?;
-    Ok(match b {
-        Some(b) => add_bias(&y, b)?,
-        None => y,
-    })
+    linear(x, w, b)
 }
 
 /// A linear layer's weight `out×in` (and bias `out`, zero) under `scope`.
