@@ -111,39 +111,66 @@ mod imp {
     ) {
         // SAFETY: a documented OpenBLAS entry point taking a plain integer.
         SINGLE_THREADED.call_once(|| unsafe { openblas_set_num_threads(1) });
-        let tasks = if m * n * k < SPLIT_WORK {
-            1
-        } else {
-            rayon::current_num_threads().clamp(1, m.div_ceil(8))
+        let out = Out(c.as_mut_ptr());
+        // The product of rows r0..r0+mr and columns c0..c0+nc of C.
+        let block = |r0: usize, mr: usize, c0: usize, nc: usize| {
+            // Rows r0.. of op(A) (rows of A, or columns of the stored Aᵀ) and columns c0.. of
+            // op(B) (columns of B, or rows of the stored Bᵀ).
+            let a_at = if a.trans { r0 } else { r0 * a.ld };
+            let b_at = if b.trans { c0 * b.ld } else { c0 };
+            // SAFETY: `Operand::fits` checked both operands against their slices and C holds
+            // m × n values; the blocks of the tasks below are disjoint, so no two calls write
+            // the same element, and `c` outlives them (the tasks end before this returns).
+            unsafe {
+                cblas_sgemm(
+                    ROW_MAJOR,
+                    if a.trans { TRANS } else { NO_TRANS },
+                    if b.trans { TRANS } else { NO_TRANS },
+                    mr as c_int,
+                    nc as c_int,
+                    k as c_int,
+                    1.0,
+                    a.data.as_ptr().add(a_at),
+                    a.ld as c_int,
+                    b.data.as_ptr().add(b_at),
+                    b.ld as c_int,
+                    if accumulate { 1.0 } else { 0.0 },
+                    out.at(r0 * n + c0),
+                    n as c_int,
+                );
+            }
         };
-        let rows = m.div_ceil(tasks);
-        c.par_chunks_mut(rows * n)
-            .enumerate()
-            .for_each(|(i, block)| {
-                let (r0, mr) = (i * rows, block.len() / n);
-                // Rows r0.. of op(A): rows of A, or columns of the stored Aᵀ.
-                let a_at = if a.trans { r0 } else { r0 * a.ld };
-                // SAFETY: `Operand::fits` checked every operand against its slice; the block
-                // is rows r0..r0+mr of C, and op(A)'s rows r0..r0+mr start at a_at.
-                unsafe {
-                    cblas_sgemm(
-                        ROW_MAJOR,
-                        if a.trans { TRANS } else { NO_TRANS },
-                        if b.trans { TRANS } else { NO_TRANS },
-                        mr as c_int,
-                        n as c_int,
-                        k as c_int,
-                        1.0,
-                        a.data.as_ptr().add(a_at),
-                        a.ld as c_int,
-                        b.data.as_ptr(),
-                        b.ld as c_int,
-                        if accumulate { 1.0 } else { 0.0 },
-                        block.as_mut_ptr(),
-                        n as c_int,
-                    );
+        if m * n * k < SPLIT_WORK {
+            return block(0, m, 0, n);
+        }
+        // Split the longer side of C: each task packs all of the operand along the other side,
+        // so that operand should be the smaller one.
+        let rows = m >= n;
+        let len = if rows { m } else { n };
+        let tasks = rayon::current_num_threads().clamp(1, len.div_ceil(8));
+        let step = len.div_ceil(tasks);
+        (0..tasks).into_par_iter().for_each(|t| {
+            let (s0, s1) = (t * step, ((t + 1) * step).min(len));
+            if s0 < s1 {
+                if rows {
+                    block(s0, s1 - s0, 0, n)
+                } else {
+                    block(0, m, s0, s1 - s0)
                 }
-            });
+            }
+        });
+    }
+
+    /// C's data, shared by tasks that write disjoint blocks of it.
+    struct Out(*mut f32);
+
+    // SAFETY: the tasks of one product write disjoint elements (see `sgemm`).
+    unsafe impl Sync for Out {}
+
+    impl Out {
+        fn at(&self, offset: usize) -> *mut f32 {
+            self.0.wrapping_add(offset)
+        }
     }
 }
 
@@ -207,10 +234,15 @@ mod tests {
     use super::*;
 
     /// Every transpose combination, with and without accumulation, against a plain triple
-    /// loop, at a size that splits over rows.
+    /// loop, at sizes that split over rows and over columns.
     #[test]
     fn products_match_the_definition() {
-        let (m, n, k) = (67, 45, 91);
+        for shape in [(67, 45, 91), (45, 67, 91)] {
+            check_products(shape);
+        }
+    }
+
+    fn check_products((m, n, k): (usize, usize, usize)) {
         let val = |i: usize, s: usize| ((i * s) % 13) as f32 * 0.25 - 1.5;
         for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
             let a: Vec<f32> = (0..m * k).map(|i| val(i, 7)).collect();
