@@ -430,6 +430,39 @@ mod tests {
         (store, block)
     }
 
+    /// The output `y` and the gradients of `x` and of the `vars` for the loss `Σ y·r`, named.
+    fn output_and_gradients(
+        y: Tensor,
+        r: &Tensor,
+        x: &candle_core::Var,
+        vars: Vec<(String, candle_core::Var)>,
+    ) -> Vec<(String, Vec<f32>)> {
+        let g = (&y * r).unwrap().sum_all().unwrap().backward().unwrap();
+        let mut out = vec![(
+            "output".to_string(),
+            y.flatten_all().unwrap().to_vec1().unwrap(),
+        )];
+        for (name, v) in std::iter::once(("x".to_string(), x.clone())).chain(vars) {
+            let gv = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name}"));
+            out.push((name, gv.flatten_all().unwrap().to_vec1().unwrap()));
+        }
+        out
+    }
+
+    /// Every named vector of `a` within `2e-5` of its largest magnitude in `b`.
+    fn assert_all_close(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)], case: &str) {
+        assert_eq!(a.len(), b.len());
+        for ((name, a), (_, b)) in a.iter().zip(b) {
+            let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+            for (i, (p, q)) in a.iter().zip(b).enumerate() {
+                assert!(
+                    (p - q).abs() <= 2e-5 * scale + 1e-6,
+                    "{case} {name}[{i}]: {p} vs {q}"
+                );
+            }
+        }
+    }
+
     /// The fused inference path gives the op-by-op path's output (v1 and v2, plain and shifted
     /// windows, batch 2, a non-square grid, random parameters).
     #[test]
@@ -467,35 +500,16 @@ mod tests {
                         block.window_attention_composed(x.as_tensor())
                     }
                     .unwrap();
-                    let g = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
-                    let mut out = vec![("output".to_string(), y.flatten_all().unwrap())];
-                    let mut vars = vec![("x".to_string(), x.clone())];
-                    vars.extend(
-                        store
-                            .trainable()
-                            .unwrap()
-                            .into_iter()
-                            .filter(|(n, _)| n.contains("attn")),
-                    );
-                    for (name, v) in vars {
-                        let gv = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name}"));
-                        out.push((name, gv.flatten_all().unwrap()));
-                    }
-                    out
+                    let vars = store
+                        .trainable()
+                        .unwrap()
+                        .into_iter()
+                        .filter(|(n, _)| n.contains("attn"))
+                        .collect();
+                    output_and_gradients(y, &r, &x, vars)
                 };
-                let (fused, composed) = (run(true), run(false));
-                assert_eq!(fused.len(), composed.len());
-                for ((name, a), (_, b)) in fused.iter().zip(&composed) {
-                    let a: Vec<f32> = a.to_vec1().unwrap();
-                    let b: Vec<f32> = b.to_vec1().unwrap();
-                    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-                    for (i, (p, q)) in a.iter().zip(&b).enumerate() {
-                        assert!(
-                            (p - q).abs() <= 2e-5 * scale + 1e-6,
-                            "v2 {v2} shifted {shifted} {h}×{w} {name}[{i}]: {p} vs {q}"
-                        );
-                    }
-                }
+                let case = format!("v2 {v2} shifted {shifted} {h}×{w}");
+                assert_all_close(&run(true), &run(false), &case);
             }
         }
     }
@@ -521,29 +535,10 @@ mod tests {
                         block.forward_composed(x.as_tensor(), true, &mut rng)
                     }
                     .unwrap();
-                    let g = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
-                    let mut out = vec![("output".to_string(), y.flatten_all().unwrap())];
-                    let mut vars = vec![("x".to_string(), x.clone())];
-                    vars.extend(store.trainable().unwrap());
-                    for (name, v) in vars {
-                        let gv = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name}"));
-                        out.push((name, gv.flatten_all().unwrap()));
-                    }
-                    out
+                    output_and_gradients(y, &r, &x, store.trainable().unwrap())
                 };
-                let (op, composed) = (run(true), run(false));
-                assert_eq!(op.len(), composed.len());
-                for ((name, a), (_, b)) in op.iter().zip(&composed) {
-                    let a: Vec<f32> = a.to_vec1().unwrap();
-                    let b: Vec<f32> = b.to_vec1().unwrap();
-                    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-                    for (i, (p, q)) in a.iter().zip(&b).enumerate() {
-                        assert!(
-                            (p - q).abs() <= 2e-5 * scale + 1e-6,
-                            "v2 {v2} shifted {shifted} {name}[{i}]: {p} vs {q}"
-                        );
-                    }
-                }
+                let case = format!("v2 {v2} shifted {shifted}");
+                assert_all_close(&run(true), &run(false), &case);
             }
         }
     }

@@ -96,6 +96,13 @@ fn accumulate(a: &mut [f32], b: &[f32]) {
         .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, &b)| *a += b));
 }
 
+/// Moves `parts` into `grads` from index `at`.
+fn put<const N: usize>(grads: &mut [Vec<f32>], at: usize, parts: [Vec<f32>; N]) {
+    for (slot, g) in grads[at..].iter_mut().zip(parts) {
+        *slot = g;
+    }
+}
+
 /// The packed parameters split into their parts.
 fn split<'a>(p: &'a [f32], sizes: &[usize; 12]) -> candle_core::Result<[&'a [f32]; 12]> {
     if p.len() != sizes.iter().sum::<usize>() {
@@ -170,50 +177,47 @@ impl SwinBlockOp {
         let (bias, scale) = self.extras(e)?;
         let (c, m, ps) = (self.attn.geometry.c, self.mlp_hidden, self.per_sample());
         let (d1, d2) = (self.drop[0].as_deref(), self.drop[1].as_deref());
+        let lin =
+            |v: &[f32], cin: usize, w: &[f32], b: &[f32]| wrap(linear_rows(v, cin, w, Some(b)));
+        let ln = |v: Vec<f32>, w: &[f32], b: &[f32]| wrap(layer_norm_rows(v, None, w, b, LN_EPS));
+        let fc1_gelu = |v: &[f32]| -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
+            let hidden = lin(v, c, f1w, f1b)?;
+            let mut act = hidden.clone();
+            gelu_in_place(&mut act);
+            Ok((hidden, act))
+        };
         let (y, saved) = if self.post_norm {
-            let qkv = wrap(linear_rows(x, c, qw, Some(qb)))?;
+            let qkv = lin(x, c, qw, qb)?;
             let attn = self.attn.forward_slices((&qkv, bias, scale))?;
-            let pre1 = wrap(linear_rows(&attn, c, pw, Some(pb)))?;
-            let mut x1 = wrap(layer_norm_rows(pre1.clone(), None, n1w, n1b, LN_EPS))?;
+            let pre1 = lin(&attn, c, pw, pb)?;
+            let mut x1 = ln(pre1.clone(), n1w, n1b)?;
             add_branch(&mut x1, x, d1, ps);
-            let hidden = wrap(linear_rows(&x1, c, f1w, Some(f1b)))?;
-            let mut act = hidden.clone();
-            gelu_in_place(&mut act);
-            let pre2 = wrap(linear_rows(&act, m, f2w, Some(f2b)))?;
-            let mut y = wrap(layer_norm_rows(pre2.clone(), None, n2w, n2b, LN_EPS))?;
+            let (hidden, act) = fc1_gelu(&x1)?;
+            let pre2 = lin(&act, m, f2w, f2b)?;
+            let mut y = ln(pre2.clone(), n2w, n2b)?;
             add_branch(&mut y, &x1, d2, ps);
-            let saved = Saved {
-                qkv,
-                attn,
-                pre1,
-                x1,
-                pre2,
-                hidden,
-                act,
-            };
-            (y, saved)
+            (y, [qkv, attn, pre1, x1, pre2, hidden, act])
         } else {
-            let pre1 = wrap(layer_norm_rows(x.to_vec(), None, n1w, n1b, LN_EPS))?;
-            let qkv = wrap(linear_rows(&pre1, c, qw, Some(qb)))?;
+            let pre1 = ln(x.to_vec(), n1w, n1b)?;
+            let qkv = lin(&pre1, c, qw, qb)?;
             let attn = self.attn.forward_slices((&qkv, bias, scale))?;
-            let mut x1 = wrap(linear_rows(&attn, c, pw, Some(pb)))?;
+            let mut x1 = lin(&attn, c, pw, pb)?;
             add_branch(&mut x1, x, d1, ps);
-            let pre2 = wrap(layer_norm_rows(x1.clone(), None, n2w, n2b, LN_EPS))?;
-            let hidden = wrap(linear_rows(&pre2, c, f1w, Some(f1b)))?;
-            let mut act = hidden.clone();
-            gelu_in_place(&mut act);
-            let mut y = wrap(linear_rows(&act, m, f2w, Some(f2b)))?;
+            let pre2 = ln(x1.clone(), n2w, n2b)?;
+            let (hidden, act) = fc1_gelu(&pre2)?;
+            let mut y = lin(&act, m, f2w, f2b)?;
             add_branch(&mut y, &x1, d2, ps);
-            let saved = Saved {
-                qkv,
-                attn,
-                pre1,
-                x1,
-                pre2,
-                hidden,
-                act,
-            };
-            (y, saved)
+            (y, [qkv, attn, pre1, x1, pre2, hidden, act])
+        };
+        let [qkv, attn, pre1, x1, pre2, hidden, act] = saved;
+        let saved = Saved {
+            qkv,
+            attn,
+            pre1,
+            x1,
+            pre2,
+            hidden,
+            act,
         };
         *self.saved.lock().map_err(|_| msg("saved state poisoned"))? = Some(saved);
         Ok(y)
@@ -236,97 +240,55 @@ impl SwinBlockOp {
         let (c, m, ps) = (self.attn.geometry.c, self.mlp_hidden, self.per_sample());
         let (d1, d2) = (self.drop[0].as_deref(), self.drop[1].as_deref());
         let rows = x.len() / c.max(1);
+        let lin = |v: &[f32], cin: usize, w: &[f32], g: &[f32], dv: InputGrad<'_>| {
+            wrap(linear_rows_backward(v, cin, w, g, dv))
+        };
         let mut dx = gout.to_vec();
         let mut grads: [Vec<f32>; 12] = Default::default();
         let da = if self.post_norm {
             let dn2 = scale_branch(gout, d2, ps);
             let (dpre2, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.pre2, n2w, &dn2, LN_EPS))?;
             let mut dact = vec![0f32; rows * m];
-            let (df2w, df2b) = wrap(linear_rows_backward(
-                &s.act,
-                m,
-                f2w,
-                &dpre2,
-                InputGrad::Write(&mut dact),
-            ))?;
+            let (df2w, df2b) = lin(&s.act, m, f2w, &dpre2, InputGrad::Write(&mut dact))?;
             gelu_backward_in_place(&s.hidden, &mut dact);
-            let (df1w, df1b) = wrap(linear_rows_backward(
-                &s.x1,
-                c,
-                f1w,
-                &dact,
-                InputGrad::Add(&mut dx),
-            ))?;
+            let (df1w, df1b) = lin(&s.x1, c, f1w, &dact, InputGrad::Add(&mut dx))?;
             let dn1 = scale_branch(&dx, d1, ps);
             let (dpre1, dn1w, dn1b) = wrap(layer_norm_rows_backward(&s.pre1, n1w, &dn1, LN_EPS))?;
             let mut da = vec![0f32; rows * c];
-            let (dpw, dpb) = wrap(linear_rows_backward(
-                &s.attn,
-                c,
-                pw,
-                &dpre1,
-                InputGrad::Write(&mut da),
-            ))?;
-            grads[2..12]
-                .clone_from_slice(&[dpw, dpb, dn1w, dn1b, df1w, df1b, df2w, df2b, dn2w, dn2b]);
+            let (dpw, dpb) = lin(&s.attn, c, pw, &dpre1, InputGrad::Write(&mut da))?;
+            put(
+                &mut grads,
+                2,
+                [dpw, dpb, dn1w, dn1b, df1w, df1b, df2w, df2b, dn2w, dn2b],
+            );
             da
         } else {
             let dy2 = scale_branch(gout, d2, ps);
             let mut dact = vec![0f32; rows * m];
-            let (df2w, df2b) = wrap(linear_rows_backward(
-                &s.act,
-                m,
-                f2w,
-                &dy2,
-                InputGrad::Write(&mut dact),
-            ))?;
+            let (df2w, df2b) = lin(&s.act, m, f2w, &dy2, InputGrad::Write(&mut dact))?;
             gelu_backward_in_place(&s.hidden, &mut dact);
             let mut dpre2 = vec![0f32; rows * c];
-            let (df1w, df1b) = wrap(linear_rows_backward(
-                &s.pre2,
-                c,
-                f1w,
-                &dact,
-                InputGrad::Write(&mut dpre2),
-            ))?;
+            let (df1w, df1b) = lin(&s.pre2, c, f1w, &dact, InputGrad::Write(&mut dpre2))?;
             let (dx1, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.x1, n2w, &dpre2, LN_EPS))?;
             accumulate(&mut dx, &dx1);
             let dy1 = scale_branch(&dx, d1, ps);
             let mut da = vec![0f32; rows * c];
-            let (dpw, dpb) = wrap(linear_rows_backward(
-                &s.attn,
-                c,
-                pw,
-                &dy1,
-                InputGrad::Write(&mut da),
-            ))?;
-            grads[2..4].clone_from_slice(&[dpw, dpb]);
-            grads[6..12].clone_from_slice(&[df1w, df1b, df2w, df2b, dn2w, dn2b]);
+            let (dpw, dpb) = lin(&s.attn, c, pw, &dy1, InputGrad::Write(&mut da))?;
+            put(&mut grads, 2, [dpw, dpb]);
+            put(&mut grads, 6, [df1w, df1b, df2w, df2b, dn2w, dn2b]);
             da
         };
         let (dqkv, dbias, dscale) = self.attn.backward_slices((&s.qkv, bias, scale), &da)?;
         if self.post_norm {
-            let (dqw, dqb) = wrap(linear_rows_backward(
-                x,
-                c,
-                qw,
-                &dqkv,
-                InputGrad::Add(&mut dx),
-            ))?;
-            grads[0..2].clone_from_slice(&[dqw, dqb]);
+            let (dqw, dqb) = lin(x, c, qw, &dqkv, InputGrad::Add(&mut dx))?;
+            put(&mut grads, 0, [dqw, dqb]);
         } else {
             let mut dpre1 = vec![0f32; rows * c];
-            let (dqw, dqb) = wrap(linear_rows_backward(
-                &s.pre1,
-                c,
-                qw,
-                &dqkv,
-                InputGrad::Write(&mut dpre1),
-            ))?;
+            let (dqw, dqb) = lin(&s.pre1, c, qw, &dqkv, InputGrad::Write(&mut dpre1))?;
             let (dx0, dn1w, dn1b) = wrap(layer_norm_rows_backward(x, n1w, &dpre1, LN_EPS))?;
             accumulate(&mut dx, &dx0);
-            grads[0..2].clone_from_slice(&[dqw, dqb]);
-            grads[4..6].clone_from_slice(&[dn1w, dn1b]);
+            put(&mut grads, 0, [dqw, dqb]);
+            put(&mut grads, 4, [dn1w, dn1b]);
         }
         let mut dextras = dbias;
         dextras.extend(dscale);
