@@ -14,8 +14,8 @@ use candle_core::Tensor;
 use xpoint_core::tensor_ops::{depth_to_space_dcr, layer_norm, reflection_pad2d, Scope};
 use xpoint_core::Result;
 
-use super::attention::linear2d;
 use super::block::{norm_params, LN_EPS};
+use xpoint_core::tensor_ops::linear;
 
 /// Block size of the output depth-to-space.
 pub(crate) const UNEMBED_BLOCK: usize = 4;
@@ -61,7 +61,7 @@ impl PatchEmbed {
             .permute(vec![0, 2, 4, 1, 3, 5])?
             .contiguous()?
             .reshape((b * hp * wp, self.in_chans * p * p))?;
-        let t = linear2d(&patches, &self.weight, Some(&self.bias))?;
+        let t = linear(&patches, &self.weight, Some(&self.bias))?;
         let t = layer_norm(&t, &self.norm.0, &self.norm.1, LN_EPS)?;
         Ok(t.reshape((b, hp, wp, self.embed))?)
     }

@@ -38,11 +38,6 @@ pub(crate) fn init_weight() -> ParamInit {
     ParamInit::Uniform(-b, b)
 }
 
-/// Applies `x (n×in) · wᵀ (+ b)`.
-pub(crate) fn linear2d(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
-    linear(x, w, b)
-}
-
 /// A linear layer's weight `out×in` (and bias `out`, zero) under `scope`.
 pub(crate) fn linear_params(
     scope: &Scope,
@@ -203,8 +198,8 @@ impl WindowAttention {
             } => {
                 let side = 2 * w - 1;
                 let coords = Tensor::from_vec(relative_coords_table(w), (side * side, 2), dev)?;
-                let hdn = relu(&linear2d(&coords, fc1_w, Some(fc1_b))?)?;
-                let t = linear2d(&hdn, fc2_w, None)?;
+                let hdn = relu(&linear(&coords, fc1_w, Some(fc1_b))?)?;
+                let t = linear(&hdn, fc2_w, None)?;
                 // 16·sigmoid, composed of differentiable ops.
                 let sig = (t.neg()?.exp()? + 1.0)?.recip()?;
                 ((sig * 16.0)?, w)
@@ -252,7 +247,7 @@ impl WindowAttention {
 
     /// The qkv projection of tokens `x` (`T×C` → `T×3C`).
     fn qkv(&self, x: &Tensor) -> Result<Tensor> {
-        linear2d(x, &self.qkv_w, self.qkv_bias()?.as_ref())
+        linear(x, &self.qkv_w, self.qkv_bias()?.as_ref())
     }
 
     /// The qkv projection's bias (`3C`): v1's own, v2's `(q_bias, 0, v_bias)`.
@@ -363,7 +358,7 @@ impl WindowAttention {
             &scale.contiguous()?,
             op,
         )?;
-        Ok(linear2d(
+        Ok(linear(
             &out.reshape((b * h * w, c))?,
             &self.proj_w,
             Some(&self.proj_b),
@@ -403,7 +398,7 @@ impl WindowAttention {
         }
         let attn = softmax(&attn, 3)?;
         let out = attn.matmul(&v)?.transpose(1, 2)?.reshape((bw * n, c))?;
-        Ok(linear2d(&out, &self.proj_w, Some(&self.proj_b))?.reshape((bw, n, c))?)
+        Ok(linear(&out, &self.proj_w, Some(&self.proj_b))?.reshape((bw, n, c))?)
     }
 }
 

@@ -16,11 +16,11 @@ use candle_core::{DType, Device, Tensor};
 use rand::rngs::StdRng;
 use xpoint_core::tensor_ops::{
     add_rows, drop_path, drop_path_scales, gelu, gelu_in_place, layer_norm, layer_norm_rows,
-    linear_rows, F32View, ParamInit, Scope,
+    linear, linear_rows, F32View, ParamInit, Scope,
 };
 use xpoint_core::Result;
 
-use super::attention::{linear2d, linear_params, WindowAttention};
+use super::attention::{linear_params, WindowAttention};
 use super::attn_op::WindowAttnCore;
 use super::block_op::SwinBlockOp;
 use super::fused::{region, Geometry, MASK};
@@ -223,8 +223,8 @@ impl SwinBlock {
         let dims = x.dims().to_vec();
         let c = dims[dims.len() - 1];
         let x2 = x.reshape((x.elem_count() / c, c))?;
-        let hdn = gelu(&linear2d(&x2, &self.fc1.0, self.fc1.1.as_ref())?)?;
-        Ok(linear2d(&hdn, &self.fc2.0, self.fc2.1.as_ref())?.reshape(dims)?)
+        let hdn = gelu(&linear(&x2, &self.fc1.0, self.fc1.1.as_ref())?)?;
+        Ok(linear(&hdn, &self.fc2.0, self.fc2.1.as_ref())?.reshape(dims)?)
     }
 
     /// The inference path of [`Self::forward`] on token rows, for grids that need no padding:

@@ -17,8 +17,8 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use xpoint_core::tensor_ops::{
-    f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows, layer_norm_rows_backward,
-    linear_rows, linear_rows_backward, F32View, InputGrad,
+    add_rows, f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows,
+    layer_norm_rows_backward, linear_rows, linear_rows_backward, F32View, InputGrad,
 };
 
 use super::attn_op::WindowAttnCore;
@@ -87,13 +87,6 @@ fn scale_branch(g: &[f32], scales: Option<&[f32]>, per_sample: usize) -> Vec<f32
             .for_each(|(b, o)| o.iter_mut().for_each(|v| *v *= s[b]));
     }
     out
-}
-
-/// `a += b`, parallel.
-fn accumulate(a: &mut [f32], b: &[f32]) {
-    a.par_chunks_mut(1 << 14)
-        .zip(b.par_chunks(1 << 14))
-        .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, &b)| *a += b));
 }
 
 /// Moves `parts` into `grads` from index `at`.
@@ -270,7 +263,7 @@ impl SwinBlockOp {
             let mut dpre2 = vec![0f32; rows * c];
             let (df1w, df1b) = lin(&s.pre2, c, f1w, &dact, InputGrad::Write(&mut dpre2))?;
             let (dx1, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.x1, n2w, &dpre2, LN_EPS))?;
-            accumulate(&mut dx, &dx1);
+            dx = wrap(add_rows(std::mem::take(&mut dx), &dx1))?;
             let dy1 = scale_branch(&dx, d1, ps);
             let mut da = vec![0f32; rows * c];
             let (dpw, dpb) = lin(&s.attn, c, pw, &dy1, InputGrad::Write(&mut da))?;
@@ -286,7 +279,7 @@ impl SwinBlockOp {
             let mut dpre1 = vec![0f32; rows * c];
             let (dqw, dqb) = lin(&s.pre1, c, qw, &dqkv, InputGrad::Write(&mut dpre1))?;
             let (dx0, dn1w, dn1b) = wrap(layer_norm_rows_backward(x, n1w, &dpre1, LN_EPS))?;
-            accumulate(&mut dx, &dx0);
+            dx = wrap(add_rows(std::mem::take(&mut dx), &dx0))?;
             put(&mut grads, 0, [dqw, dqb]);
             put(&mut grads, 4, [dn1w, dn1b]);
         }

@@ -12,8 +12,9 @@ use candle_core::Tensor;
 use xpoint_core::tensor_ops::{layer_norm, Scope};
 use xpoint_core::Result;
 
-use super::attention::{linear2d, linear_params};
+use super::attention::linear_params;
 use super::block::{norm_params, LN_EPS};
+use xpoint_core::tensor_ops::linear;
 
 /// One patch-merging layer.
 #[derive(Debug)]
@@ -48,9 +49,9 @@ impl PatchMerging {
             .reshape((b * h2 * w2, 4 * c))?;
         let ln = |t: &Tensor| layer_norm(t, &self.norm.0, &self.norm.1, LN_EPS);
         let y = if self.norm_first {
-            linear2d(&ln(&t)?, &self.reduction, None)?
+            linear(&ln(&t)?, &self.reduction, None)?
         } else {
-            ln(&linear2d(&t, &self.reduction, None)?)?
+            ln(&linear(&t, &self.reduction, None)?)?
         };
         Ok(y.reshape((b, h2, w2, 2 * c))?)
     }
