@@ -4,9 +4,9 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rand::Rng;
-use rayon::prelude::*;
 
 use super::util::{ensure_cpu_f32, f32_slice, with_f32};
+use super::vmath::{gelu_backward_from_output_in_place, gelu_in_place};
 use crate::{Error, Result};
 
 /// Above this, softplus is the identity (PyTorch's default threshold, beta 1).
@@ -147,21 +147,6 @@ pub fn relu(x: &Tensor) -> Result<Tensor> {
     Ok((x * mask)?)
 }
 
-/// The standard normal CDF `Φ(x) = (1 + erf(x/√2))/2`, with candle's erf.
-#[inline]
-fn normal_cdf(v: f32) -> f32 {
-    (candle_core::cpu::erf::erf_f32(v * std::f32::consts::FRAC_1_SQRT_2) + 1.0) * 0.5
-}
-
-/// `x·Φ(x)` with candle's arithmetic (its `gelu_erf` forward, bit for bit).
-#[inline]
-pub(crate) fn gelu_scalar(v: f32) -> f32 {
-    normal_cdf(v) * v
-}
-
-/// Elements per rayon task of the elementwise ops.
-const CHUNK: usize = 1 << 14;
-
 struct Gelu;
 
 impl CustomOp1 for Gelu {
@@ -170,43 +155,28 @@ impl CustomOp1 for Gelu {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = f32_slice(s, l, self.name())?;
-        let mut out = vec![0f32; x.len()];
-        out.par_chunks_mut(CHUNK)
-            .zip(x.par_chunks(CHUNK))
-            .for_each(|(o, x)| o.iter_mut().zip(x).for_each(|(o, &v)| *o = gelu_scalar(v)));
+        let mut out = f32_slice(s, l, self.name())?.to_vec();
+        gelu_in_place(&mut out);
         Ok((CpuStorage::F32(out), l.shape().clone()))
     }
 
     fn bwd(
         &self,
         arg: &Tensor,
-        _res: &Tensor,
+        res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
-        // d/dx x·Φ(x) = Φ(x) + x·φ(x), in one pass.
-        let (arg, grad) = (arg.contiguous()?, grad.contiguous()?);
+        // d/dx x·Φ(x) = Φ(x) + x·φ(x) in one pass, Φ(x) read off the output.
+        let (arg, res, grad) = (arg.contiguous()?, res.contiguous()?, grad.contiguous()?);
         let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
-        with_f32(&arg, self.name(), |x| gelu_backward_in_place(x, &mut out))?;
+        with_f32(&arg, self.name(), |x| {
+            with_f32(&res, self.name(), |y| {
+                gelu_backward_from_output_in_place(x, y, &mut out)
+            })
+        })??;
         Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))
     }
 }
-
-/// `g ← g·GELU′(x)` elementwise (the exact GELU's derivative `Φ(x) + x·φ(x)`), parallel;
-/// `x` and `g` have the same length.
-pub fn gelu_backward_in_place(x: &[f32], g: &mut [f32]) {
-    g.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK))
-        .for_each(|(o, x)| {
-            for (o, &v) in o.iter_mut().zip(x) {
-                let pdf = (-0.5 * v * v).exp() * INV_SQRT_2PI;
-                *o *= normal_cdf(v) + v * pdf;
-            }
-        });
-}
-
-/// `1/√(2π)`.
-const INV_SQRT_2PI: f32 = 0.398_942_3;
 
 /// GELU in its exact form `x·Φ(x) = x/2·(1 + erf(x/√2))`, PyTorch's default `nn.GELU()`
 /// (not the tanh approximation that candle's `gelu` computes). f32 CPU tensors take one

@@ -150,20 +150,11 @@ pub fn add_rows(mut a: Vec<f32>, b: &[f32]) -> Result<Vec<f32>> {
     Ok(a)
 }
 
-/// The exact (erf) GELU in place, with candle's arithmetic.
-pub fn gelu_in_place(x: &mut [f32]) {
-    x.par_chunks_mut(1 << 14).for_each(|c| {
-        for v in c {
-            *v = super::activation::gelu_scalar(*v);
-        }
-    });
-}
-
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::tensor_ops::{gelu, layer_norm};
+    use crate::tensor_ops::{gelu, gelu_in_place, layer_norm};
     use candle_core::Device;
 
     fn vec_of(t: &Tensor) -> Vec<f32> {

@@ -34,15 +34,13 @@ mod selective_scan;
 mod shuffle;
 mod small_matmul;
 mod util;
+mod vmath;
 
-pub use activation::{
-    drop_path, drop_path_scales, dropout, gelu, gelu_backward_in_place, relu, silu, softmax,
-    softplus,
-};
+pub use activation::{drop_path, drop_path_scales, dropout, gelu, relu, silu, softmax, softplus};
 pub use bias::add_bias;
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
-pub use eval::{add_rows, gelu_in_place, layer_norm_rows, linear_rows, linear_rows_into, F32View};
+pub use eval::{add_rows, layer_norm_rows, linear_rows, linear_rows_into, F32View};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
@@ -58,5 +56,9 @@ pub use selective_scan::{
     selective_scan_reference,
 };
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};
-pub use small_matmul::matmul_small;
+pub use small_matmul::{matmul_small, matmul_small_tn};
 pub use util::f32_slice;
+pub use vmath::{
+    exp_in_place, exp_shifted_sum, gelu_backward_from_output_in_place, gelu_backward_in_place,
+    gelu_in_place,
+};

@@ -16,6 +16,26 @@ pub fn matmul_small(
     rhs: &[f32],
     (m, n, k): (usize, usize, usize),
 ) -> Result<()> {
+    run::<false>(dst, lhs, rhs, (m, n, k))
+}
+
+/// `dst (m×n) = lhsᵀ · rhs (k×n)` for `lhs` stored row-major as `k×m`: the product with a
+/// transposed left factor without a transposed copy (the tiles read `lhs` down its rows).
+pub fn matmul_small_tn(
+    dst: &mut [f32],
+    lhs: &[f32],
+    rhs: &[f32],
+    (m, n, k): (usize, usize, usize),
+) -> Result<()> {
+    run::<true>(dst, lhs, rhs, (m, n, k))
+}
+
+fn run<const TL: bool>(
+    dst: &mut [f32],
+    lhs: &[f32],
+    rhs: &[f32],
+    (m, n, k): (usize, usize, usize),
+) -> Result<()> {
     if dst.len() != m * n || lhs.len() != m * k || rhs.len() != k * n {
         return Err(Error::SizeMismatch {
             what: format!(
@@ -29,17 +49,34 @@ pub fn matmul_small(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has the features the function is compiled for.
-        unsafe { product_fma(dst, lhs, rhs, m, n, k) };
+        unsafe { product_fma::<TL>(dst, lhs, rhs, m, n, k) };
         return Ok(());
     }
-    product::<false>(dst, lhs, rhs, m, n, k);
+    product::<false, TL>(dst, lhs, rhs, m, n, k);
     Ok(())
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn product_fma(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, n: usize, k: usize) {
-    product::<true>(dst, lhs, rhs, m, n, k);
+fn product_fma<const TL: bool>(
+    dst: &mut [f32],
+    lhs: &[f32],
+    rhs: &[f32],
+    m: usize,
+    n: usize,
+    k: usize,
+) {
+    product::<true, TL>(dst, lhs, rhs, m, n, k);
+}
+
+/// Element `(i, kk)` of the left factor (`m×k`, stored transposed when `TL`).
+#[inline(always)]
+fn at<const TL: bool>(lhs: &[f32], i: usize, kk: usize, m: usize, k: usize) -> f32 {
+    if TL {
+        lhs[kk * m + i]
+    } else {
+        lhs[i * k + kk]
+    }
 }
 
 #[inline(always)]
@@ -52,7 +89,7 @@ fn madd<const FMA: bool>(a: f32, b: f32, acc: f32) -> f32 {
 }
 
 #[inline(always)]
-fn product<const FMA: bool>(
+fn product<const FMA: bool, const TL: bool>(
     dst: &mut [f32],
     lhs: &[f32],
     rhs: &[f32],
@@ -67,7 +104,7 @@ fn product<const FMA: bool>(
             for kk in 0..k {
                 let r = &rhs[kk * n + j0..kk * n + j0 + NR];
                 for (ii, row) in acc.iter_mut().enumerate() {
-                    let a = lhs[(i0 + ii) * k + kk];
+                    let a = at::<TL>(lhs, i0 + ii, kk, m, k);
                     for (o, &b) in row.iter_mut().zip(r) {
                         *o = madd::<FMA>(a, b, *o);
                     }
@@ -80,28 +117,27 @@ fn product<const FMA: bool>(
         }
         // The columns past the last full tile.
         for ii in i0..i0 + MR {
-            edge::<FMA>(dst, lhs, rhs, (ii, nt..n), n, k);
+            edge::<FMA, TL>(dst, lhs, rhs, (ii, nt..n), (m, n, k));
         }
     }
     for ii in mt..m {
-        edge::<FMA>(dst, lhs, rhs, (ii, 0..n), n, k);
+        edge::<FMA, TL>(dst, lhs, rhs, (ii, 0..n), (m, n, k));
     }
 }
 
 /// Row `i`, columns `cols` of the product, one at a time.
 #[inline(always)]
-fn edge<const FMA: bool>(
+fn edge<const FMA: bool, const TL: bool>(
     dst: &mut [f32],
     lhs: &[f32],
     rhs: &[f32],
     (i, cols): (usize, std::ops::Range<usize>),
-    n: usize,
-    k: usize,
+    (m, n, k): (usize, usize, usize),
 ) {
     for j in cols {
         let mut acc = 0f32;
         for kk in 0..k {
-            acc = madd::<FMA>(lhs[i * k + kk], rhs[kk * n + j], acc);
+            acc = madd::<FMA>(at::<TL>(lhs, i, kk, m, k), rhs[kk * n + j], acc);
         }
         dst[i * n + j] = acc;
     }
@@ -129,13 +165,24 @@ mod tests {
             let mut dst = vec![f32::NAN; m * n];
             matmul_small(&mut dst, &lhs, &rhs, (m, n, k)).unwrap_or_else(|e| panic!("{e}"));
             let mut generic = vec![f32::NAN; m * n];
-            product::<false>(&mut generic, &lhs, &rhs, m, n, k);
+            product::<false, false>(&mut generic, &lhs, &rhs, m, n, k);
+            // The same product from the stored transpose of the left factor.
+            let mut lhs_t = vec![0f32; m * k];
+            for i in 0..m {
+                for t in 0..k {
+                    lhs_t[t * m + i] = lhs[i * k + t];
+                }
+            }
+            let mut tn = vec![f32::NAN; m * n];
+            matmul_small_tn(&mut tn, &lhs_t, &rhs, (m, n, k)).unwrap_or_else(|e| panic!("{e}"));
+            let mut tn_generic = vec![f32::NAN; m * n];
+            product::<false, true>(&mut tn_generic, &lhs_t, &rhs, m, n, k);
             for i in 0..m {
                 for j in 0..n {
                     let want: f64 = (0..k)
                         .map(|t| f64::from(lhs[i * k + t]) * f64::from(rhs[t * n + j]))
                         .sum();
-                    for got in [dst[i * n + j], generic[i * n + j]] {
+                    for got in [&dst, &generic, &tn, &tn_generic].map(|v| v[i * n + j]) {
                         assert!(
                             (f64::from(got) - want).abs() < 1e-4,
                             "{m}×{n}×{k} at {i},{j}"
@@ -145,5 +192,6 @@ mod tests {
             }
         }
         assert!(matmul_small(&mut [0.0; 3], &[0.0; 2], &[0.0; 2], (1, 2, 2)).is_err());
+        assert!(matmul_small_tn(&mut [0.0; 2], &[0.0; 3], &[0.0; 2], (1, 2, 2)).is_err());
     }
 }

@@ -4,20 +4,21 @@
 //! (`x / max(‖x‖, eps)`) and v1 the raw ones. The cyclic shift and the window partition are
 //! index arithmetic on the token grid and the region mask is evaluated from the token
 //! positions, so that the rolls, partition and reverse copies of the composed form (and their
-//! backward passes) disappear with its half a dozen `B'×h×N×N` intermediates; nothing of size
-//! `N×N` outlives one window, and the backward recomputes the probabilities.
+//! backward passes) disappear with its half a dozen `B'×h×N×N` intermediates. The whole-block
+//! training op keeps the probabilities `P` for the backward; this op, which the padded grids
+//! take, recomputes them per window, so that nothing of size `N×N` outlives one window.
 //!
 //! Shapes: qkv `B×H×W×3C` channel-last on the (padded) grid, each token `(q | k | v) × heads ×
 //! d`; bias `h×N×N` (`N = w²`); scale `h`; output `B×H×W×C`, each token `heads × d`.
 //!
-//! Backward, with `P` the probabilities, `S = q̂·k̂ᵀ` and `G` the output gradient of a head:
-//! `dv = Pᵀ·G`, `dL = P ⊙ (G·vᵀ − rowsum(P ⊙ G·vᵀ))`, `dbias = Σ_windows dL`,
-//! `dscale = Σ dL ⊙ S`, `dq̂ = scale·dL·k̂`, `dk̂ = scale·dLᵀ·q̂`, and through the unit rows
+//! Backward, with `P` the probabilities and `G` the output gradient of a head: `dv = Pᵀ·G`,
+//! `dL = P ⊙ (G·vᵀ − rowsum(P ⊙ G·vᵀ))`, `dbias = Σ_windows dL`, `dscale = Σ dL ⊙ (q̂·k̂ᵀ) =
+//! Σ_t q̂_t·(dL·k̂)_t`, `dq̂ = scale·dL·k̂`, `dk̂ = scale·dLᵀ·q̂`, and through the unit rows
 //! `dq = (dq̂ − q̂·(q̂·dq̂)) / ‖q‖` (`dq̂ / eps` where the norm is clamped).
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
-use xpoint_core::tensor_ops::{f32_slice, matmul_small, F32View};
+use xpoint_core::tensor_ops::{exp_shifted_sum, f32_slice, matmul_small, matmul_small_tn, F32View};
 
 use super::fused::{region, Geometry, MASK};
 
@@ -47,8 +48,7 @@ struct Scratch {
     kn: Vec<f32>,
     /// `d×N` transposes.
     t: Vec<f32>,
-    /// `N×N`: `S`, `P`, and a third for the gradients.
-    s: Vec<f32>,
+    /// `N×N`: `P` (where it is not kept), and the gradients.
     p: Vec<f32>,
     w: Vec<f32>,
     /// `N×d` products.
@@ -69,7 +69,6 @@ impl Scratch {
             qn: z(n),
             kn: z(n),
             t: z(n * d),
-            s: z(n * n),
             p: z(n * n),
             w: z(n * n),
             o: z(n * d),
@@ -155,14 +154,9 @@ impl WindowAttnCore {
         (src, id)
     }
 
-    /// Loads head `head` of window `win` into the scratch and leaves `S` in `s` and `P` in `p`.
-    fn probabilities(
-        &self,
-        sc: &mut Scratch,
-        (qkv, bias, scale): (&[f32], &[f32], &[f32]),
-        win: usize,
-        head: usize,
-    ) -> candle_core::Result<()> {
+    /// Loads head `head` of window `win` into the scratch: its tokens' grid positions and mask
+    /// regions, q and k (unit rows with their norms for v2) and v.
+    fn load(&self, sc: &mut Scratch, qkv: &[f32], win: usize, head: usize) {
         let (n, d, c) = (self.n(), self.d(), self.geometry.c);
         for t in 0..n {
             (sc.src[t], sc.ids[t]) = self.locate(win, t);
@@ -177,17 +171,27 @@ impl WindowAttnCore {
             sc.v[t * d..(t + 1) * d]
                 .copy_from_slice(&tok[2 * c + head * d..2 * c + (head + 1) * d]);
         }
+    }
+
+    /// The probabilities `P` (`N×N`) of the loaded head into `p`.
+    fn softmax(
+        &self,
+        sc: &mut Scratch,
+        p: &mut [f32],
+        (bias, scale): (&[f32], &[f32]),
+        head: usize,
+    ) -> candle_core::Result<()> {
+        let (n, d) = (self.n(), self.d());
         transpose(&mut sc.t, &sc.k, n, d);
-        matmul_small(&mut sc.s, &sc.q, &sc.t, (n, n, d)).map_err(msg)?;
+        matmul_small(p, &sc.q, &sc.t, (n, n, d)).map_err(msg)?;
         let hs = scale[head];
         let hb = &bias[head * n * n..(head + 1) * n * n];
-        for i in 0..n {
-            let row = &mut sc.p[i * n..(i + 1) * n];
-            let s = &sc.s[i * n..(i + 1) * n];
-            let b = &hb[i * n..(i + 1) * n];
-            for ((p, &s), &b) in row.iter_mut().zip(s).zip(b) {
-                *p = s * hs + b;
+        for (row, b) in p.chunks_exact_mut(n).zip(hb.chunks_exact(n)) {
+            for (p, &b) in row.iter_mut().zip(b) {
+                *p = *p * hs + b;
             }
+        }
+        for (i, row) in p.chunks_exact_mut(n).enumerate() {
             if self.geometry.shift > 0 {
                 let id = sc.ids[i];
                 for (p, &jd) in row.iter_mut().zip(&sc.ids) {
@@ -197,12 +201,11 @@ impl WindowAttnCore {
                 }
             }
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            row.iter_mut().for_each(|p| *p = (*p - max).exp());
-            let sum: f32 = row.iter().sum();
+            let inv = 1.0 / exp_shifted_sum(row, max);
             // Masked logits give subnormal probabilities, which would slow the products by an
             // order of magnitude; they are flushed to zero (as the inference path does).
             row.iter_mut().for_each(|p| {
-                let v = *p / sum;
+                let v = *p * inv;
                 *p = if v < f32::MIN_POSITIVE { 0.0 } else { v };
             });
         }
@@ -246,11 +249,13 @@ impl WindowAttnCore {
     }
 
     /// The forward pass on plain data: qkv on the grid, bias `h×N×N`, scale `h`; the output on
-    /// the grid. Shared by the inference path, which builds no autograd graph.
+    /// the grid, and with `keep` the probabilities (`windows × heads × N×N`) for
+    /// [`Self::backward_slices`]. Shared by the inference path, which builds no autograd graph.
     pub(crate) fn forward_slices(
         &self,
         inputs: (&[f32], &[f32], &[f32]),
-    ) -> candle_core::Result<Vec<f32>> {
+        keep: bool,
+    ) -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
         self.check_geometry()?;
         let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
         let g = &self.geometry;
@@ -260,17 +265,31 @@ impl WindowAttnCore {
         {
             return Err(msg("input sizes"));
         }
-        let mut buf = vec![0f32; self.windows() * heads * n * d];
+        let tasks = self.windows() * heads;
+        let mut buf = vec![0f32; tasks * n * d];
+        let mut probs = vec![0f32; if keep { tasks * n * n } else { 0 }];
+        let mut kept: Vec<Option<&mut [f32]>> = if keep {
+            probs.chunks_mut((n * n).max(1)).map(Some).collect()
+        } else {
+            (0..tasks).map(|_| None).collect()
+        };
         buf.par_chunks_mut((n * d).max(1))
+            .zip(kept.par_iter_mut())
             .enumerate()
             .try_for_each_init(
                 || Scratch::new(n, d),
-                |sc, (task, dst)| -> candle_core::Result<()> {
-                    self.probabilities(sc, inputs, task / heads, task % heads)?;
-                    matmul_small(dst, &sc.p, &sc.v, (n, d, n)).map_err(msg)
+                |sc, (task, (dst, kept))| -> candle_core::Result<()> {
+                    self.load(sc, inputs.0, task / heads, task % heads);
+                    let mut own = std::mem::take(&mut sc.p);
+                    let p = kept.as_deref_mut().unwrap_or(&mut own[..]);
+                    self.softmax(sc, p, (inputs.1, inputs.2), task % heads)?;
+                    matmul_small(dst, p, &sc.v, (n, d, n)).map_err(msg)?;
+                    sc.p = own;
+                    Ok(())
                 },
             )?;
-        Ok(self.scatter(&buf, 1))
+        drop(kept);
+        Ok((self.scatter(&buf, 1), probs))
     }
 }
 
@@ -302,7 +321,7 @@ impl CustomOp3 for WindowAttnCore {
         );
         let Geometry { b, h, w, c, .. } = self.geometry;
         Ok((
-            CpuStorage::F32(self.forward_slices(inputs)?),
+            CpuStorage::F32(self.forward_slices(inputs, false)?.0),
             Shape::from((b, h, w, c)),
         ))
     }
@@ -330,7 +349,7 @@ impl CustomOp3 for WindowAttnCore {
         );
         let grad_v = view(&grad, "output gradient")?;
         let inputs = (qkv_v.as_slice(), bias_v.as_slice(), scale_v.as_slice());
-        let (dqkv, dbias, dscale) = self.backward_slices(inputs, grad_v.as_slice())?;
+        let (dqkv, dbias, dscale) = self.backward_slices(inputs, grad_v.as_slice(), None)?;
         let dev = qkv_t.device();
         Ok((
             Some(Tensor::from_vec(dqkv, qkv_t.shape(), dev)?),
@@ -342,11 +361,13 @@ impl CustomOp3 for WindowAttnCore {
 
 impl WindowAttnCore {
     /// The backward pass on plain data: the gradients of qkv (on the grid), bias and scale for
-    /// the output gradient `gout`, probabilities recomputed per window and head.
+    /// the output gradient `gout`, with the probabilities the forward kept or, without them,
+    /// recomputed per window and head.
     pub(crate) fn backward_slices(
         &self,
         inputs: (&[f32], &[f32], &[f32]),
         gout: &[f32],
+        probs: Option<&[f32]>,
     ) -> candle_core::Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
         self.check_geometry()?;
         let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
@@ -355,6 +376,7 @@ impl WindowAttnCore {
             || inputs.1.len() != heads * n * n
             || inputs.2.len() != heads
             || gout.len() != g.b * g.h * g.w * g.c
+            || probs.is_some_and(|p| p.len() != self.windows() * heads * n * n)
         {
             return Err(msg("input sizes"));
         }
@@ -373,9 +395,10 @@ impl WindowAttnCore {
                 },
                 |(mut db, mut ds, mut sc), (task, dst)| -> candle_core::Result<_> {
                     let (wi, head) = (task / heads, task % heads);
+                    let kept = probs.map(|p| &p[task * n * n..(task + 1) * n * n]);
                     self.head_backward(
                         &mut sc,
-                        (inputs, gout),
+                        (inputs, gout, kept),
                         (wi, head),
                         (
                             dst,
@@ -400,8 +423,13 @@ impl WindowAttnCore {
     }
 }
 
-/// The inputs of the backward: qkv, bias and scale, and the output gradient.
-type BwdInputs<'a> = ((&'a [f32], &'a [f32], &'a [f32]), &'a [f32]);
+/// The inputs of the backward: qkv, bias and scale, the output gradient, and the head's kept
+/// probabilities.
+type BwdInputs<'a> = (
+    (&'a [f32], &'a [f32], &'a [f32]),
+    &'a [f32],
+    Option<&'a [f32]>,
+);
 
 impl WindowAttnCore {
     /// One head of one window: writes its q, k, v gradients into `dst` (`N×3d`, each token
@@ -409,45 +437,54 @@ impl WindowAttnCore {
     fn head_backward(
         &self,
         sc: &mut Scratch,
-        (inputs, gout): BwdInputs<'_>,
+        (inputs, gout, kept): BwdInputs<'_>,
         (win, head): (usize, usize),
         (dst, db, ds): (&mut [f32], &mut [f32], &mut f64),
     ) -> candle_core::Result<()> {
         let (n, d, c) = (self.n(), self.d(), self.geometry.c);
-        self.probabilities(sc, inputs, win, head)?;
+        self.load(sc, inputs.0, win, head);
+        let mut own = std::mem::take(&mut sc.p);
+        let p = match kept {
+            Some(p) => p,
+            None => {
+                self.softmax(sc, &mut own, (inputs.1, inputs.2), head)?;
+                &own
+            }
+        };
         for t in 0..n {
             let at = sc.src[t] * c + head * d;
             sc.g[t * d..(t + 1) * d].copy_from_slice(&gout[at..at + d]);
         }
         // dv = Pᵀ·G, into the v columns.
-        transpose(&mut sc.w, &sc.p, n, n);
-        matmul_small(&mut sc.o, &sc.w, &sc.g, (n, d, n)).map_err(msg)?;
+        matmul_small_tn(&mut sc.o, p, &sc.g, (n, d, n)).map_err(msg)?;
         for t in 0..n {
             dst[(3 * t + 2) * d..(3 * t + 3) * d].copy_from_slice(&sc.o[t * d..(t + 1) * d]);
         }
         // dP = G·vᵀ, then the softmax backward in place: dL = P ⊙ (dP − rowsum(P ⊙ dP)).
         transpose(&mut sc.t, &sc.v, n, d);
         matmul_small(&mut sc.w, &sc.g, &sc.t, (n, n, d)).map_err(msg)?;
-        let mut dscale = 0f64;
-        for i in 0..n {
-            let (w, p) = (&mut sc.w[i * n..(i + 1) * n], &sc.p[i * n..(i + 1) * n]);
+        for ((w, p), b) in
+            sc.w.chunks_exact_mut(n)
+                .zip(p.chunks_exact(n))
+                .zip(db.chunks_exact_mut(n))
+        {
             let r: f32 = w.iter().zip(p).map(|(w, p)| w * p).sum();
-            let s = &sc.s[i * n..(i + 1) * n];
-            let b = &mut db[i * n..(i + 1) * n];
-            let mut row = 0f32;
-            for (((w, &p), &s), b) in w.iter_mut().zip(p).zip(s).zip(b.iter_mut()) {
+            for ((w, &p), b) in w.iter_mut().zip(p).zip(b.iter_mut()) {
                 *w = p * (*w - r);
                 *b += *w;
-                row += *w * s;
             }
-            dscale += f64::from(row);
         }
-        *ds += dscale;
+        sc.p = own;
         let hs = inputs.2[head];
-        // dq̂ = scale·dL·k̂ and dk̂ = scale·dLᵀ·q̂, then through the unit rows.
+        // dq̂ = scale·dL·k̂ and dk̂ = scale·dLᵀ·q̂, then through the unit rows; the scale's
+        // gradient Σ dL ⊙ (q̂·k̂ᵀ) is Σ_t q̂_t·(dL·k̂)_t.
         matmul_small(&mut sc.o, &sc.w, &sc.k, (n, d, n)).map_err(msg)?;
-        transpose(&mut sc.p, &sc.w, n, n);
-        matmul_small(&mut sc.o2, &sc.p, &sc.q, (n, d, n)).map_err(msg)?;
+        matmul_small_tn(&mut sc.o2, &sc.w, &sc.q, (n, d, n)).map_err(msg)?;
+        *ds +=
+            sc.o.chunks_exact(d)
+                .zip(sc.q.chunks_exact(d))
+                .map(|(o, q)| f64::from(o.iter().zip(q).map(|(o, q)| o * q).sum::<f32>()))
+                .sum::<f64>();
         for t in 0..n {
             let rows = [
                 (

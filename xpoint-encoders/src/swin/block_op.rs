@@ -10,14 +10,14 @@
 //! * v1: `x₁ = x + s₁·Proj(WA(Qkv(LN₁(x))))`, `y = x₁ + s₂·Fc₂(GELU(Fc₁(LN₂(x₁))))`.
 //!
 //! `s` are stochastic depth's per-sample factors (1 without). The forward keeps the
-//! intermediates the backward needs; the attention probabilities are recomputed per window.
+//! intermediates the backward needs, the attention probabilities included.
 
 use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use xpoint_core::tensor_ops::{
-    add_rows, f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows,
+    add_rows, f32_slice, gelu_backward_from_output_in_place, gelu_in_place, layer_norm_rows,
     layer_norm_rows_backward, linear_rows, linear_rows_backward, F32View, InputGrad,
 };
 
@@ -35,6 +35,8 @@ fn part_sizes(c: usize, m: usize) -> [usize; 12] {
 struct Saved {
     qkv: Vec<f32>,
     attn: Vec<f32>,
+    /// The attention probabilities, `windows × heads × N×N`.
+    probs: Vec<f32>,
     /// v2: the projection output (LN₁'s input); v1: LN₁'s output (the qkv layer's input).
     pre1: Vec<f32>,
     x1: Vec<f32>,
@@ -181,7 +183,7 @@ impl SwinBlockOp {
         };
         let (y, saved) = if self.post_norm {
             let qkv = lin(x, c, qw, qb)?;
-            let attn = self.attn.forward_slices((&qkv, bias, scale))?;
+            let (attn, probs) = self.attn.forward_slices((&qkv, bias, scale), true)?;
             let pre1 = lin(&attn, c, pw, pb)?;
             let mut x1 = ln(pre1.clone(), n1w, n1b)?;
             add_branch(&mut x1, x, d1, ps);
@@ -189,23 +191,24 @@ impl SwinBlockOp {
             let pre2 = lin(&act, m, f2w, f2b)?;
             let mut y = ln(pre2.clone(), n2w, n2b)?;
             add_branch(&mut y, &x1, d2, ps);
-            (y, [qkv, attn, pre1, x1, pre2, hidden, act])
+            (y, [qkv, attn, probs, pre1, x1, pre2, hidden, act])
         } else {
             let pre1 = ln(x.to_vec(), n1w, n1b)?;
             let qkv = lin(&pre1, c, qw, qb)?;
-            let attn = self.attn.forward_slices((&qkv, bias, scale))?;
+            let (attn, probs) = self.attn.forward_slices((&qkv, bias, scale), true)?;
             let mut x1 = lin(&attn, c, pw, pb)?;
             add_branch(&mut x1, x, d1, ps);
             let pre2 = ln(x1.clone(), n2w, n2b)?;
             let (hidden, act) = fc1_gelu(&pre2)?;
             let mut y = lin(&act, m, f2w, f2b)?;
             add_branch(&mut y, &x1, d2, ps);
-            (y, [qkv, attn, pre1, x1, pre2, hidden, act])
+            (y, [qkv, attn, probs, pre1, x1, pre2, hidden, act])
         };
-        let [qkv, attn, pre1, x1, pre2, hidden, act] = saved;
+        let [qkv, attn, probs, pre1, x1, pre2, hidden, act] = saved;
         let saved = Saved {
             qkv,
             attn,
+            probs,
             pre1,
             x1,
             pre2,
@@ -243,7 +246,7 @@ impl SwinBlockOp {
             let (dpre2, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.pre2, n2w, &dn2, LN_EPS))?;
             let mut dact = vec![0f32; rows * m];
             let (df2w, df2b) = lin(&s.act, m, f2w, &dpre2, InputGrad::Write(&mut dact))?;
-            gelu_backward_in_place(&s.hidden, &mut dact);
+            gelu_backward_from_output_in_place(&s.hidden, &s.act, &mut dact);
             let (df1w, df1b) = lin(&s.x1, c, f1w, &dact, InputGrad::Add(&mut dx))?;
             let dn1 = scale_branch(&dx, d1, ps);
             let (dpre1, dn1w, dn1b) = wrap(layer_norm_rows_backward(&s.pre1, n1w, &dn1, LN_EPS))?;
@@ -259,7 +262,7 @@ impl SwinBlockOp {
             let dy2 = scale_branch(gout, d2, ps);
             let mut dact = vec![0f32; rows * m];
             let (df2w, df2b) = lin(&s.act, m, f2w, &dy2, InputGrad::Write(&mut dact))?;
-            gelu_backward_in_place(&s.hidden, &mut dact);
+            gelu_backward_from_output_in_place(&s.hidden, &s.act, &mut dact);
             let mut dpre2 = vec![0f32; rows * c];
             let (df1w, df1b) = lin(&s.pre2, c, f1w, &dact, InputGrad::Write(&mut dpre2))?;
             let (dx1, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.x1, n2w, &dpre2, LN_EPS))?;
@@ -271,7 +274,9 @@ impl SwinBlockOp {
             put(&mut grads, 6, [df1w, df1b, df2w, df2b, dn2w, dn2b]);
             da
         };
-        let (dqkv, dbias, dscale) = self.attn.backward_slices((&s.qkv, bias, scale), &da)?;
+        let (dqkv, dbias, dscale) =
+            self.attn
+                .backward_slices((&s.qkv, bias, scale), &da, Some(&s.probs))?;
         if self.post_norm {
             let (dqw, dqb) = lin(x, c, qw, &dqkv, InputGrad::Add(&mut dx))?;
             put(&mut grads, 0, [dqw, dqb]);

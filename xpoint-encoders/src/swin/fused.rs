@@ -64,5 +64,5 @@ pub(crate) fn attend(
         geometry: g,
         cosine_eps,
     };
-    Ok(op.forward_slices((qkv, bias, &scale))?)
+    Ok(op.forward_slices((qkv, bias, &scale), false)?.0)
 }
