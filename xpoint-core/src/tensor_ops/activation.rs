@@ -6,7 +6,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rand::Rng;
 
 use super::util::{ensure_cpu_f32, f32_slice, with_f32};
-use super::vmath::{gelu_backward_from_output_in_place, gelu_in_place};
+use super::vmath::{gelu_backward_in_place, gelu_in_place};
 use crate::{Error, Result};
 
 /// Above this, softplus is the identity (PyTorch's default threshold, beta 1).
@@ -171,7 +171,7 @@ impl CustomOp1 for Gelu {
         let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
         with_f32(&arg, self.name(), |x| {
             with_f32(&res, self.name(), |y| {
-                gelu_backward_from_output_in_place(x, y, &mut out)
+                gelu_backward_in_place(x, y, &mut out)
             })
         })??;
         Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))

@@ -15,9 +15,9 @@ use crate::{Error, Result};
 
 struct LinearOp;
 
-/// The output shape: `x`'s with its last dimension replaced by `out`.
-fn out_shape(x: &Layout, out: usize) -> Shape {
-    let mut dims = x.dims().to_vec();
+/// The output shape: `x`'s dimensions with the last replaced by `out`.
+fn out_shape(x: &[usize], out: usize) -> Shape {
+    let mut dims = x.to_vec();
     if let Some(last) = dims.last_mut() {
         *last = out;
     }
@@ -34,7 +34,7 @@ fn forward(
     let b = b.map(|(s, l)| f32_slice(s, l, name)).transpose()?;
     let cin = lw.dims().get(1).copied().unwrap_or(0);
     let y = linear_rows(x, cin, w, b).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-    Ok((CpuStorage::F32(y), out_shape(lx, lw.dims()[0])))
+    Ok((CpuStorage::F32(y), out_shape(lx.dims(), lw.dims()[0])))
 }
 
 /// `(dx, dw, db)` for the output gradient `grad`.
@@ -149,16 +149,12 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
         });
     }
     let rows = x.elem_count() / cin.max(1);
-    let mut dims = x.dims().to_vec();
-    if let Some(last) = dims.last_mut() {
-        *last = cout;
-    }
     let y = x.reshape((rows, cin))?.matmul(&w.t()?)?;
     let y = match b {
         Some(b) => add_bias(&y, b)?,
         None => y,
     };
-    Ok(y.reshape(dims)?)
+    Ok(y.reshape(out_shape(x.dims(), cout))?)
 }
 
 #[cfg(test)]

@@ -90,6 +90,8 @@ fn normal_cdf_one<const FMA: bool>(x: f32) -> f32 {
 /// `1/√(2π)`.
 const INV_SQRT_2PI: f32 = 0.398_942_3;
 
+/// The slice form of `exp_one`, through which the tests check it.
+#[cfg(test)]
 #[inline(always)]
 fn exp_body<const FMA: bool>(x: &mut [f32]) {
     x.iter_mut().for_each(|v| *v = exp_one::<FMA>(*v));
@@ -120,15 +122,7 @@ fn gelu_body<const FMA: bool>(x: &mut [f32]) {
 }
 
 #[inline(always)]
-fn gelu_backward_body<const FMA: bool>(x: &[f32], g: &mut [f32]) {
-    for (g, &v) in g.iter_mut().zip(x) {
-        let pdf = exp_one::<FMA>(-0.5 * v * v) * INV_SQRT_2PI;
-        *g *= madd::<FMA>(v, pdf, normal_cdf_one::<FMA>(v));
-    }
-}
-
-#[inline(always)]
-fn gelu_backward_from_output_body<const FMA: bool>(x: &[f32], y: &[f32], g: &mut [f32]) {
+fn gelu_backward_body<const FMA: bool>(x: &[f32], y: &[f32], g: &mut [f32]) {
     for ((g, &v), &out) in g.iter_mut().zip(x).zip(y) {
         // Φ(x) = GELU(x)/x, exact to an ulp or two; near 0 the quotient loses its digits.
         let cdf = if v.abs() > 1e-20 { out / v } else { 0.5 };
@@ -159,20 +153,14 @@ macro_rules! dispatch {
     };
 }
 
+#[cfg(test)]
 dispatch!(exp_run, exp_fma, exp_body, (x: &mut [f32]) -> ());
 dispatch!(exp_shifted_sum_run, exp_shifted_sum_fma, exp_shifted_sum_body,
     (x: &mut [f32], shift: f32) -> f32);
 dispatch!(gelu_run, gelu_fma, gelu_body, (x: &mut [f32]) -> ());
+
 dispatch!(gelu_backward_run, gelu_backward_fma, gelu_backward_body,
-    (x: &[f32], g: &mut [f32]) -> ());
-
-dispatch!(gelu_backward_from_output_run, gelu_backward_from_output_fma,
-    gelu_backward_from_output_body, (x: &[f32], y: &[f32], g: &mut [f32]) -> ());
-
-/// `x ← eˣ` elementwise, on the calling thread.
-pub fn exp_in_place(x: &mut [f32]) {
-    exp_run(x)
-}
+    (x: &[f32], y: &[f32], g: &mut [f32]) -> ());
 
 /// `x ← e^(x − shift)` elementwise and returns the sum of the results, on the calling thread:
 /// the numerator and denominator of a softmax row whose maximum is `shift`.
@@ -185,21 +173,14 @@ pub fn gelu_in_place(x: &mut [f32]) {
     x.par_chunks_mut(CHUNK).for_each(gelu_run);
 }
 
-/// `g ← g·GELU′(x)` elementwise (the exact GELU's derivative `Φ(x) + x·φ(x)`), parallel;
-/// `x` and `g` have the same length.
-pub fn gelu_backward_in_place(x: &[f32], g: &mut [f32]) {
-    g.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK))
-        .for_each(|(g, x)| gelu_backward_run(x, g));
-}
-
-/// As [`gelu_backward_in_place`] with the forward's output `y = GELU(x)` at hand: `Φ(x)` is
-/// then `y/x`, which leaves one `exp` per element. All three have the same length.
-pub fn gelu_backward_from_output_in_place(x: &[f32], y: &[f32], g: &mut [f32]) {
+/// `g ← g·GELU′(x)` elementwise (the exact GELU's derivative `Φ(x) + x·φ(x)`), parallel, with
+/// the forward's output `y = GELU(x)` at hand: `Φ(x)` is `y/x`, which leaves one `exp` per
+/// element. All three have the same length.
+pub fn gelu_backward_in_place(x: &[f32], y: &[f32], g: &mut [f32]) {
     g.par_chunks_mut(CHUNK)
         .zip(x.par_chunks(CHUNK))
         .zip(y.par_chunks(CHUNK))
-        .for_each(|((g, x), y)| gelu_backward_from_output_run(x, y, g));
+        .for_each(|((g, x), y)| gelu_backward_run(x, y, g));
 }
 
 #[cfg(test)]

@@ -186,12 +186,10 @@ impl WindowAttnCore {
         matmul_small(p, &sc.q, &sc.t, (n, n, d)).map_err(msg)?;
         let hs = scale[head];
         let hb = &bias[head * n * n..(head + 1) * n * n];
-        for (row, b) in p.chunks_exact_mut(n).zip(hb.chunks_exact(n)) {
+        for (i, (row, b)) in p.chunks_exact_mut(n).zip(hb.chunks_exact(n)).enumerate() {
             for (p, &b) in row.iter_mut().zip(b) {
                 *p = *p * hs + b;
             }
-        }
-        for (i, row) in p.chunks_exact_mut(n).enumerate() {
             if self.geometry.shift > 0 {
                 let id = sc.ids[i];
                 for (p, &jd) in row.iter_mut().zip(&sc.ids) {

@@ -17,7 +17,7 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use xpoint_core::tensor_ops::{
-    add_rows, f32_slice, gelu_backward_from_output_in_place, gelu_in_place, layer_norm_rows,
+    add_rows, f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows,
     layer_norm_rows_backward, linear_rows, linear_rows_backward, F32View, InputGrad,
 };
 
@@ -246,7 +246,7 @@ impl SwinBlockOp {
             let (dpre2, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.pre2, n2w, &dn2, LN_EPS))?;
             let mut dact = vec![0f32; rows * m];
             let (df2w, df2b) = lin(&s.act, m, f2w, &dpre2, InputGrad::Write(&mut dact))?;
-            gelu_backward_from_output_in_place(&s.hidden, &s.act, &mut dact);
+            gelu_backward_in_place(&s.hidden, &s.act, &mut dact);
             let (df1w, df1b) = lin(&s.x1, c, f1w, &dact, InputGrad::Add(&mut dx))?;
             let dn1 = scale_branch(&dx, d1, ps);
             let (dpre1, dn1w, dn1b) = wrap(layer_norm_rows_backward(&s.pre1, n1w, &dn1, LN_EPS))?;
@@ -262,7 +262,7 @@ impl SwinBlockOp {
             let dy2 = scale_branch(gout, d2, ps);
             let mut dact = vec![0f32; rows * m];
             let (df2w, df2b) = lin(&s.act, m, f2w, &dy2, InputGrad::Write(&mut dact))?;
-            gelu_backward_from_output_in_place(&s.hidden, &s.act, &mut dact);
+            gelu_backward_in_place(&s.hidden, &s.act, &mut dact);
             let mut dpre2 = vec![0f32; rows * c];
             let (df1w, df1b) = lin(&s.pre2, c, f1w, &dact, InputGrad::Write(&mut dpre2))?;
             let (dx1, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.x1, n2w, &dpre2, LN_EPS))?;

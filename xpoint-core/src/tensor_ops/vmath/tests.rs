@@ -79,7 +79,7 @@ fn exp_handles_the_ends_and_nan() {
     }
     // The smallest results are subnormal, not flushed.
     let mut y = [-100.0f32];
-    exp_in_place(&mut y);
+    exp_run(&mut y);
     assert!(y[0] > 0.0 && y[0] < f32::MIN_POSITIVE);
 }
 
@@ -125,9 +125,13 @@ fn gelu_matches_the_exact_formula_in_both_tails() {
 
 #[test]
 fn gelu_backward_matches_the_derivative() {
-    let xs = sweep(-9.0, 9.0, 50_001);
+    // Both tails, and the points where Φ = GELU(x)/x loses its digits.
+    let mut xs = sweep(-15.0, 15.0, 50_000);
+    xs.extend([0.0, -0.0, 1e-30, -1e-25, 1e-10, f32::MIN_POSITIVE]);
+    let mut y = xs.clone();
+    gelu_in_place(&mut y);
     let mut g = vec![1.5f32; xs.len()];
-    gelu_backward_in_place(&xs, &mut g);
+    gelu_backward_in_place(&xs, &y, &mut g);
     for (&x, &v) in xs.iter().zip(&g) {
         let x = x as f64;
         let pdf = (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
