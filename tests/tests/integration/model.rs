@@ -118,8 +118,9 @@ fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
     let cfg = config();
     let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
     let dev = Device::Cpu;
-    let a = Tensor::rand(0f32, 1.0, (2, 1, 32, 32), &dev).unwrap();
-    let b = (Tensor::rand(0f32, 1.0, (2, 1, 32, 32), &dev).unwrap() * 3.0).unwrap();
+    let a = xpoint_core::tensor_ops::seeded_uniform(1, 0f32, 1.0, (2, 1, 32, 32)).unwrap();
+    let b = (xpoint_core::tensor_ops::seeded_uniform(2, 0f32, 1.0, (2, 1, 32, 32)).unwrap() * 3.0)
+        .unwrap();
     let pair = model.forward_pair(&a, &b, true).unwrap();
     let alone = model.forward_t(&b, true).unwrap();
     // The second spectrum's outputs do not depend on the first's batch.

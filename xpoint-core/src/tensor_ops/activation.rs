@@ -260,7 +260,7 @@ mod tests {
             assert!((v - e).abs() < 1e-6);
         }
         assert!(y[1].iter().all(|v| (v - 1. / 3.).abs() < 1e-6));
-        let x = Tensor::randn(0f32, 1., (3, 4, 5), &dev).unwrap();
+        let x = crate::tensor_ops::seeded_normal(1, 0f32, 1., (3, 4, 5)).unwrap();
         for dim in 0..3 {
             let s = softmax(&x, dim).unwrap().sum(dim).unwrap();
             assert!(

@@ -96,13 +96,16 @@ mod tests {
     #[test]
     fn adds_over_rows_and_sums_the_bias_gradient() {
         let dev = Device::Cpu;
-        let y = Var::randn(0f32, 1., (3, 5, 7), &dev).unwrap();
-        let b = Var::randn(0f32, 1., 7, &dev).unwrap();
+        let y =
+            Var::from_tensor(&crate::tensor_ops::seeded_normal(1, 0f32, 1., (3, 5, 7)).unwrap())
+                .unwrap();
+        let b =
+            Var::from_tensor(&crate::tensor_ops::seeded_normal(2, 0f32, 1., 7).unwrap()).unwrap();
         let out = add_bias(y.as_tensor(), b.as_tensor()).unwrap();
         let want = y.as_tensor().broadcast_add(b.as_tensor()).unwrap();
         assert_eq!(max_abs(&out, &want), 0.0);
         // Weighted so that every position's gradient differs.
-        let wgt = Tensor::randn(0f32, 1., (3, 5, 7), &dev).unwrap();
+        let wgt = crate::tensor_ops::seeded_normal(3, 0f32, 1., (3, 5, 7)).unwrap();
         let g = out
             .mul(&wgt)
             .unwrap()

@@ -329,7 +329,6 @@ mod tests {
 
     #[test]
     fn forward_matches_candle() {
-        let dev = Device::Cpu;
         for (c, o, k, p) in [
             (3, 4, 3, 1),
             (3, 5, 3, 0),
@@ -337,8 +336,8 @@ mod tests {
             (2, 3, 3, 2),
             (2, 2, 5, 2),
         ] {
-            let x = Tensor::randn(0f32, 1., (2, c, 7, 9), &dev).unwrap();
-            let w = Tensor::randn(0f32, 1., (o, c, k, k), &dev).unwrap();
+            let x = crate::tensor_ops::seeded_normal(1, 0f32, 1., (2, c, 7, 9)).unwrap();
+            let w = crate::tensor_ops::seeded_normal(2, 0f32, 1., (o, c, k, k)).unwrap();
             let ours = conv2d(&x, &w, p, 1).unwrap();
             let theirs = x.conv2d(&w, p, 1, 1, 1).unwrap();
             assert_eq!(ours.dims(), theirs.dims());
@@ -348,10 +347,9 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        let dev = Device::Cpu;
         for (k, p) in [(3, 1), (3, 0), (1, 0)] {
-            let x = Tensor::randn(0f32, 1., (2, 3, 5, 6), &dev).unwrap();
-            let w = Tensor::randn(0f32, 1., (4, 3, k, k), &dev).unwrap();
+            let x = crate::tensor_ops::seeded_normal(3, 0f32, 1., (2, 3, 5, 6)).unwrap();
+            let w = crate::tensor_ops::seeded_normal(4, 0f32, 1., (4, 3, k, k)).unwrap();
             let wc = w.clone();
             check_gradient(|t| conv2d(t, &wc, p, 1), &x, 1e-2, 2e-3).unwrap();
             let xc = x.clone();
@@ -361,18 +359,23 @@ mod tests {
 
     #[test]
     fn gradients_match_candle_at_network_sizes() {
-        let dev = Device::Cpu;
         for (b, c, o, h, w, k, p) in [
             (2, 128, 256, 10, 12, 3, 0),
             (2, 64, 128, 16, 20, 3, 1),
             (2, 1, 64, 18, 22, 3, 0),
             (1, 64, 8, 40, 64, 3, 1),
         ] {
-            let x = candle_core::Var::randn(0f32, 1., (b, c, h, w), &dev).unwrap();
-            let k_ = candle_core::Var::randn(0f32, 0.1, (o, c, k, k), &dev).unwrap();
+            let x = candle_core::Var::from_tensor(
+                &crate::tensor_ops::seeded_normal(5, 0f32, 1., (b, c, h, w)).unwrap(),
+            )
+            .unwrap();
+            let k_ = candle_core::Var::from_tensor(
+                &crate::tensor_ops::seeded_normal(6, 0f32, 0.1, (o, c, k, k)).unwrap(),
+            )
+            .unwrap();
             let ho = h + 2 * p + 1 - k;
             let wo = w + 2 * p + 1 - k;
-            let r = Tensor::randn(0f32, 1., (b, o, ho, wo), &dev).unwrap();
+            let r = crate::tensor_ops::seeded_normal(7, 0f32, 1., (b, o, ho, wo)).unwrap();
             let ours = (conv2d(x.as_tensor(), k_.as_tensor(), p, 1).unwrap() * &r)
                 .unwrap()
                 .sum_all()

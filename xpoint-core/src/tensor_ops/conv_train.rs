@@ -265,7 +265,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::tensor_ops::gradcheck::check_gradient;
-    use candle_core::{Device, Var};
+    use candle_core::Var;
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
@@ -281,7 +281,6 @@ mod tests {
     /// Fused and composed forward and gradients (input, kernel, bias) agree.
     #[test]
     fn matches_the_composed_layers() {
-        let dev = Device::Cpu;
         // (c, o, k, conv zero padding, reflection padding)
         for (c, o, k, zp, rp) in [
             (1, 8, 3, 0, 1),
@@ -290,9 +289,16 @@ mod tests {
             (5, 4, 1, 0, 0),
             (3, 4, 3, 0, 0),
         ] {
-            let x = Var::randn(0f32, 1., (2, c, 7, 9), &dev).unwrap();
-            let w = Var::randn(0f32, 0.3, (o, c, k, k), &dev).unwrap();
-            let b = Var::randn(0f32, 0.3, o, &dev).unwrap();
+            let x = Var::from_tensor(
+                &crate::tensor_ops::seeded_normal(1, 0f32, 1., (2, c, 7, 9)).unwrap(),
+            )
+            .unwrap();
+            let w = Var::from_tensor(
+                &crate::tensor_ops::seeded_normal(2, 0f32, 0.3, (o, c, k, k)).unwrap(),
+            )
+            .unwrap();
+            let b = Var::from_tensor(&crate::tensor_ops::seeded_normal(3, 0f32, 0.3, o).unwrap())
+                .unwrap();
             let conv =
                 Conv2d::new(w.as_tensor().clone(), Some(b.as_tensor().clone()), zp, 1).unwrap();
             let fused = conv.forward_padded(x.as_tensor(), rp).unwrap();
@@ -305,7 +311,7 @@ mod tests {
             let case = format!("c{c} o{o} k{k} zp{zp} rp{rp}");
             assert_eq!(fused.dims(), composed.dims(), "{case}");
             assert!(max_diff(&fused, &composed) < 1e-4, "{case}");
-            let r = Tensor::randn(0f32, 1., fused.shape(), &dev).unwrap();
+            let r = crate::tensor_ops::seeded_normal(4, 0f32, 1., fused.shape()).unwrap();
             let gf = (&fused * &r)
                 .unwrap()
                 .sum_all()
@@ -329,10 +335,9 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        let dev = Device::Cpu;
-        let x = Tensor::randn(0f32, 1., (2, 3, 5, 6), &dev).unwrap();
-        let w = Tensor::randn(0f32, 0.5, (4, 3, 3, 3), &dev).unwrap();
-        let b = Tensor::randn(0f32, 0.5, 4, &dev).unwrap();
+        let x = crate::tensor_ops::seeded_normal(5, 0f32, 1., (2, 3, 5, 6)).unwrap();
+        let w = crate::tensor_ops::seeded_normal(6, 0f32, 0.5, (4, 3, 3, 3)).unwrap();
+        let b = crate::tensor_ops::seeded_normal(7, 0f32, 0.5, 4).unwrap();
         for (zp, rp) in [(0, 1), (1, 0)] {
             let (wc, bc) = (w.clone(), b.clone());
             check_gradient(

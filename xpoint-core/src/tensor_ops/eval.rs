@@ -173,9 +173,9 @@ mod tests {
     fn kernels_match_the_tensor_ops() {
         let dev = Device::Cpu;
         let (rows, cin, cout) = (300, 24, 40);
-        let x = Tensor::randn(0f32, 1., (rows, cin), &dev).unwrap();
-        let w = Tensor::randn(0f32, 0.3, (cout, cin), &dev).unwrap();
-        let b = Tensor::randn(0f32, 1., cout, &dev).unwrap();
+        let x = crate::tensor_ops::seeded_normal(1, 0f32, 1., (rows, cin)).unwrap();
+        let w = crate::tensor_ops::seeded_normal(2, 0f32, 0.3, (cout, cin)).unwrap();
+        let b = crate::tensor_ops::seeded_normal(3, 0f32, 1., cout).unwrap();
         let want = x
             .matmul(&w.t().unwrap())
             .unwrap()
@@ -194,8 +194,8 @@ mod tests {
         assert_eq!(buf, nobias);
         assert!(linear_rows_into(&xv, cin, &wv, None, &mut buf[1..]).is_err());
 
-        let g = Tensor::randn(1f32, 0.2, cout, &dev).unwrap();
-        let res = Tensor::randn(0f32, 1., (rows, cout), &dev).unwrap();
+        let g = crate::tensor_ops::seeded_normal(4, 1f32, 0.2, cout).unwrap();
+        let res = crate::tensor_ops::seeded_normal(5, 0f32, 1., (rows, cout)).unwrap();
         let y = Tensor::from_vec(got.clone(), (rows, cout), &dev).unwrap();
         let want = (layer_norm(&y, &g, &b, 1e-5).unwrap() + &res).unwrap();
         let (gv, rv) = (vec_of(&g), vec_of(&res));

@@ -386,8 +386,7 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        let dev = Device::Cpu;
-        let input = Tensor::randn(0f32, 1., (2, 3, 5, 6), &dev).unwrap();
+        let input = crate::tensor_ops::seeded_normal(1, 0f32, 1., (2, 3, 5, 6)).unwrap();
         // Keep grid points away from pixel boundaries so that the bilinear kinks do not fall
         // inside the finite-difference step.
         for pad in [
@@ -442,7 +441,7 @@ mod tests {
     #[test]
     fn nearest_passes_no_grid_gradient() {
         let dev = Device::Cpu;
-        let input = Tensor::randn(0f32, 1., (1, 1, 4, 4), &dev).unwrap();
+        let input = crate::tensor_ops::seeded_normal(2, 0f32, 1., (1, 1, 4, 4)).unwrap();
         let grid =
             Var::from_tensor(&Tensor::zeros((1, 2, 2, 2), candle_core::DType::F32, &dev).unwrap())
                 .unwrap();

@@ -171,11 +171,14 @@ mod tests {
     /// without a bias, on a 3-D input.
     #[test]
     fn matches_candle_ops_and_their_gradients() {
-        let dev = Device::Cpu;
-        let x = Var::randn(0f32, 1., (3, 5, 6), &dev).unwrap();
-        let w = Var::randn(0f32, 1., (4, 6), &dev).unwrap();
-        let b = Var::randn(0f32, 1., 4, &dev).unwrap();
-        let r = Tensor::randn(0f32, 1., (3, 5, 4), &dev).unwrap();
+        let x =
+            Var::from_tensor(&crate::tensor_ops::seeded_normal(1, 0f32, 1., (3, 5, 6)).unwrap())
+                .unwrap();
+        let w = Var::from_tensor(&crate::tensor_ops::seeded_normal(2, 0f32, 1., (4, 6)).unwrap())
+            .unwrap();
+        let b =
+            Var::from_tensor(&crate::tensor_ops::seeded_normal(3, 0f32, 1., 4).unwrap()).unwrap();
+        let r = crate::tensor_ops::seeded_normal(4, 0f32, 1., (3, 5, 4)).unwrap();
         for with_bias in [true, false] {
             let bias = with_bias.then(|| b.as_tensor());
             let y = linear(x.as_tensor(), w.as_tensor(), bias).unwrap();

@@ -133,7 +133,7 @@ mod tests {
     #[test]
     fn train_statistics_and_gradient() {
         let dev = Device::Cpu;
-        let x = Tensor::randn(0.5f32, 2., (3, 4, 2, 5), &dev).unwrap();
+        let x = crate::tensor_ops::seeded_normal(1, 0.5f32, 2., (3, 4, 2, 5)).unwrap();
         let w = Tensor::new(&[1f32, 0.5, 2., -1.], &dev).unwrap();
         let b = Tensor::new(&[0f32, 0.1, -0.2, 0.3], &dev).unwrap();
         let (y, _, var) = batch_norm_train(&x, &w, &b, 1e-5).unwrap();
@@ -163,7 +163,7 @@ mod tests {
     #[test]
     fn fused_matches_composed() {
         let dev = Device::Cpu;
-        let x = Tensor::randn(0.5f32, 2., (3, 4, 2, 5), &dev).unwrap();
+        let x = crate::tensor_ops::seeded_normal(2, 0.5f32, 2., (3, 4, 2, 5)).unwrap();
         let w = Tensor::new(&[1f32, 0.5, 2., -1.], &dev).unwrap();
         let b = Tensor::new(&[0f32, 0.1, -0.2, 0.3], &dev).unwrap();
         let (y1, m1, v1) = batch_norm_train(&x, &w, &b, 1e-5).unwrap();
@@ -181,7 +181,7 @@ mod tests {
                     < 1e-5
             );
         }
-        let x2 = Tensor::randn(0f32, 1., (5, 3), &dev).unwrap();
+        let x2 = crate::tensor_ops::seeded_normal(3, 0f32, 1., (5, 3)).unwrap();
         let (w2, b2) = (w.narrow(0, 0, 3).unwrap(), b.narrow(0, 0, 3).unwrap());
         check_gradient(
             |t| Ok(batch_norm_train(t, &w2, &b2, 1e-5)?.0),
@@ -202,11 +202,19 @@ mod tests {
 
     #[test]
     fn fused_backward_matches_composed_at_network_size() {
-        let dev = Device::Cpu;
-        let x = candle_core::Var::randn(0.3f32, 1.5, (2, 128, 8, 10), &dev).unwrap();
-        let w = candle_core::Var::randn(1f32, 0.2, 128, &dev).unwrap();
-        let b = candle_core::Var::randn(0f32, 0.1, 128, &dev).unwrap();
-        let r = Tensor::randn(0f32, 1., (2, 128, 8, 10), &dev).unwrap();
+        let x = candle_core::Var::from_tensor(
+            &crate::tensor_ops::seeded_normal(4, 0.3f32, 1.5, (2, 128, 8, 10)).unwrap(),
+        )
+        .unwrap();
+        let w = candle_core::Var::from_tensor(
+            &crate::tensor_ops::seeded_normal(5, 1f32, 0.2, 128).unwrap(),
+        )
+        .unwrap();
+        let b = candle_core::Var::from_tensor(
+            &crate::tensor_ops::seeded_normal(6, 0f32, 0.1, 128).unwrap(),
+        )
+        .unwrap();
+        let r = crate::tensor_ops::seeded_normal(7, 0f32, 1., (2, 128, 8, 10)).unwrap();
         let run = |fused: bool| {
             let (y, _, _) = if fused {
                 batch_norm_train(x.as_tensor(), w.as_tensor(), b.as_tensor(), 1e-5).unwrap()
@@ -235,10 +243,19 @@ mod tests {
     #[test]
     fn relu_fused_matches_composed() {
         let dev = Device::Cpu;
-        let x = candle_core::Var::randn(0.2f32, 1.0, (2, 16, 6, 7), &dev).unwrap();
-        let w = candle_core::Var::randn(1f32, 0.3, 16, &dev).unwrap();
-        let b = candle_core::Var::randn(0f32, 0.1, 16, &dev).unwrap();
-        let r = Tensor::randn(0f32, 1., (2, 16, 6, 7), &dev).unwrap();
+        let x = candle_core::Var::from_tensor(
+            &crate::tensor_ops::seeded_normal(8, 0.2f32, 1.0, (2, 16, 6, 7)).unwrap(),
+        )
+        .unwrap();
+        let w = candle_core::Var::from_tensor(
+            &crate::tensor_ops::seeded_normal(9, 1f32, 0.3, 16).unwrap(),
+        )
+        .unwrap();
+        let b = candle_core::Var::from_tensor(
+            &crate::tensor_ops::seeded_normal(10, 0f32, 0.1, 16).unwrap(),
+        )
+        .unwrap();
+        let r = crate::tensor_ops::seeded_normal(11, 0f32, 1., (2, 16, 6, 7)).unwrap();
         let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
         let run = |fused: bool| {
             let (y, m, v) = if fused {
@@ -289,7 +306,7 @@ mod tests {
     #[test]
     fn eval_and_l2() {
         let dev = Device::Cpu;
-        let x = Tensor::randn(0f32, 1., (2, 3, 4), &dev).unwrap();
+        let x = crate::tensor_ops::seeded_normal(12, 0f32, 1., (2, 3, 4)).unwrap();
         let one = Tensor::ones(3, candle_core::DType::F32, &dev).unwrap();
         let zero = one.zeros_like().unwrap();
         let y = batch_norm_eval(&x, &one, &zero, &zero, &one, 0.0).unwrap();

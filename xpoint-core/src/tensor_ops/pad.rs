@@ -147,7 +147,7 @@ mod tests {
 
     #[test]
     fn gradient_matches_finite_differences() {
-        let x = Tensor::randn(0f32, 1., (2, 3, 4, 5), &Device::Cpu).unwrap();
+        let x = crate::tensor_ops::seeded_normal(1, 0f32, 1., (2, 3, 4, 5)).unwrap();
         check_gradient(|t| reflection_pad2d(t, [1, 2, 2, 1]), &x, 1e-2, 2e-3).unwrap();
     }
 

@@ -154,7 +154,7 @@ mod tests {
 
     #[test]
     fn gradients() {
-        let x = Tensor::randn(0f32, 1., (1, 8, 2, 3), &Device::Cpu).unwrap();
+        let x = crate::tensor_ops::seeded_normal(1, 0f32, 1., (1, 8, 2, 3)).unwrap();
         check_gradient(|t| depth_to_space(t, 2), &x, 1e-2, 1e-3).unwrap();
         check_gradient(|t| depth_to_space_dcr(t, 2), &x, 1e-2, 1e-3).unwrap();
     }

@@ -444,8 +444,9 @@ mod tests {
         let n = w * w;
         let store = ParamStore::new(7);
         let att = WindowAttention::new(&store.scope("a"), c, h, w, true).unwrap();
-        for (name, v) in store.trainable().unwrap() {
-            let r = Tensor::rand(-0.7f32, 0.7, v.dims(), &Device::Cpu).unwrap();
+        for (i, (name, v)) in store.trainable().unwrap().into_iter().enumerate() {
+            let r = xpoint_core::tensor_ops::seeded_uniform(100 + i as u64, -0.7f32, 0.7, v.dims())
+                .unwrap();
             store.set(&name, &r).unwrap();
         }
         let ls = Tensor::new(&[[[1.5f32]], [[5.0]]], &Device::Cpu).unwrap();
@@ -454,7 +455,7 @@ mod tests {
             let t = store.tensor(&format!("a.{k}")).unwrap().unwrap();
             t.flatten_all().unwrap().to_vec1().unwrap()
         };
-        let x = Tensor::rand(-1f32, 1., (1, n, c), &Device::Cpu).unwrap();
+        let x = xpoint_core::tensor_ops::seeded_uniform(2, -1f32, 1., (1, n, c)).unwrap();
         let y: Vec<f32> = att
             .forward(&x, w, None)
             .unwrap()

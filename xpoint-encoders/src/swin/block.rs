@@ -376,6 +376,7 @@ impl SwinBlock {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use xpoint_core::tensor_ops::seeded_uniform;
 
     #[test]
     fn mask_separates_regions_of_the_last_window() {
@@ -419,8 +420,9 @@ mod tests {
             v2,
         };
         let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
-        for (name, v) in store.trainable().unwrap() {
-            let r = Tensor::rand(-amplitude, amplitude, v.dims(), &Device::Cpu).unwrap();
+        for (i, (name, v)) in store.trainable().unwrap().into_iter().enumerate() {
+            let r =
+                seeded_uniform(seed * 1000 + i as u64, -amplitude, amplitude, v.dims()).unwrap();
             store.set(&name, &r).unwrap();
         }
         if v2 {
@@ -449,14 +451,23 @@ mod tests {
         out
     }
 
-    /// Every named vector of `a` within `2e-5` of its largest magnitude in `b`.
+    /// Every named vector of `a` within `2e-5` of its largest magnitude in `b`, the logit
+    /// scales within `3e-4`. A logit scale's gradient is one sum over every window's `N²`
+    /// logits, with heavy cancellation, which the composed path adds up in f32: over 900 seeded
+    /// cases its difference from the op's (partial sums in f64) reached 7.6e-5 of the
+    /// largest, where every other gradient stayed under 6e-6.
     fn assert_all_close(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)], case: &str) {
         assert_eq!(a.len(), b.len());
         for ((name, a), (_, b)) in a.iter().zip(b) {
             let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+            let tol = if name.ends_with("logit_scale") {
+                3e-4
+            } else {
+                2e-5
+            };
             for (i, (p, q)) in a.iter().zip(b).enumerate() {
                 assert!(
-                    (p - q).abs() <= 2e-5 * scale + 1e-6,
+                    (p - q).abs() <= tol * scale + 1e-6,
                     "{case} {name}[{i}]: {p} vs {q}"
                 );
             }
@@ -471,7 +482,7 @@ mod tests {
         for v2 in [false, true] {
             for shifted in [false, true] {
                 let (_, block) = random_block(3, v2, shifted, 0.8);
-                let x = Tensor::rand(-1f32, 1., (2, 8, 12, 12), &Device::Cpu).unwrap();
+                let x = seeded_uniform(2, -1f32, 1., (2, 8, 12, 12)).unwrap();
                 let mut rng = StdRng::seed_from_u64(0);
                 let op = block.forward_composed(&x, true, &mut rng).unwrap();
                 let fused = block.forward(&x, false, &mut rng).unwrap();
@@ -487,12 +498,14 @@ mod tests {
     /// v2, plain and shifted windows, and a grid that needs padding.
     #[test]
     fn fused_window_attention_matches_the_composed_path_and_its_gradients() {
-        let dev = Device::Cpu;
         for v2 in [false, true] {
             for (shifted, (h, w)) in [(false, (8, 12)), (true, (8, 12)), (true, (7, 10))] {
                 let (store, block) = random_block(5, v2, shifted, 0.6);
-                let x = candle_core::Var::rand(-1f32, 1., (2, h, w, 12), &dev).unwrap();
-                let r = Tensor::rand(-1f32, 1., (2, h, w, 12), &dev).unwrap();
+                let x = candle_core::Var::from_tensor(
+                    &seeded_uniform(3, -1f32, 1., (2, h, w, 12)).unwrap(),
+                )
+                .unwrap();
+                let r = seeded_uniform(4, -1f32, 1., (2, h, w, 12)).unwrap();
                 let run = |fused: bool| {
                     let y = if fused {
                         block.window_attention_fused(x.as_tensor())
@@ -521,12 +534,14 @@ mod tests {
     #[test]
     fn block_op_matches_the_composed_block_and_its_gradients() {
         use rand::SeedableRng;
-        let dev = Device::Cpu;
         for v2 in [false, true] {
             for shifted in [false, true] {
                 let (store, block) = random_block_with(9, v2, shifted, 0.5, 0.4);
-                let x = candle_core::Var::rand(-1f32, 1., (4, 8, 12, 12), &dev).unwrap();
-                let r = Tensor::rand(-1f32, 1., (4, 8, 12, 12), &dev).unwrap();
+                let x = candle_core::Var::from_tensor(
+                    &seeded_uniform(5, -1f32, 1., (4, 8, 12, 12)).unwrap(),
+                )
+                .unwrap();
+                let r = seeded_uniform(6, -1f32, 1., (4, 8, 12, 12)).unwrap();
                 let run = |op: bool| {
                     let mut rng = StdRng::seed_from_u64(11);
                     let y = if op {

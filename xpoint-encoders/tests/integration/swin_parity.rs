@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Tensor, Var};
 use xpoint_core::registry::{BuildContext, EncoderConfig};
 use xpoint_core::tensor_ops::ParamStore;
 use xpoint_core::testutil::shared_dir;
@@ -127,14 +127,15 @@ fn gradients_reach_everything(v2: bool) {
     // Random values everywhere (v2's res-post-norm init zeroes the block norms, which would
     // block the attention gradients).
     let vars: Vec<(String, Var)> = store.trainable().unwrap();
-    for (name, v) in &vars {
-        let r = Tensor::rand(-0.5f32, 0.5, v.dims(), &Device::Cpu).unwrap();
+    for (i, (name, v)) in vars.iter().enumerate() {
+        let r = xpoint_core::tensor_ops::seeded_uniform(100 + i as u64, -0.5f32, 0.5, v.dims())
+            .unwrap();
         store.set(name, &r).unwrap();
     }
-    let x = Tensor::rand(0f32, 1., (2, 1, 32, 48), &Device::Cpu).unwrap();
+    let x = xpoint_core::tensor_ops::seeded_uniform(2, 0f32, 1., (2, 1, 32, 48)).unwrap();
     let y = enc.forward_t(&x, true).unwrap();
     assert_eq!(y.dims(), &[2, 2, 16, 24]);
-    let proj = Tensor::rand(-1f32, 1., y.dims(), &Device::Cpu).unwrap();
+    let proj = xpoint_core::tensor_ops::seeded_uniform(3, -1f32, 1., y.dims()).unwrap();
     let grads = (y * proj).unwrap().sum_all().unwrap().backward().unwrap();
     assert!(vars.len() > 20);
     for (name, v) in &vars {
@@ -206,7 +207,7 @@ fn defaults_are_swinv2_t() {
         ),
         (48, 8, 3, 32)
     );
-    let x = Tensor::rand(0f32, 1., (1, 1, 64, 96), &Device::Cpu).unwrap();
+    let x = xpoint_core::tensor_ops::seeded_uniform(4, 0f32, 1., (1, 1, 64, 96)).unwrap();
     assert_eq!(enc.forward_t(&x, false).unwrap().dims(), &[1, 48, 8, 12]);
     assert!(enc.forward_t(&x.narrow(3, 0, 80).unwrap(), false).is_err());
     let bad: serde_yaml_ng::Result<Box<dyn EncoderConfig>> =

@@ -136,10 +136,10 @@ fn every_variable_gets_a_gradient_in_training() {
     };
     let store = ParamStore::new(3);
     let enc = VmambaEncoder::new(&cfg, &store, "encoder", 3).unwrap();
-    let x = Tensor::rand(0f32, 1f32, (2, 3, 64, 32), &Device::Cpu).unwrap();
+    let x = xpoint_core::tensor_ops::seeded_uniform(1, 0f32, 1f32, (2, 3, 64, 32)).unwrap();
     let y = enc.forward_t(&x, true).unwrap();
     assert_eq!(y.dims(), &[2, 8, 8, 4]);
-    let w = Tensor::rand(-1f32, 1f32, y.shape(), &Device::Cpu).unwrap();
+    let w = xpoint_core::tensor_ops::seeded_uniform(2, -1f32, 1f32, y.shape()).unwrap();
     let loss = (y.sqr().unwrap() * w).unwrap().sum_all().unwrap();
     let grads = loss.backward().unwrap();
     let vars = store.trainable().unwrap();

@@ -69,7 +69,7 @@ fn heads_take_sizes_from_the_context() {
         serde_yaml_ng::from_str("type: cell65\nhidden: 8\n").unwrap();
     assert!(c.build(&BuildContext::default()).is_err());
     let head = c.build(&ctx()).unwrap();
-    let f = Tensor::rand(0f32, 1., (2, 16, 3, 4), &Device::Cpu).unwrap();
+    let f = xpoint_core::tensor_ops::seeded_uniform(1, 0f32, 1., (2, 16, 3, 4)).unwrap();
     let logits = head.forward_t(&f, false).unwrap();
     assert_eq!(logits.dims(), &[2, 65, 3, 4]);
     assert_eq!(head.probabilities(&logits).unwrap().dims(), &[2, 24, 32]);
@@ -89,8 +89,8 @@ fn heads_take_sizes_from_the_context() {
     let h: Box<dyn HomographyHeadConfig> =
         serde_yaml_ng::from_str("type: cost_volume\ncrop: [48, 64]\n").unwrap();
     let hh = h.build(&ctx()).unwrap();
-    let f = Tensor::rand(0f32, 1., (2, 16, 6, 8), &Device::Cpu).unwrap();
+    let f = xpoint_core::tensor_ops::seeded_uniform(2, 0f32, 1., (2, 16, 6, 8)).unwrap();
     assert_eq!(hh.forward_t(&f, &f, false).unwrap().dims(), &[2, 8]);
-    let wrong = Tensor::rand(0f32, 1., (2, 16, 8, 8), &Device::Cpu).unwrap();
+    let wrong = xpoint_core::tensor_ops::seeded_uniform(3, 0f32, 1., (2, 16, 8, 8)).unwrap();
     assert!(hh.forward_t(&wrong, &wrong, false).is_err());
 }

@@ -278,7 +278,10 @@ fn every_trainable_variable_gets_a_gradient() {
     };
     let head =
         CostVolumeHead::new(&cfg, 16, 8, &store.scope("hm_regressor"), store.clone(), 1).unwrap();
-    let f1 = Var::randn(0f32, 1., (2, 16, 8, 10), &candle_core::Device::Cpu).unwrap();
+    let f1 = Var::from_tensor(
+        &xpoint_core::tensor_ops::seeded_normal(1, 0f32, 1., (2, 16, 8, 10)).unwrap(),
+    )
+    .unwrap();
     let f2 = (f1.as_tensor() * 0.5).unwrap();
     let pred = head.forward_t(f1.as_tensor(), &f2, true).unwrap();
     let target = Tensor::new(

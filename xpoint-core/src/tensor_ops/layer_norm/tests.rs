@@ -7,10 +7,9 @@ use candle_core::{Device, Var};
 use crate::testutil::max_abs;
 
 fn params(c: usize) -> (Tensor, Tensor) {
-    let dev = Device::Cpu;
     (
-        Tensor::randn(1f32, 0.3, c, &dev).unwrap(),
-        Tensor::randn(0f32, 0.2, c, &dev).unwrap(),
+        crate::tensor_ops::seeded_normal(1, 1f32, 0.3, c).unwrap(),
+        crate::tensor_ops::seeded_normal(2, 0f32, 0.2, c).unwrap(),
     )
 }
 
@@ -41,14 +40,13 @@ fn values_match_the_formula() {
 
 #[test]
 fn fused_matches_composed_and_channel_last() {
-    let dev = Device::Cpu;
     let (w, b) = params(7);
-    let x = Tensor::randn(0.5f32, 2., (3, 5, 7), &dev).unwrap();
+    let x = crate::tensor_ops::seeded_normal(3, 0.5f32, 2., (3, 5, 7)).unwrap();
     let fused = layer_norm(&x, &w, &b, 1e-5).unwrap();
     let composed = layer_norm_composed(&x, &w, &b, 1e-5, 2).unwrap();
     assert!(max_abs(&fused, &composed) < 1e-5);
     // Channel-first equals permute → last-dim norm → permute back.
-    let x4 = Tensor::randn(0f32, 1.5, (2, 7, 3, 5), &dev).unwrap();
+    let x4 = crate::tensor_ops::seeded_normal(4, 0f32, 1.5, (2, 7, 3, 5)).unwrap();
     let cf = layer_norm2d(&x4, &w, &b, 1e-6).unwrap();
     let cl = layer_norm(&x4.permute((0, 2, 3, 1)).unwrap(), &w, &b, 1e-6)
         .unwrap()
@@ -61,10 +59,9 @@ fn fused_matches_composed_and_channel_last() {
 
 #[test]
 fn gradients_match_finite_differences() {
-    let dev = Device::Cpu;
     let (w, b) = params(6);
-    let x = Tensor::randn(0f32, 1., (4, 6), &dev).unwrap();
-    let x4 = Tensor::randn(0f32, 1., (2, 6, 3, 4), &dev).unwrap();
+    let x = crate::tensor_ops::seeded_normal(5, 0f32, 1., (4, 6)).unwrap();
+    let x4 = crate::tensor_ops::seeded_normal(6, 0f32, 1., (2, 6, 3, 4)).unwrap();
     type Norm = fn(&Tensor, &Tensor, &Tensor, f64) -> Result<Tensor>;
     for (f, x) in [(layer_norm as Norm, &x), (layer_norm2d as Norm, &x4)] {
         let (wc, bc, xc) = (w.clone(), b.clone(), x.clone());
@@ -77,17 +74,17 @@ fn gradients_match_finite_differences() {
 #[test]
 fn fused_backward_matches_composed_at_network_size() {
     for cf in [false, true] {
-        let dev = Device::Cpu;
         let shape: &[usize] = if cf {
             &[2, 96, 16, 16]
         } else {
             &[2, 16, 16, 96]
         };
-        let x = Var::randn(0.3f32, 1.5, shape, &dev).unwrap();
+        let x = Var::from_tensor(&crate::tensor_ops::seeded_normal(7, 0.3f32, 1.5, shape).unwrap())
+            .unwrap();
         let (w0, b0) = params(96);
         let w = Var::from_tensor(&w0).unwrap();
         let b = Var::from_tensor(&b0).unwrap();
-        let r = Tensor::randn(0f32, 1., shape, &dev).unwrap();
+        let r = crate::tensor_ops::seeded_normal(8, 0f32, 1., shape).unwrap();
         let run = |fused: bool| {
             let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
             let y = match (fused, cf) {
@@ -120,8 +117,8 @@ fn fused_backward_matches_composed_at_network_size() {
 /// return no gradient at all for their inputs.
 #[test]
 fn candle_fused_ops_detach() {
-    let dev = Device::Cpu;
-    let x = Var::randn(0f32, 1., (2, 8), &dev).unwrap();
+    let x =
+        Var::from_tensor(&crate::tensor_ops::seeded_normal(9, 0f32, 1., (2, 8)).unwrap()).unwrap();
     let (w, b) = params(8);
     let ln = candle_nn::ops::layer_norm(x.as_tensor(), &w, &b, 1e-5).unwrap();
     let rms = candle_nn::ops::rms_norm(x.as_tensor(), &w, 1e-5).unwrap();
@@ -150,20 +147,20 @@ fn candle_fused_ops_detach() {
 #[test]
 #[ignore = "timing, run by hand"]
 fn layer_norm_timing() {
-    let dev = Device::Cpu;
     for cf in [false, true] {
         let shape: &[usize] = if cf {
             &[2, 96, 64, 64]
         } else {
             &[2, 64, 64, 96]
         };
-        let x = Var::randn(0f32, 1., shape, &dev).unwrap();
+        let x = Var::from_tensor(&crate::tensor_ops::seeded_normal(10, 0f32, 1., shape).unwrap())
+            .unwrap();
         let (w0, b0) = params(96);
         let (w, b) = (
             Var::from_tensor(&w0).unwrap(),
             Var::from_tensor(&b0).unwrap(),
         );
-        let r = Tensor::randn(0f32, 1., shape, &dev).unwrap();
+        let r = crate::tensor_ops::seeded_normal(11, 0f32, 1., shape).unwrap();
         for fused in [true, false] {
             let run = || {
                 let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());

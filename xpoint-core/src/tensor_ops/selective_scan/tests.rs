@@ -39,9 +39,13 @@ fn run(scan: Scan, inputs: &[Tensor; 7], w: &Tensor, softplus: bool) -> (Tensor,
 
 /// Random inputs in the fixture's distribution.
 fn random_inputs(batch: usize, k: usize, d: usize, n: usize, l: usize) -> [Tensor; 7] {
-    let dev = Device::Cpu;
     let kd = k * d;
-    let r = |s: f32, shape: &[usize]| Tensor::randn(0f32, s, shape, &dev).unwrap();
+    // Each draw its own seed, from one per call of this function.
+    let seed = std::cell::Cell::new((batch * 1000 + k * 100 + d * 10 + n + l * 7) as u64 * 16);
+    let r = |s: f32, shape: &[usize]| {
+        seed.set(seed.get() + 1);
+        crate::tensor_ops::seeded_normal(seed.get(), 0f32, s, shape).unwrap()
+    };
     [
         r(1.0, &[batch, kd, l]),
         r(0.5, &[batch, kd, l]),
@@ -104,15 +108,15 @@ fn cross_scan_and_merge_match_the_fixture() {
 
 #[test]
 fn cross_scan_and_merge_are_differentiable() {
-    let x = Tensor::randn(0f32, 1., (2, 3, 3, 4), &Device::Cpu).unwrap();
+    let x = crate::tensor_ops::seeded_normal(2, 0f32, 1., (2, 3, 3, 4)).unwrap();
     check_gradient(cross_scan, &x, 1e-2, 1e-3).unwrap();
     check_gradient(cross_scan_channel_last, &x, 1e-2, 1e-3).unwrap();
-    let y = Tensor::randn(0f32, 1., (1, 4, 2, 3, 2), &Device::Cpu).unwrap();
+    let y = crate::tensor_ops::seeded_normal(3, 0f32, 1., (1, 4, 2, 3, 2)).unwrap();
     check_gradient(cross_merge, &y, 1e-2, 1e-3).unwrap();
-    let y = Tensor::randn(0f32, 1., (1, 3, 2, 4, 2), &Device::Cpu).unwrap();
+    let y = crate::tensor_ops::seeded_normal(4, 0f32, 1., (1, 3, 2, 4, 2)).unwrap();
     check_gradient(cross_merge_channel_last, &y, 1e-2, 1e-3).unwrap();
     // Merging a scan visits every position once per direction.
-    let x = Tensor::randn(0f32, 1., (1, 2, 3, 5), &Device::Cpu).unwrap();
+    let x = crate::tensor_ops::seeded_normal(5, 0f32, 1., (1, 2, 3, 5)).unwrap();
     let s = cross_scan(&x).unwrap().reshape((1, 4, 2, 3, 5)).unwrap();
     let back = cross_merge(&s).unwrap().reshape((1, 2, 3, 5)).unwrap();
     assert!(max_abs(&back, &(&x * 4.0).unwrap()) < 1e-6);
@@ -128,7 +132,7 @@ fn kernel_matches_reference_forward_and_every_gradient() {
             inputs[1] = inputs[1].abs().unwrap();
             inputs[6] = inputs[6].abs().unwrap();
         }
-        let w = Tensor::randn(0f32, 1., (2, 12, 23), &Device::Cpu).unwrap();
+        let w = crate::tensor_ops::seeded_normal(6, 0f32, 1., (2, 12, 23)).unwrap();
         let (y1, g1) = run(selective_scan, &inputs, &w, softplus);
         let (y2, g2) = run(selective_scan_reference, &inputs, &w, softplus);
         let dy = max_abs(&y1, &y2);
