@@ -59,8 +59,41 @@ pub(crate) fn sgemm(
         }
         return Ok(());
     }
-    imp::sgemm((m, n, k), a, b, c, accumulate);
+    // SAFETY: `c` holds the m × n values the product writes.
+    unsafe { imp::sgemm((m, n, k), a, b, c.as_mut_ptr(), accumulate) };
     Ok(())
+}
+
+/// `op(A)·op(B)` (`m×n`, row-major, tight) into a new vector, without filling it first: a
+/// product with β = 0 writes every element of C and reads none, and the zero fill of
+/// `vec![0.0; m·n]` was a pass over the whole output for nothing.
+pub(crate) fn sgemm_new(
+    (m, n, k): (usize, usize, usize),
+    a: Operand<'_>,
+    b: Operand<'_>,
+) -> Result<Vec<f32>> {
+    let mut out = Vec::with_capacity(m * n);
+    if k == 0 || !a.fits(m, k) || !b.fits(k, n) {
+        // Zeros for an empty sum; the size error comes from `sgemm`.
+        out.resize(m * n, 0.0);
+        sgemm((m, n, k), a, b, &mut out, false)?;
+        return Ok(out);
+    }
+    if m > 0 && n > 0 {
+        // SAFETY: the spare capacity holds m × n values, the operands fit (checked above) and
+        // the product writes all of C (β = 0) before `set_len` exposes it.
+        unsafe {
+            imp::sgemm(
+                (m, n, k),
+                a,
+                b,
+                out.spare_capacity_mut().as_mut_ptr().cast::<f32>(),
+                false,
+            );
+            out.set_len(m * n);
+        }
+    }
+    Ok(out)
 }
 
 #[cfg(feature = "openblas")]
@@ -102,23 +135,26 @@ mod imp {
     /// Multiply-adds below which one call does the whole product.
     const SPLIT_WORK: usize = 1 << 18;
 
-    pub(super) fn sgemm(
+    /// # Safety
+    /// `c` points to `m × n` writable values (read too when `accumulate`), and both operands
+    /// fit their dimensions (`Operand::fits`).
+    pub(super) unsafe fn sgemm(
         (m, n, k): (usize, usize, usize),
         a: Operand<'_>,
         b: Operand<'_>,
-        c: &mut [f32],
+        c: *mut f32,
         accumulate: bool,
     ) {
         // SAFETY: a documented OpenBLAS entry point taking a plain integer.
         SINGLE_THREADED.call_once(|| unsafe { openblas_set_num_threads(1) });
-        let out = Out(c.as_mut_ptr());
+        let out = Out(c);
         // The product of rows r0..r0+mr and columns c0..c0+nc of C.
         let block = |r0: usize, mr: usize, c0: usize, nc: usize| {
             // Rows r0.. of op(A) (rows of A, or columns of the stored Aᵀ) and columns c0.. of
             // op(B) (columns of B, or rows of the stored Bᵀ).
             let a_at = if a.trans { r0 } else { r0 * a.ld };
             let b_at = if b.trans { c0 * b.ld } else { c0 };
-            // SAFETY: `Operand::fits` checked both operands against their slices and C holds
+            // SAFETY: the caller checked both operands against their slices and that C holds
             // m × n values; the blocks of the tasks below are disjoint, so no two calls write
             // the same element, and `c` outlives them (the tasks end before this returns).
             unsafe {
@@ -189,11 +225,13 @@ mod imp {
         }
     }
 
-    pub(super) fn sgemm(
+    /// # Safety
+    /// As the OpenBLAS variant's.
+    pub(super) unsafe fn sgemm(
         (m, n, k): (usize, usize, usize),
         a: Operand<'_>,
         b: Operand<'_>,
-        c: &mut [f32],
+        c: *mut f32,
         accumulate: bool,
     ) {
         // Computed as Cᵀ = op(B)ᵀ·op(A)ᵀ: with the weight as gemm's left factor gemm packs
@@ -201,13 +239,14 @@ mod imp {
         let (a_cs, a_rs) = strides(&a);
         let (b_cs, b_rs) = strides(&b);
         // SAFETY: dst is the n × m transpose of C (column stride n, row stride 1), lhs op(B)ᵀ
-        // and rhs op(A)ᵀ with their strides swapped; `Operand::fits` checked every access.
+        // and rhs op(A)ᵀ with their strides swapped; the caller checked every access. With
+        // `accumulate` false gemm does not read dst.
         unsafe {
             gemm(
                 n,
                 m,
                 k,
-                c.as_mut_ptr(),
+                c,
                 n as isize,
                 1,
                 accumulate,
@@ -242,6 +281,25 @@ mod tests {
         }
     }
 
+    /// An empty sum is zeros, an empty output empty, and operands that do not fit an error.
+    #[test]
+    fn new_products_at_the_edges() {
+        let op = |data, ld| Operand {
+            data,
+            ld,
+            trans: false,
+        };
+        let a = [1f32; 6];
+        assert_eq!(
+            sgemm_new((2, 3, 0), op(&a, 1), op(&a, 3)).unwrap(),
+            [0f32; 6]
+        );
+        assert!(sgemm_new((0, 3, 2), op(&a, 2), op(&a, 3))
+            .unwrap()
+            .is_empty());
+        assert!(sgemm_new((4, 3, 2), op(&a, 2), op(&a, 3)).is_err());
+    }
+
     fn check_products((m, n, k): (usize, usize, usize)) {
         let val = |i: usize, s: usize| ((i * s) % 13) as f32 * 0.25 - 1.5;
         for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
@@ -264,6 +322,10 @@ mod tests {
             for accumulate in [false, true] {
                 let mut c = vec![2f32; m * n];
                 sgemm((m, n, k), ops.0, ops.1, &mut c, accumulate).unwrap();
+                if !accumulate {
+                    // The unfilled output gives the same product.
+                    assert_eq!(sgemm_new((m, n, k), ops.0, ops.1).unwrap(), c);
+                }
                 for i in 0..m {
                     for j in 0..n {
                         let want: f32 = (0..k).map(|l| at(i, l) * bt(l, j)).sum::<f32>()

@@ -6,7 +6,7 @@
 use candle_core::{Layout, Storage, StorageRef, Tensor};
 use rayon::prelude::*;
 
-use super::blas::{sgemm, Operand};
+use super::blas::{sgemm, sgemm_new, Operand};
 use super::layer_norm::forward_rows;
 use crate::{Error, Result};
 
@@ -52,9 +52,67 @@ impl<'a> F32View<'a> {
 pub fn linear_rows(x: &[f32], cin: usize, w: &[f32], b: Option<&[f32]>) -> Result<Vec<f32>> {
     let rows = x.len() / cin.max(1);
     let cout = w.len() / cin.max(1);
-    let mut out = vec![0f32; rows * cout];
-    linear_rows_into(x, cin, w, b, &mut out)?;
+    check_linear(x, cin, w, b, rows * cout)?;
+    let Some(b) = b.filter(|_| rows > 0 && cout > 0) else {
+        // The product writes every output value itself.
+        let (x, w) = operands(x, w, cin);
+        return sgemm_new((rows, cout, cin), x, w);
+    };
+    // The bias rows are the initial output, written once rather than zeroed and overwritten.
+    let mut out = Vec::with_capacity(rows * cout);
+    out.spare_capacity_mut()
+        .par_chunks_mut(cout * 64)
+        .for_each(|c| {
+            c.chunks_mut(cout).for_each(|r| {
+                r.iter_mut().zip(b).for_each(|(o, &v)| {
+                    o.write(v);
+                })
+            })
+        });
+    // SAFETY: the loop above wrote all rows × cout values of the spare capacity.
+    unsafe { out.set_len(rows * cout) };
+    let (x, w) = operands(x, w, cin);
+    sgemm((rows, cout, cin), x, w, &mut out, true)?;
     Ok(out)
+}
+
+/// `x` (`rows × cin`) and `wᵀ` (`w` stored `cout × cin`) as GEMM operands.
+fn operands<'a>(x: &'a [f32], w: &'a [f32], cin: usize) -> (Operand<'a>, Operand<'a>) {
+    (
+        Operand {
+            data: x,
+            ld: cin,
+            trans: false,
+        },
+        Operand {
+            data: w,
+            ld: cin,
+            trans: true,
+        },
+    )
+}
+
+/// The sizes of a linear layer's input, weight, bias and output agree.
+fn check_linear(x: &[f32], cin: usize, w: &[f32], b: Option<&[f32]>, out: usize) -> Result<()> {
+    let cout = w.len() / cin.max(1);
+    let rows = x.len() / cin.max(1);
+    if cin == 0
+        || x.len() != rows * cin
+        || w.len() != cout * cin
+        || b.is_some_and(|b| b.len() != cout)
+        || out != rows * cout
+    {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "linear: input of {} values with {cin} features, weight of {}, bias of {:?}, \
+                 output of {out}",
+                x.len(),
+                w.len(),
+                b.map(<[f32]>::len),
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// [`linear_rows`] into a caller's buffer of `rows × cout` values (every one is overwritten),
@@ -68,23 +126,7 @@ pub fn linear_rows_into(
 ) -> Result<()> {
     let cout = w.len() / cin.max(1);
     let rows = x.len() / cin.max(1);
-    if cin == 0
-        || x.len() != rows * cin
-        || w.len() != cout * cin
-        || b.is_some_and(|b| b.len() != cout)
-        || out.len() != rows * cout
-    {
-        return Err(Error::SizeMismatch {
-            what: format!(
-                "linear: input of {} values with {cin} features, weight of {}, bias of {:?}, \
-                 output of {}",
-                x.len(),
-                w.len(),
-                b.map(<[f32]>::len),
-                out.len()
-            ),
-        });
-    }
+    check_linear(x, cin, w, b, out.len())?;
     if let Some(b) = b {
         out.par_chunks_mut(cout * 64)
             .for_each(|c| c.chunks_mut(cout).for_each(|r| r.copy_from_slice(b)));
@@ -92,16 +134,7 @@ pub fn linear_rows_into(
     if rows == 0 || cout == 0 {
         return Ok(());
     }
-    let x = Operand {
-        data: x,
-        ld: cin,
-        trans: false,
-    };
-    let w = Operand {
-        data: w,
-        ld: cin,
-        trans: true,
-    };
+    let (x, w) = operands(x, w, cin);
     sgemm((rows, cout, cin), x, w, out, b.is_some())
 }
 

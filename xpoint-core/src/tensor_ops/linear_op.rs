@@ -8,7 +8,7 @@
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor};
 
-use super::row_grads::{linear_rows_backward, InputGrad};
+use super::row_grads::{linear_rows_backward, linear_rows_input_grad, InputGrad};
 use super::util::{f32_slice, with_f32};
 use super::{add_bias, linear_rows};
 use crate::{Error, Result};
@@ -46,15 +46,22 @@ fn backward(
 ) -> candle_core::Result<(Tensor, Tensor, Vec<f32>)> {
     let (x, w, grad) = (x.contiguous()?, w.contiguous()?, grad.contiguous()?);
     let cin = w.dim(1)?;
-    let mut dx = vec![0f32; x.elem_count()];
-    let (dw, db) = with_f32(&x, name, |xs| {
+    let (dx, (dw, db)) = with_f32(&x, name, |xs| {
         with_f32(&w, name, |ws| {
             with_f32(&grad, name, |gs| {
-                linear_rows_backward(xs, cin, ws, gs, InputGrad::Write(&mut dx))
+                let dx = linear_rows_input_grad(gs, ws, cin)?;
+                Ok::<_, crate::Error>((dx, linear_rows_backward(xs, cin, ws, gs, InputGrad::Skip)?))
             })
         })
     })???
     .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    if dx.len() != x.elem_count() {
+        return Err(candle_core::Error::Msg(format!(
+            "{name}: input gradient of {} values for an input of {}",
+            dx.len(),
+            x.elem_count()
+        )));
+    }
     let dev = x.device();
     Ok((
         Tensor::from_vec(dx, x.shape(), dev)?,

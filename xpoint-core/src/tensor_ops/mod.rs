@@ -52,7 +52,9 @@ pub use pad::reflection_pad2d;
 pub use params::{ParamInit, ParamStore, Scope};
 pub use pool::{max_pool2d, max_pool_nms};
 pub use random::{seeded_normal, seeded_uniform};
-pub use row_grads::{column_sums, layer_norm_rows_backward, linear_rows_backward, InputGrad};
+pub use row_grads::{
+    column_sums, layer_norm_rows_backward, linear_rows_backward, linear_rows_input_grad, InputGrad,
+};
 pub use selective_scan::{
     cross_merge, cross_merge_channel_last, cross_scan, cross_scan_channel_last, selective_scan,
     selective_scan_reference,

@@ -6,7 +6,7 @@
 
 use rayon::prelude::*;
 
-use super::blas::{sgemm, Operand};
+use super::blas::{sgemm, sgemm_new, Operand};
 use super::layer_norm::last_backward;
 use crate::{Error, Result};
 
@@ -81,14 +81,7 @@ pub fn linear_rows_backward(
     }
     let op = |data, ld, trans| Operand { data, ld, trans };
     // dw = gᵀ·x (cout × rows times rows × cin).
-    let mut dw = vec![0f32; cout * cin];
-    sgemm(
-        (cout, cin, rows),
-        op(g, cout, true),
-        op(x, cin, false),
-        &mut dw,
-        false,
-    )?;
+    let dw = sgemm_new((cout, cin, rows), op(g, cout, true), op(x, cin, false))?;
     // dx = g·w (rows × cout times cout × cin).
     match dx {
         InputGrad::Skip => {}
@@ -108,6 +101,28 @@ pub fn linear_rows_backward(
         )?,
     }
     Ok((dw, column_sums(g, cout)))
+}
+
+/// The input gradient `g·w` of `y = x·wᵀ + b` (`g` `rows × cout`, `w` `cout × cin`) as a new
+/// vector, for a backward that has no buffer to write it into.
+pub fn linear_rows_input_grad(g: &[f32], w: &[f32], cin: usize) -> Result<Vec<f32>> {
+    let cout = w.len() / cin.max(1);
+    let rows = g.len() / cout.max(1);
+    if cin == 0 || cout == 0 || w.len() != cout * cin || g.len() != rows * cout {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "linear input gradient: weight of {} with {cin} features, output gradient of {}",
+                w.len(),
+                g.len()
+            ),
+        });
+    }
+    let op = |data, ld| Operand {
+        data,
+        ld,
+        trans: false,
+    };
+    sgemm_new((rows, cin, cout), op(g, cout), op(w, cin))
 }
 
 /// The gradients of `LayerNorm(x)·w + b` over rows of `c = w.len()` for the output gradient
@@ -174,6 +189,9 @@ mod tests {
         let mut dx = vec![0f32; rows * cin];
         let (dw, db) = linear_rows_backward(&xs, cin, &ws, &gs, InputGrad::Write(&mut dx)).unwrap();
         assert_close(&dx, &want_dx, 1e-5, "dx");
+        assert_eq!(linear_rows_input_grad(&gs, &ws, cin).unwrap(), dx);
+        assert!(linear_rows_input_grad(&gs[1..], &ws, cin).is_err());
+        assert!(linear_rows_input_grad(&gs, &ws, 0).is_err());
         assert_close(&dw, &vec_of(grads.get(w.as_tensor()).unwrap()), 1e-5, "dw");
         assert_close(&db, &vec_of(grads.get(b.as_tensor()).unwrap()), 1e-5, "db");
         // Adding onto a residual gradient.

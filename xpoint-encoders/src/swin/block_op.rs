@@ -18,7 +18,8 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use xpoint_core::tensor_ops::{
     add_rows, f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows,
-    layer_norm_rows_backward, linear_rows, linear_rows_backward, F32View, InputGrad,
+    layer_norm_rows_backward, linear_rows, linear_rows_backward, linear_rows_input_grad, F32View,
+    InputGrad,
 };
 
 use super::attn_op::WindowAttnCore;
@@ -235,7 +236,6 @@ impl SwinBlockOp {
         let (bias, scale) = self.extras(e)?;
         let (c, m, ps) = (self.attn.geometry.c, self.mlp_hidden, self.per_sample());
         let (d1, d2) = (self.drop[0].as_deref(), self.drop[1].as_deref());
-        let rows = x.len() / c.max(1);
         let lin = |v: &[f32], cin: usize, w: &[f32], g: &[f32], dv: InputGrad<'_>| {
             wrap(linear_rows_backward(v, cin, w, g, dv))
         };
@@ -244,14 +244,14 @@ impl SwinBlockOp {
         let da = if self.post_norm {
             let dn2 = scale_branch(gout, d2, ps);
             let (dpre2, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.pre2, n2w, &dn2, LN_EPS))?;
-            let mut dact = vec![0f32; rows * m];
-            let (df2w, df2b) = lin(&s.act, m, f2w, &dpre2, InputGrad::Write(&mut dact))?;
+            let (df2w, df2b) = lin(&s.act, m, f2w, &dpre2, InputGrad::Skip)?;
+            let mut dact = wrap(linear_rows_input_grad(&dpre2, f2w, m))?;
             gelu_backward_in_place(&s.hidden, &s.act, &mut dact);
             let (df1w, df1b) = lin(&s.x1, c, f1w, &dact, InputGrad::Add(&mut dx))?;
             let dn1 = scale_branch(&dx, d1, ps);
             let (dpre1, dn1w, dn1b) = wrap(layer_norm_rows_backward(&s.pre1, n1w, &dn1, LN_EPS))?;
-            let mut da = vec![0f32; rows * c];
-            let (dpw, dpb) = lin(&s.attn, c, pw, &dpre1, InputGrad::Write(&mut da))?;
+            let (dpw, dpb) = lin(&s.attn, c, pw, &dpre1, InputGrad::Skip)?;
+            let da = wrap(linear_rows_input_grad(&dpre1, pw, c))?;
             put(
                 &mut grads,
                 2,
@@ -260,16 +260,16 @@ impl SwinBlockOp {
             da
         } else {
             let dy2 = scale_branch(gout, d2, ps);
-            let mut dact = vec![0f32; rows * m];
-            let (df2w, df2b) = lin(&s.act, m, f2w, &dy2, InputGrad::Write(&mut dact))?;
+            let (df2w, df2b) = lin(&s.act, m, f2w, &dy2, InputGrad::Skip)?;
+            let mut dact = wrap(linear_rows_input_grad(&dy2, f2w, m))?;
             gelu_backward_in_place(&s.hidden, &s.act, &mut dact);
-            let mut dpre2 = vec![0f32; rows * c];
-            let (df1w, df1b) = lin(&s.pre2, c, f1w, &dact, InputGrad::Write(&mut dpre2))?;
+            let (df1w, df1b) = lin(&s.pre2, c, f1w, &dact, InputGrad::Skip)?;
+            let dpre2 = wrap(linear_rows_input_grad(&dact, f1w, c))?;
             let (dx1, dn2w, dn2b) = wrap(layer_norm_rows_backward(&s.x1, n2w, &dpre2, LN_EPS))?;
             dx = wrap(add_rows(std::mem::take(&mut dx), &dx1))?;
             let dy1 = scale_branch(&dx, d1, ps);
-            let mut da = vec![0f32; rows * c];
-            let (dpw, dpb) = lin(&s.attn, c, pw, &dy1, InputGrad::Write(&mut da))?;
+            let (dpw, dpb) = lin(&s.attn, c, pw, &dy1, InputGrad::Skip)?;
+            let da = wrap(linear_rows_input_grad(&dy1, pw, c))?;
             put(&mut grads, 2, [dpw, dpb]);
             put(&mut grads, 6, [df1w, df1b, df2w, df2b, dn2w, dn2b]);
             da
@@ -281,8 +281,8 @@ impl SwinBlockOp {
             let (dqw, dqb) = lin(x, c, qw, &dqkv, InputGrad::Add(&mut dx))?;
             put(&mut grads, 0, [dqw, dqb]);
         } else {
-            let mut dpre1 = vec![0f32; rows * c];
-            let (dqw, dqb) = lin(&s.pre1, c, qw, &dqkv, InputGrad::Write(&mut dpre1))?;
+            let (dqw, dqb) = lin(&s.pre1, c, qw, &dqkv, InputGrad::Skip)?;
+            let dpre1 = wrap(linear_rows_input_grad(&dqkv, qw, c))?;
             let (dx0, dn1w, dn1b) = wrap(layer_norm_rows_backward(x, n1w, &dpre1, LN_EPS))?;
             dx = wrap(add_rows(std::mem::take(&mut dx), &dx0))?;
             put(&mut grads, 0, [dqw, dqb]);
