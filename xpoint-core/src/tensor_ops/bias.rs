@@ -80,7 +80,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::tensor_ops::gradcheck::check_gradient;
-    use candle_core::{Device, Var};
+    use candle_core::Device;
 
     fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
@@ -96,11 +96,8 @@ mod tests {
     #[test]
     fn adds_over_rows_and_sums_the_bias_gradient() {
         let dev = Device::Cpu;
-        let y =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(1, 0f32, 1., (3, 5, 7)).unwrap())
-                .unwrap();
-        let b =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(2, 0f32, 1., 7).unwrap()).unwrap();
+        let y = crate::tensor_ops::random::normal_var(1, 0f32, 1., (3, 5, 7));
+        let b = crate::tensor_ops::random::normal_var(2, 0f32, 1., 7);
         let out = add_bias(y.as_tensor(), b.as_tensor()).unwrap();
         let want = y.as_tensor().broadcast_add(b.as_tensor()).unwrap();
         assert_eq!(max_abs(&out, &want), 0.0);

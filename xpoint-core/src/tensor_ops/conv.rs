@@ -365,14 +365,8 @@ mod tests {
             (2, 1, 64, 18, 22, 3, 0),
             (1, 64, 8, 40, 64, 3, 1),
         ] {
-            let x = candle_core::Var::from_tensor(
-                &crate::tensor_ops::seeded_normal(5, 0f32, 1., (b, c, h, w)).unwrap(),
-            )
-            .unwrap();
-            let k_ = candle_core::Var::from_tensor(
-                &crate::tensor_ops::seeded_normal(6, 0f32, 0.1, (o, c, k, k)).unwrap(),
-            )
-            .unwrap();
+            let x = crate::tensor_ops::random::normal_var(5, 0f32, 1., (b, c, h, w));
+            let k_ = crate::tensor_ops::random::normal_var(6, 0f32, 0.1, (o, c, k, k));
             let ho = h + 2 * p + 1 - k;
             let wo = w + 2 * p + 1 - k;
             let r = crate::tensor_ops::seeded_normal(7, 0f32, 1., (b, o, ho, wo)).unwrap();

@@ -265,7 +265,6 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::tensor_ops::gradcheck::check_gradient;
-    use candle_core::Var;
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
@@ -289,16 +288,9 @@ mod tests {
             (5, 4, 1, 0, 0),
             (3, 4, 3, 0, 0),
         ] {
-            let x = Var::from_tensor(
-                &crate::tensor_ops::seeded_normal(1, 0f32, 1., (2, c, 7, 9)).unwrap(),
-            )
-            .unwrap();
-            let w = Var::from_tensor(
-                &crate::tensor_ops::seeded_normal(2, 0f32, 0.3, (o, c, k, k)).unwrap(),
-            )
-            .unwrap();
-            let b = Var::from_tensor(&crate::tensor_ops::seeded_normal(3, 0f32, 0.3, o).unwrap())
-                .unwrap();
+            let x = crate::tensor_ops::random::normal_var(1, 0f32, 1., (2, c, 7, 9));
+            let w = crate::tensor_ops::random::normal_var(2, 0f32, 0.3, (o, c, k, k));
+            let b = crate::tensor_ops::random::normal_var(3, 0f32, 0.3, o);
             let conv =
                 Conv2d::new(w.as_tensor().clone(), Some(b.as_tensor().clone()), zp, 1).unwrap();
             let fused = conv.forward_padded(x.as_tensor(), rp).unwrap();

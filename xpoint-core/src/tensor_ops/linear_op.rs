@@ -46,22 +46,16 @@ fn backward(
 ) -> candle_core::Result<(Tensor, Tensor, Vec<f32>)> {
     let (x, w, grad) = (x.contiguous()?, w.contiguous()?, grad.contiguous()?);
     let cin = w.dim(1)?;
-    let (dx, (dw, db)) = with_f32(&x, name, |xs| {
+    // The backward checks every size against the input's; the input gradient follows them.
+    let ((dw, db), dx) = with_f32(&x, name, |xs| {
         with_f32(&w, name, |ws| {
             with_f32(&grad, name, |gs| {
-                let dx = linear_rows_input_grad(gs, ws, cin)?;
-                Ok::<_, crate::Error>((dx, linear_rows_backward(xs, cin, ws, gs, InputGrad::Skip)?))
+                let wb = linear_rows_backward(xs, cin, ws, gs, InputGrad::Skip)?;
+                Ok::<_, crate::Error>((wb, linear_rows_input_grad(gs, ws, cin)?))
             })
         })
     })???
     .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-    if dx.len() != x.elem_count() {
-        return Err(candle_core::Error::Msg(format!(
-            "{name}: input gradient of {} values for an input of {}",
-            dx.len(),
-            x.elem_count()
-        )));
-    }
     let dev = x.device();
     Ok((
         Tensor::from_vec(dx, x.shape(), dev)?,
@@ -168,7 +162,7 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::Device;
 
     fn vec_of(t: &Tensor) -> Vec<f32> {
         t.flatten_all().unwrap().to_vec1().unwrap()
@@ -178,13 +172,9 @@ mod tests {
     /// without a bias, on a 3-D input.
     #[test]
     fn matches_candle_ops_and_their_gradients() {
-        let x =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(1, 0f32, 1., (3, 5, 6)).unwrap())
-                .unwrap();
-        let w = Var::from_tensor(&crate::tensor_ops::seeded_normal(2, 0f32, 1., (4, 6)).unwrap())
-            .unwrap();
-        let b =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(3, 0f32, 1., 4).unwrap()).unwrap();
+        let x = crate::tensor_ops::random::normal_var(1, 0f32, 1., (3, 5, 6));
+        let w = crate::tensor_ops::random::normal_var(2, 0f32, 1., (4, 6));
+        let b = crate::tensor_ops::random::normal_var(3, 0f32, 1., 4);
         let r = crate::tensor_ops::seeded_normal(4, 0f32, 1., (3, 5, 4)).unwrap();
         for with_bias in [true, false] {
             let bias = with_bias.then(|| b.as_tensor());

@@ -128,7 +128,7 @@ pub fn l2_normalize(x: &Tensor, dim: usize, eps: f64) -> Result<Tensor> {
 mod tests {
     use super::*;
     use crate::tensor_ops::gradcheck::check_gradient;
-    use candle_core::{Device, Var};
+    use candle_core::Device;
 
     #[test]
     fn train_statistics_and_gradient() {
@@ -200,17 +200,11 @@ mod tests {
         .unwrap();
     }
 
-    /// A variable of seeded normal values.
-    fn normal_var(seed: u64, mean: f32, std: f32, shape: impl Into<candle_core::Shape>) -> Var {
-        Var::from_tensor(&crate::tensor_ops::seeded_normal(seed, mean, std, shape).unwrap())
-            .unwrap()
-    }
-
     #[test]
     fn fused_backward_matches_composed_at_network_size() {
-        let x = normal_var(4, 0.3f32, 1.5, (2, 128, 8, 10));
-        let w = normal_var(5, 1f32, 0.2, 128);
-        let b = normal_var(6, 0f32, 0.1, 128);
+        let x = crate::tensor_ops::random::normal_var(4, 0.3f32, 1.5, (2, 128, 8, 10));
+        let w = crate::tensor_ops::random::normal_var(5, 1f32, 0.2, 128);
+        let b = crate::tensor_ops::random::normal_var(6, 0f32, 0.1, 128);
         let r = crate::tensor_ops::seeded_normal(7, 0f32, 1., (2, 128, 8, 10)).unwrap();
         let run = |fused: bool| {
             let (y, _, _) = if fused {
@@ -240,9 +234,9 @@ mod tests {
     #[test]
     fn relu_fused_matches_composed() {
         let dev = Device::Cpu;
-        let x = normal_var(8, 0.2f32, 1.0, (2, 16, 6, 7));
-        let w = normal_var(9, 1f32, 0.3, 16);
-        let b = normal_var(10, 0f32, 0.1, 16);
+        let x = crate::tensor_ops::random::normal_var(8, 0.2f32, 1.0, (2, 16, 6, 7));
+        let w = crate::tensor_ops::random::normal_var(9, 1f32, 0.3, 16);
+        let b = crate::tensor_ops::random::normal_var(10, 0f32, 0.1, 16);
         let r = crate::tensor_ops::seeded_normal(11, 0f32, 1., (2, 16, 6, 7)).unwrap();
         let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
         let run = |fused: bool| {

@@ -48,6 +48,18 @@ pub fn seeded_normal(seed: u64, mean: f32, std: f32, shape: impl Into<Shape>) ->
     Ok(Tensor::from_vec(data, shape, &Device::Cpu)?)
 }
 
+/// A variable of [`seeded_normal`] values, for the crate's gradient tests.
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+pub(crate) fn normal_var(
+    seed: u64,
+    mean: f32,
+    std: f32,
+    shape: impl Into<Shape>,
+) -> candle_core::Var {
+    candle_core::Var::from_tensor(&seeded_normal(seed, mean, std, shape).unwrap()).unwrap()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

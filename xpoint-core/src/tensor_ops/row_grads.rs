@@ -151,7 +151,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::tensor_ops::{layer_norm, Linear};
-    use candle_core::{Tensor, Var};
+    use candle_core::Tensor;
 
     fn vec_of(t: &Tensor) -> Vec<f32> {
         t.flatten_all().unwrap().to_vec1().unwrap()
@@ -172,14 +172,9 @@ mod tests {
     #[test]
     fn linear_and_layer_norm_gradients_match_autograd() {
         let (rows, cin, cout) = (37, 11, 7);
-        let x =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(1, 0f32, 1., (rows, cin)).unwrap())
-                .unwrap();
-        let w =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(2, 0f32, 1., (cout, cin)).unwrap())
-                .unwrap();
-        let b = Var::from_tensor(&crate::tensor_ops::seeded_normal(3, 0f32, 1., cout).unwrap())
-            .unwrap();
+        let x = crate::tensor_ops::random::normal_var(1, 0f32, 1., (rows, cin));
+        let w = crate::tensor_ops::random::normal_var(2, 0f32, 1., (cout, cin));
+        let b = crate::tensor_ops::random::normal_var(3, 0f32, 1., cout);
         let r = crate::tensor_ops::seeded_normal(4, 0f32, 1., (rows, cout)).unwrap();
         let lin = Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone())).unwrap();
         let y = lin.forward(x.as_tensor()).unwrap();
@@ -200,13 +195,9 @@ mod tests {
         let shifted: Vec<f32> = want_dx.iter().map(|v| v + 1.0).collect();
         assert_close(&acc, &shifted, 1e-5, "dx + 1");
 
-        let lw = Var::from_tensor(&crate::tensor_ops::seeded_normal(5, 1f32, 0.3, cout).unwrap())
-            .unwrap();
-        let lb = Var::from_tensor(&crate::tensor_ops::seeded_normal(6, 0f32, 0.3, cout).unwrap())
-            .unwrap();
-        let z =
-            Var::from_tensor(&crate::tensor_ops::seeded_normal(7, 0f32, 2., (rows, cout)).unwrap())
-                .unwrap();
+        let lw = crate::tensor_ops::random::normal_var(5, 1f32, 0.3, cout);
+        let lb = crate::tensor_ops::random::normal_var(6, 0f32, 0.3, cout);
+        let z = crate::tensor_ops::random::normal_var(7, 0f32, 2., (rows, cout));
         let n = layer_norm(z.as_tensor(), lw.as_tensor(), lb.as_tensor(), 1e-5).unwrap();
         let grads = (&n * &r).unwrap().sum_all().unwrap().backward().unwrap();
         let (dz, dlw, dlb) =

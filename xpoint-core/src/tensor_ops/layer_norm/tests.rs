@@ -79,8 +79,7 @@ fn fused_backward_matches_composed_at_network_size() {
         } else {
             &[2, 16, 16, 96]
         };
-        let x = Var::from_tensor(&crate::tensor_ops::seeded_normal(7, 0.3f32, 1.5, shape).unwrap())
-            .unwrap();
+        let x = crate::tensor_ops::random::normal_var(7, 0.3f32, 1.5, shape);
         let (w0, b0) = params(96);
         let w = Var::from_tensor(&w0).unwrap();
         let b = Var::from_tensor(&b0).unwrap();
@@ -117,8 +116,7 @@ fn fused_backward_matches_composed_at_network_size() {
 /// return no gradient at all for their inputs.
 #[test]
 fn candle_fused_ops_detach() {
-    let x =
-        Var::from_tensor(&crate::tensor_ops::seeded_normal(9, 0f32, 1., (2, 8)).unwrap()).unwrap();
+    let x = crate::tensor_ops::random::normal_var(9, 0f32, 1., (2, 8));
     let (w, b) = params(8);
     let ln = candle_nn::ops::layer_norm(x.as_tensor(), &w, &b, 1e-5).unwrap();
     let rms = candle_nn::ops::rms_norm(x.as_tensor(), &w, 1e-5).unwrap();
@@ -153,8 +151,7 @@ fn layer_norm_timing() {
         } else {
             &[2, 64, 64, 96]
         };
-        let x = Var::from_tensor(&crate::tensor_ops::seeded_normal(10, 0f32, 1., shape).unwrap())
-            .unwrap();
+        let x = crate::tensor_ops::random::normal_var(10, 0f32, 1., shape);
         let (w0, b0) = params(96);
         let (w, b) = (
             Var::from_tensor(&w0).unwrap(),
