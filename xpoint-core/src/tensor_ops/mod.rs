@@ -62,4 +62,7 @@ pub use selective_scan::{
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};
 pub use small_matmul::{matmul_small, matmul_small_tn};
 pub use util::f32_slice;
-pub use vmath::{exp_shifted_sum, gelu_backward_in_place, gelu_in_place};
+pub use vmath::{
+    exp_in_place, exp_shifted_sum, gelu_backward_in_place, gelu_in_place, sigmoid_in_place,
+    softplus_in_place,
+};

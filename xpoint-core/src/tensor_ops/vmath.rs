@@ -3,9 +3,13 @@
 //! softmax and the exact GELU spend most of their time in). On x86-64 the loops are compiled a
 //! second time for AVX2 + FMA and chosen at run time.
 //!
+//! The selective scan's softplus (`ln 1p` and `exp`) and sigmoid are written the same way.
+//!
 //! Accuracy, checked against f64 in the tests: `exp` within 2 ulp over the whole f32 range
 //! (subnormal results included, `-inf → 0`, overflow → `inf`, NaN stays NaN); the normal CDF
-//! within 3·10⁻⁷ absolute and 2·10⁻⁶ relative.
+//! within 3·10⁻⁷ absolute and 2·10⁻⁶ relative; softplus within 3 ulp where its value is
+//! normal (the exp's 2 ulp carry into `ln(1 + z) ≈ z`), and sigmoid within 4·10⁻⁷ relative
+//! (results below the normal range may flush to 0).
 
 use rayon::prelude::*;
 
@@ -87,15 +91,61 @@ fn normal_cdf_one<const FMA: bool>(x: f32) -> f32 {
     }
 }
 
-/// `1/√(2π)`.
-const INV_SQRT_2PI: f32 = 0.398_942_3;
+/// `ln(1 + z)` for `z ∈ [0, 1]`: `1 + z = 2ᵉ·m` with `m ∈ [√½, √2)`, `ln m = 2·atanh(s)`,
+/// `s = (m − 1)/(m + 1)`, by its odd series to `s⁹` (`|s| ≤ 0.172`, truncation below 10⁻⁹),
+/// plus the rounding error of `1 + z` to first order.
+#[inline(always)]
+fn ln_1p_unit<const FMA: bool>(z: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let u = 1.0 + z;
+    // `u − 1` and `m − 1` are exact (Sterbenz), so `corr` recovers what `1 + z` rounded off.
+    let corr = (z - (u - 1.0)) / u;
+    let (m, e) = if u > std::f32::consts::SQRT_2 {
+        (0.5 * u, 1.0)
+    } else {
+        (u, 0.0)
+    };
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let mut p = 1.0 / 9.0;
+    for c in [1.0 / 7.0, 1.0 / 5.0, 1.0 / 3.0] {
+        p = madd::<FMA>(p, s2, c);
+    }
+    let ln_m = madd::<FMA>(2.0 * s * s2, p, 2.0 * s);
+    madd::<FMA>(e, LN2_HI, madd::<FMA>(e, LN2_LO, ln_m) + corr)
+}
 
-/// The slice form of `exp_one`, through which the tests check it.
-#[cfg(test)]
+/// PyTorch's softplus (beta 1, threshold 20): `x` above 20, else `ln(1 + eˣ)`, computed as
+/// `max(x, 0) + ln(1 + e^−|x|)` so that neither term overflows.
+#[inline(always)]
+fn softplus_one<const FMA: bool>(x: f32) -> f32 {
+    let soft = x.max(0.0) + ln_1p_unit::<FMA>(exp_one::<FMA>(-x.abs()));
+    if x > 20.0 {
+        x
+    } else {
+        soft
+    }
+}
+
 #[inline(always)]
 fn exp_body<const FMA: bool>(x: &mut [f32]) {
     x.iter_mut().for_each(|v| *v = exp_one::<FMA>(*v));
 }
+
+#[inline(always)]
+fn softplus_body<const FMA: bool>(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v = softplus_one::<FMA>(*v));
+}
+
+#[inline(always)]
+fn sigmoid_body<const FMA: bool>(x: &mut [f32]) {
+    x.iter_mut()
+        .for_each(|v| *v = 1.0 / (1.0 + exp_one::<FMA>(-*v)));
+}
+
+/// `1/√(2π)`.
+const INV_SQRT_2PI: f32 = 0.398_942_3;
 
 #[inline(always)]
 fn exp_shifted_sum_body<const FMA: bool>(x: &mut [f32], shift: f32) -> f32 {
@@ -153,8 +203,9 @@ macro_rules! dispatch {
     };
 }
 
-#[cfg(test)]
 dispatch!(exp_run, exp_fma, exp_body, (x: &mut [f32]) -> ());
+dispatch!(softplus_run, softplus_fma, softplus_body, (x: &mut [f32]) -> ());
+dispatch!(sigmoid_run, sigmoid_fma, sigmoid_body, (x: &mut [f32]) -> ());
 dispatch!(exp_shifted_sum_run, exp_shifted_sum_fma, exp_shifted_sum_body,
     (x: &mut [f32], shift: f32) -> f32);
 dispatch!(gelu_run, gelu_fma, gelu_body, (x: &mut [f32]) -> ());
@@ -166,6 +217,22 @@ dispatch!(gelu_backward_run, gelu_backward_fma, gelu_backward_body,
 /// the numerator and denominator of a softmax row whose maximum is `shift`.
 pub fn exp_shifted_sum(x: &mut [f32], shift: f32) -> f32 {
     exp_shifted_sum_run(x, shift)
+}
+
+/// `x ← eˣ` elementwise, on the calling thread (within 2 ulp, as the module docs say).
+pub fn exp_in_place(x: &mut [f32]) {
+    exp_run(x)
+}
+
+/// `x ← softplus(x)` elementwise (PyTorch's, threshold 20), on the calling thread; within
+/// 3 ulp of the exact value where that is a normal number.
+pub fn softplus_in_place(x: &mut [f32]) {
+    softplus_run(x)
+}
+
+/// `x ← 1/(1 + e⁻ˣ)` elementwise, on the calling thread (softplus's derivative).
+pub fn sigmoid_in_place(x: &mut [f32]) {
+    sigmoid_run(x)
 }
 
 /// The exact (erf) GELU `x·Φ(x)` in place, parallel.

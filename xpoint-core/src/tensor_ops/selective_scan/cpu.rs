@@ -2,8 +2,10 @@
 //! the packed inputs `ud` = `2×B×(K·D)×L` (u, delta), `bc` = `2×B×K×N×L` (B, C) and
 //! `p` = `(K·D)·N + 2·K·D` (A, D, delta_bias).
 //!
-//! Forward: one sequential recurrence per (batch, channel) row, rows in parallel; the state
-//! lives in registers (`N` floats), nothing is kept for the backward.
+//! Forward: one sequential recurrence per (batch, channel) row, rows in parallel. Its
+//! transcendental part (`Δ = softplus(·)`, the decays `exp(Δ·A)`) does not depend on the state,
+//! so it runs first as vectorised passes over the row (`vmath`), leaving the recurrence
+//! multiply-adds. Nothing is kept for the backward.
 //!
 //! Backward, per row, in reverse time with `dh_l = g_l·C_l + a_{l+1}·dh_{l+1}`
 //! (`a_l = exp(Δ_l·A)`): `du_l = g_l·D + Σ dh_l·Δ_l·B_l`,
@@ -21,25 +23,7 @@ use rayon::prelude::*;
 
 use super::ScanDims;
 use crate::tensor_ops::util::{f32_slice, with_f32};
-
-/// PyTorch's softplus threshold (beta 1): the identity above it.
-const THRESHOLD: f32 = 20.0;
-
-fn softplus(v: f32) -> f32 {
-    if v > THRESHOLD {
-        v
-    } else {
-        v.exp().ln_1p()
-    }
-}
-
-fn softplus_grad(v: f32) -> f32 {
-    if v > THRESHOLD {
-        1.0
-    } else {
-        1.0 / (1.0 + (-v).exp())
-    }
-}
+use crate::tensor_ops::vmath::{exp_in_place, sigmoid_in_place, softplus_in_place};
 
 pub(super) struct SelectiveScanOp {
     pub dims: ScanDims,
@@ -115,25 +99,36 @@ impl<'a> Views<'a> {
 }
 
 impl SelectiveScanOp {
-    fn dt(&self, raw: f32) -> f32 {
-        if self.softplus {
-            softplus(raw)
-        } else {
-            raw
+    /// `Δ` of a row into `dt`, and `exp(Δ_t·A_j)` into `decay[t·N + j]`: the transcendental
+    /// part of the recurrence, in vectorised passes ahead of the sequential one.
+    fn decays(&self, row: &Row, dt: &mut [f32], decay: &mut [f32]) {
+        let n = self.dims.n;
+        for (o, &v) in dt.iter_mut().zip(row.delta) {
+            *o = v + row.bias;
         }
+        if self.softplus {
+            softplus_in_place(dt);
+        }
+        for (d, &v) in decay.chunks_exact_mut(n).zip(dt.iter()) {
+            for (o, &a) in d.iter_mut().zip(row.a) {
+                *o = v * a;
+            }
+        }
+        exp_in_place(decay);
     }
 
     // Index loops: `t` and `j` address several arrays with different strides.
     #[allow(clippy::needless_range_loop)]
-    fn forward_row(&self, row: &Row, y: &mut [f32], h: &mut [f32]) {
+    fn forward_row(&self, row: &Row, y: &mut [f32], sc: &mut Scratch) {
         let (n, l) = (self.dims.n, self.dims.l);
+        self.decays(row, &mut sc.dt, &mut sc.a);
+        let h = &mut sc.h[..n];
         h.iter_mut().for_each(|v| *v = 0.0);
         for t in 0..l {
-            let dt = self.dt(row.delta[t] + row.bias);
-            let dtu = dt * row.u[t];
+            let dtu = sc.dt[t] * row.u[t];
             let mut acc = 0f32;
             for j in 0..n {
-                h[j] = (dt * row.a[j]).exp() * h[j] + dtu * row.b[j * l + t];
+                h[j] = sc.a[t * n + j] * h[j] + dtu * row.b[j * l + t];
                 acc += row.c[j * l + t] * h[j];
             }
             y[t] = acc + row.skip * row.u[t];
@@ -155,21 +150,21 @@ impl SelectiveScanOp {
         da: &mut [f64],
     ) -> (f64, f64) {
         let (n, l) = (self.dims.n, self.dims.l);
+        self.decays(row, &mut sc.dt, &mut sc.a);
+        // softplus′ = sigmoid of the raw value.
+        for (o, &v) in sc.sg.iter_mut().zip(row.delta) {
+            *o = v + row.bias;
+        }
+        if self.softplus {
+            sigmoid_in_place(&mut sc.sg);
+        } else {
+            sc.sg.iter_mut().for_each(|v| *v = 1.0);
+        }
         let mut prev = vec![0f32; n];
         for t in 0..l {
-            let raw = row.delta[t] + row.bias;
-            let dt = self.dt(raw);
-            sc.dt[t] = dt;
-            sc.sg[t] = if self.softplus {
-                softplus_grad(raw)
-            } else {
-                1.0
-            };
-            let dtu = dt * row.u[t];
+            let dtu = sc.dt[t] * row.u[t];
             for j in 0..n {
-                let a = (dt * row.a[j]).exp();
-                let h = a * prev[j] + dtu * row.b[j * l + t];
-                sc.a[t * n + j] = a;
+                let h = sc.a[t * n + j] * prev[j] + dtu * row.b[j * l + t];
                 sc.h[t * n + j] = h;
                 prev[j] = h;
             }
@@ -205,12 +200,25 @@ impl SelectiveScanOp {
     }
 }
 
-/// Per-task buffers of the backward's recomputed forward.
+/// Per-task buffers of a row's `Δ`, decays `a` (`L×N`), states `h` (`L×N`; the forward keeps
+/// only the current `N`) and, in the backward, softplus′ (`L`).
 struct Scratch {
     h: Vec<f32>,
     a: Vec<f32>,
     dt: Vec<f32>,
     sg: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(s: ScanDims) -> Self {
+        let nl = s.n * s.l;
+        Scratch {
+            h: vec![0.0; nl.max(s.n)],
+            a: vec![0.0; nl],
+            dt: vec![0.0; s.l],
+            sg: vec![0.0; s.l],
+        }
+    }
 }
 
 /// Gradients accumulated by one task over a run of rows of one direction group.
@@ -247,9 +255,9 @@ impl CustomOp3 for SelectiveScanOp {
         y.par_chunks_mut(rows * s.l.max(1))
             .enumerate()
             .for_each(|(i, yc)| {
-                let mut h = vec![0f32; s.n];
+                let mut sc = Scratch::new(s);
                 for (j, yr) in yc.chunks_mut(s.l.max(1)).enumerate() {
-                    self.forward_row(&v.row(i * rows + j, s), yr, &mut h);
+                    self.forward_row(&v.row(i * rows + j, s), yr, &mut sc);
                 }
             });
         let shape = Shape::from((s.batch, s.channels(), s.l));
@@ -305,12 +313,7 @@ impl SelectiveScanOp {
                     .zip(ddg.par_chunks_mut(rows * l))
                     .enumerate()
                     .map(|(ci, (duc, ddc))| {
-                        let mut sc = Scratch {
-                            h: vec![0.0; nl],
-                            a: vec![0.0; nl],
-                            dt: vec![0.0; s.l],
-                            sg: vec![0.0; s.l],
-                        };
+                        let mut sc = Scratch::new(s);
                         let mut part = Partial {
                             db: vec![0.0; nl],
                             dc: vec![0.0; nl],

@@ -6,12 +6,18 @@
 //! channel-last scan `B×H×W×C → B×L×4×C`, merge `B×H×W×4×C → B×L×C`. (A merge input's
 //! `H×W` is only a view of its sequence dimension, as in VMamba's `CrossMerge`.)
 //!
-//! Both are index permutations: one `index_select` (whose backward is an index-add) over the
-//! flattened positions, so gradients flow without a custom op.
+//! On f32 CPU tensors the channel-first pair runs the kernels of `cross_op` (each the other's
+//! backward). Everywhere else, and for the channel-last pair, each map is one `index_select`
+//! over the flattened positions (whose backward is an index-add).
 
-use candle_core::Tensor;
+use candle_core::{DType, Tensor};
 
+use super::cross_op::{CrossMergeOp, CrossScanOp, Grid};
 use crate::{Error, Result};
+
+fn has_kernel(t: &Tensor) -> bool {
+    t.dtype() == DType::F32 && t.device().is_cpu()
+}
 
 /// Position in the column-major sequence of spatial index `i` (row-major) on an `h×w` grid.
 fn column_major(i: usize, h: usize, w: usize) -> usize {
@@ -56,6 +62,17 @@ fn bad(op: &str, t: &Tensor, want: &str) -> Error {
 
 /// Channel-first cross scan: `B×C×H×W → B×4×C×(H·W)`.
 pub fn cross_scan(x: &Tensor) -> Result<Tensor> {
+    if has_kernel(x) {
+        let (b, c, h, w) = x.dims4().map_err(|_| bad("cross_scan", x, "B×C×H×W"))?;
+        return Ok(x
+            .contiguous()?
+            .apply_op1(CrossScanOp(Grid { b, c, h, w }))?);
+    }
+    cross_scan_indexed(x)
+}
+
+/// [`cross_scan`] through `index_select`, for any dtype and device.
+pub(super) fn cross_scan_indexed(x: &Tensor) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4().map_err(|_| bad("cross_scan", x, "B×C×H×W"))?;
     let l = h * w;
     let idx = index_tensor(scan_index(h, w), x)?;
@@ -63,12 +80,27 @@ pub fn cross_scan(x: &Tensor) -> Result<Tensor> {
     Ok(seq.reshape((b, c, 4, l))?.transpose(1, 2)?.contiguous()?)
 }
 
-/// Channel-first cross merge: `B×4×C×H×W → B×C×(H·W)`.
-pub fn cross_merge(y: &Tensor) -> Result<Tensor> {
+fn merge_dims(y: &Tensor) -> Result<(usize, usize, usize, usize)> {
     let (b, k, c, h, w) = y.dims5().map_err(|_| bad("cross_merge", y, "B×4×C×H×W"))?;
     if k != 4 {
         return Err(bad("cross_merge", y, "4 directions in dimension 1"));
     }
+    Ok((b, c, h, w))
+}
+
+/// Channel-first cross merge: `B×4×C×H×W → B×C×(H·W)`.
+pub fn cross_merge(y: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = merge_dims(y)?;
+    if has_kernel(y) {
+        let y = y.contiguous()?.reshape((b, 4, c, h * w))?;
+        return Ok(y.apply_op1(CrossMergeOp(Grid { b, c, h, w }))?);
+    }
+    cross_merge_indexed(y)
+}
+
+/// [`cross_merge`] through `index_select`, for any dtype and device.
+pub(super) fn cross_merge_indexed(y: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = merge_dims(y)?;
     let l = h * w;
     let idx = index_tensor(merge_index(h, w), y)?;
     let flat = y

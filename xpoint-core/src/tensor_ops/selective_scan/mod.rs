@@ -15,6 +15,7 @@
 
 mod cpu;
 mod cross;
+mod cross_op;
 mod reference;
 #[cfg(test)]
 mod tests;

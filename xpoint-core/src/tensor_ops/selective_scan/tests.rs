@@ -124,6 +124,45 @@ fn cross_scan_and_merge_are_differentiable() {
 }
 
 #[test]
+fn cross_kernels_match_the_indexed_maps_and_their_gradients() {
+    use super::cross::{cross_merge_indexed, cross_scan_indexed};
+    // Non-square grids, so that a swapped height and width cannot pass; one 1×1 grid.
+    for (seed, (b, c, h, w)) in [(2, 3, 3, 5), (1, 4, 6, 2), (1, 1, 1, 1)]
+        .into_iter()
+        .enumerate()
+    {
+        let seed = 10 * seed as u64;
+        let x = crate::tensor_ops::random::normal_var(seed, 0.0, 1.0, (b, c, h, w));
+        let gs = crate::tensor_ops::seeded_normal(seed + 1, 0f32, 1., (b, 4, c, h * w)).unwrap();
+        let fast = cross_scan(&x).unwrap();
+        let slow = cross_scan_indexed(&x).unwrap();
+        assert_eq!(max_abs(&fast, &slow), 0.0);
+        let gf = (fast * &gs).unwrap().sum_all().unwrap().backward().unwrap();
+        let gl = (slow * &gs).unwrap().sum_all().unwrap().backward().unwrap();
+        let (gf, gl) = (gf.get(&x).unwrap(), gl.get(&x).unwrap());
+        assert!(max_abs(gf, gl) <= 1e-6, "scan gradient {}", max_abs(gf, gl));
+
+        let y = crate::tensor_ops::random::normal_var(seed + 2, 0.0, 1.0, (b, 4, c, h, w));
+        let gm = crate::tensor_ops::seeded_normal(seed + 3, 0f32, 1., (b, c, h * w)).unwrap();
+        let fast = cross_merge(&y).unwrap();
+        let slow = cross_merge_indexed(&y).unwrap();
+        assert!(
+            max_abs(&fast, &slow) <= 1e-6,
+            "merge {}",
+            max_abs(&fast, &slow)
+        );
+        let gf = (fast * &gm).unwrap().sum_all().unwrap().backward().unwrap();
+        let gl = (slow * &gm).unwrap().sum_all().unwrap().backward().unwrap();
+        assert_eq!(max_abs(gf.get(&y).unwrap(), gl.get(&y).unwrap()), 0.0);
+    }
+    // A strided view goes through the kernel too.
+    let x = crate::tensor_ops::seeded_normal(7, 0f32, 1., (1, 5, 2, 3)).unwrap();
+    let t = x.transpose(2, 3).unwrap();
+    let want = cross_scan_indexed(&t.contiguous().unwrap()).unwrap();
+    assert_eq!(max_abs(&cross_scan(&t).unwrap(), &want), 0.0);
+}
+
+#[test]
 fn kernel_matches_reference_forward_and_every_gradient() {
     for (softplus, n) in [(true, 1), (true, 3), (false, 2)] {
         let mut inputs = random_inputs(2, 4, 3, n, 23);

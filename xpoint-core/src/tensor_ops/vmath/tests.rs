@@ -142,3 +142,92 @@ fn gelu_backward_matches_the_derivative() {
         );
     }
 }
+
+/// A slice body in place.
+type Body = fn(&mut [f32]);
+
+/// Both compiled variants of a slice body (the second where the CPU has it).
+fn both(base: Body, fma: Body) -> Vec<(&'static str, Body)> {
+    let mut v = vec![("baseline", base)];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        v.push(("avx2+fma", fma));
+    }
+    v
+}
+
+fn softplus_f64(x: f64) -> f64 {
+    if x > 20.0 {
+        x
+    } else {
+        x.max(0.0) + (-x.abs()).exp().ln_1p()
+    }
+}
+
+#[test]
+fn softplus_is_within_three_ulp_and_exact_above_the_threshold() {
+    // SAFETY (of the wrapped call): `both` offers it only where the CPU has the features.
+    let fma: Body = |x| unsafe { softplus_fma(x) };
+    // Through the subnormal tail, both branches of `1 + z = 2ᵉ·m`, and past the threshold.
+    let mut xs = sweep(-110.0, 30.0, 400_000);
+    xs.extend(sweep(-1.0, 0.0, 100_000));
+    xs.extend([-0.881_373_6, -0.881_373_5, 20.0, 20.000_002, 1e-30, -1e-30]);
+    for (name, softplus) in both(softplus_body::<false>, fma) {
+        let mut y = xs.clone();
+        softplus(&mut y);
+        let mut worst = 0;
+        for (&x, &v) in xs.iter().zip(&y) {
+            let want = softplus_f64(x as f64) as f32;
+            if want >= f32::MIN_POSITIVE {
+                worst = worst.max(ulps(v, want));
+                assert!(
+                    ulps(v, want) <= 3,
+                    "{name}: softplus({x}) = {v}, want {want}"
+                );
+            } else {
+                assert!(
+                    (v - want).abs() <= 2.0 * f32::from_bits(1),
+                    "{name}: softplus({x}) = {v}"
+                );
+            }
+            if x > 20.0 {
+                assert_eq!(v, x, "{name}: the identity above the threshold");
+            }
+        }
+        eprintln!("{name}: softplus within {worst} ulp");
+        let mut ends = [f32::NEG_INFINITY, f32::INFINITY, f32::NAN, 0.0];
+        softplus(&mut ends);
+        assert_eq!(ends[..2], [0.0, f32::INFINITY], "{name}");
+        assert!(ends[2].is_nan(), "{name}: {ends:?}");
+        assert_eq!(ends[3], std::f32::consts::LN_2, "{name}");
+    }
+}
+
+#[test]
+fn sigmoid_matches_the_logistic_function() {
+    // SAFETY (of the wrapped call): `both` offers it only where the CPU has the features.
+    let fma: Body = |x| unsafe { sigmoid_fma(x) };
+    let xs = sweep(-120.0, 120.0, 200_000);
+    for (name, sigmoid) in both(sigmoid_body::<false>, fma) {
+        let mut y = xs.clone();
+        sigmoid(&mut y);
+        for (&x, &v) in xs.iter().zip(&y) {
+            let want = 1.0 / (1.0 + (-(x as f64)).exp());
+            // Three roundings after an exp within 2 ulp: relative, down to the subnormal
+            // results, which may flush to 0.
+            let tol = 4e-7 * want + f32::MIN_POSITIVE as f64;
+            assert!(
+                (v as f64 - want).abs() <= tol,
+                "{name}: sigmoid({x}) = {v}, want {want}"
+            );
+        }
+        let mut ends = [f32::NEG_INFINITY, f32::INFINITY, f32::NAN];
+        sigmoid(&mut ends);
+        assert_eq!(ends[..2], [0.0, 1.0], "{name}");
+        assert!(ends[2].is_nan(), "{name}");
+    }
+    let mut e = [1.0f32, -2.5];
+    exp_in_place(&mut e);
+    assert_eq!(e[0], std::f32::consts::E);
+    assert!(ulps(e[1], (-2.5f64).exp() as f32) <= 2);
+}
