@@ -1,7 +1,7 @@
-//! CPU speed of the VMamba encoder (default sizes: EMBED_DIM 96, depths 2-2-2-2) against the
-//! PyTorch numbers of `../shared/fixtures/networks/README.md` (pure-torch selective scan,
-//! 2 threads: 1×3×256×256 forward 0.55–0.69 s idle; 3.76 s at 256² and 6.19 s at 512×640 under
-//! load):
+//! CPU speed of the VMamba encoder (default sizes: EMBED_DIM 96, depths 2-2-2-2). The baseline
+//! is the reference's pure-PyTorch path, timed on the same machine by
+//! `python xpoint-encoders/benches/reference_vmamba.py time` (same cases, 2 threads; the
+//! fixture README's figures, 0.55–0.69 s for the 256² forward, come from another machine):
 //!
 //! * `forward_256x256`, `forward_512x640`: eval forward of one 3-channel image;
 //! * `forward_backward_4x256x256`: train-mode forward of 4×3×256×256, a scalar loss, backward.

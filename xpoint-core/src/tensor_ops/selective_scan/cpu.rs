@@ -109,7 +109,7 @@ impl SelectiveScanOp {
         if self.softplus {
             softplus_in_place(dt);
         }
-        for (d, &v) in decay.chunks_exact_mut(n).zip(dt.iter()) {
+        for (d, &v) in decay.chunks_exact_mut(n.max(1)).zip(dt.iter()) {
             for (o, &a) in d.iter_mut().zip(row.a) {
                 *o = v * a;
             }

@@ -214,6 +214,26 @@ fn rejects_mismatched_shapes() {
 }
 
 #[test]
+fn an_empty_state_or_sequence_runs_both_ways() {
+    let w = |shape: &[usize]| crate::tensor_ops::seeded_normal(9, 0f32, 1., shape).unwrap();
+    // N = 0: no state, so y = D·u, and u's gradient is D·w.
+    let inputs = random_inputs(1, 2, 2, 0, 5);
+    let (y, grads) = run(selective_scan, &inputs, &w(&[1, 4, 5]), true);
+    let d = inputs[5].reshape((1, 4, 1)).unwrap();
+    assert!(max_abs(&y, &inputs[0].broadcast_mul(&d).unwrap()) < 1e-6);
+    assert!(max_abs(&grads[0], &w(&[1, 4, 5]).broadcast_mul(&d).unwrap()) < 1e-6);
+    // L = 0: empty output and gradients.
+    let (y, grads) = run(
+        selective_scan,
+        &random_inputs(1, 2, 2, 1, 0),
+        &w(&[1, 4, 0]),
+        true,
+    );
+    assert_eq!(y.dims(), &[1, 4, 0]);
+    assert_eq!(grads[3].dims(), &[1, 2, 1, 0]);
+}
+
+#[test]
 fn non_f32_inputs_take_the_reference_path() {
     let inputs = random_inputs(1, 2, 2, 1, 6);
     let f64s: Vec<Tensor> = inputs
