@@ -6,7 +6,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rand::Rng;
 
 use super::util::{ensure_cpu_f32, f32_slice, with_f32};
-use super::vmath::{gelu_backward_in_place, gelu_in_place};
+use super::vmath::{gelu_backward_in_place, gelu_in_place, silu_backward_in_place, silu_in_place};
 use crate::{Error, Result};
 
 /// Above this, softplus is the identity (PyTorch's default threshold, beta 1).
@@ -188,8 +188,38 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
     Ok(x.gelu_erf()?)
 }
 
-/// SiLU `x·sigmoid(x)` (VMamba's SS2D activation); candle's has a backward.
+struct Silu;
+
+impl CustomOp1 for Silu {
+    fn name(&self) -> &'static str {
+        "silu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let mut out = f32_slice(s, l, self.name())?.to_vec();
+        silu_in_place(&mut out);
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let (arg, grad) = (arg.contiguous()?, grad.contiguous()?);
+        let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
+        with_f32(&arg, self.name(), |x| silu_backward_in_place(x, &mut out))?;
+        Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))
+    }
+}
+
+/// SiLU `x·sigmoid(x)` (VMamba's SS2D activation). f32 CPU tensors take one parallel pass each
+/// way; others candle's `silu`, whose backward is eight elementwise ops.
 pub fn silu(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+        return Ok(x.contiguous()?.apply_op1(Silu)?);
+    }
     Ok(x.silu()?)
 }
 
@@ -248,6 +278,41 @@ mod tests {
         check_gradient(silu, &x, 1e-2, 1e-3).unwrap();
         let s: Vec<f32> = silu(&x).unwrap().to_vec1().unwrap();
         assert!((s[3] - 1.3 / (1.0 + (-1.3f32).exp())).abs() < 1e-6);
+    }
+
+    #[test]
+    fn silu_matches_candles_composed_silu_and_its_gradient() {
+        // More than one parallel chunk, both tails, and the f64 formula on a few points.
+        let n = 40_000;
+        let x = crate::tensor_ops::random::normal_var(4, 0.0, 6.0, n);
+        let g = crate::tensor_ops::seeded_normal(5, 0f32, 1., n).unwrap();
+        let fast = silu(&x).unwrap();
+        let slow = x.silu().unwrap();
+        let rel = |a: &Tensor, b: &Tensor| {
+            let d = (a - b).unwrap().abs().unwrap();
+            let scale = (b.abs().unwrap() + 1e-30).unwrap();
+            (d / scale)
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        assert!(rel(&fast, &slow) < 1e-6, "silu {}", rel(&fast, &slow));
+        let gf = (fast * &g).unwrap().sum_all().unwrap().backward().unwrap();
+        let gs = (slow * &g).unwrap().sum_all().unwrap().backward().unwrap();
+        let (gf, gs) = (gf.get(&x).unwrap(), gs.get(&x).unwrap());
+        let d = crate::testutil::max_abs(gf, gs);
+        assert!(d < 2e-6, "silu gradient {d}");
+        let pts = Tensor::new(&[-20f32, -1.5, 0.0, 0.75, 12.0], &Device::Cpu).unwrap();
+        let y: Vec<f32> = silu(&pts).unwrap().to_vec1().unwrap();
+        for (v, x) in y.iter().zip([-20f64, -1.5, 0.0, 0.75, 12.0]) {
+            let want = x / (1.0 + (-x).exp());
+            assert!(
+                (*v as f64 - want).abs() <= 4e-7 * want.abs().max(1e-9),
+                "silu({x}) = {v}"
+            );
+        }
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! softmax and the exact GELU spend most of their time in). On x86-64 the loops are compiled a
 //! second time for AVX2 + FMA and chosen at run time.
 //!
-//! The selective scan's softplus (`ln 1p` and `exp`) and sigmoid are written the same way.
+//! The selective scan's softplus (`ln 1p` and `exp`), sigmoid and SiLU are written the same
+//! way.
 //!
 //! Accuracy, checked against f64 in the tests: `exp` within 2 ulp over the whole f32 range
 //! (subnormal results included, `-inf → 0`, overflow → `inf`, NaN stays NaN); the normal CDF
@@ -139,9 +140,27 @@ fn softplus_body<const FMA: bool>(x: &mut [f32]) {
 }
 
 #[inline(always)]
+fn sigmoid_one<const FMA: bool>(x: f32) -> f32 {
+    1.0 / (1.0 + exp_one::<FMA>(-x))
+}
+
+#[inline(always)]
 fn sigmoid_body<const FMA: bool>(x: &mut [f32]) {
-    x.iter_mut()
-        .for_each(|v| *v = 1.0 / (1.0 + exp_one::<FMA>(-*v)));
+    x.iter_mut().for_each(|v| *v = sigmoid_one::<FMA>(*v));
+}
+
+#[inline(always)]
+fn silu_body<const FMA: bool>(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v *= sigmoid_one::<FMA>(*v));
+}
+
+#[inline(always)]
+fn silu_backward_body<const FMA: bool>(x: &[f32], g: &mut [f32]) {
+    for (g, &v) in g.iter_mut().zip(x) {
+        // d/dx x·σ(x) = σ(x)·(1 + x·(1 − σ(x))).
+        let s = sigmoid_one::<FMA>(v);
+        *g *= s * madd::<FMA>(v, 1.0 - s, 1.0);
+    }
 }
 
 /// `1/√(2π)`.
@@ -206,6 +225,9 @@ macro_rules! dispatch {
 dispatch!(exp_run, exp_fma, exp_body, (x: &mut [f32]) -> ());
 dispatch!(softplus_run, softplus_fma, softplus_body, (x: &mut [f32]) -> ());
 dispatch!(sigmoid_run, sigmoid_fma, sigmoid_body, (x: &mut [f32]) -> ());
+dispatch!(silu_run, silu_fma, silu_body, (x: &mut [f32]) -> ());
+dispatch!(silu_backward_run, silu_backward_fma, silu_backward_body,
+    (x: &[f32], g: &mut [f32]) -> ());
 dispatch!(exp_shifted_sum_run, exp_shifted_sum_fma, exp_shifted_sum_body,
     (x: &mut [f32], shift: f32) -> f32);
 dispatch!(gelu_run, gelu_fma, gelu_body, (x: &mut [f32]) -> ());
@@ -233,6 +255,18 @@ pub fn softplus_in_place(x: &mut [f32]) {
 /// `x ← 1/(1 + e⁻ˣ)` elementwise, on the calling thread (softplus's derivative).
 pub fn sigmoid_in_place(x: &mut [f32]) {
     sigmoid_run(x)
+}
+
+/// SiLU `x·σ(x)` in place, parallel.
+pub fn silu_in_place(x: &mut [f32]) {
+    x.par_chunks_mut(CHUNK).for_each(silu_run);
+}
+
+/// `g ← g·SiLU′(x)` elementwise, parallel (`x` and `g` of one length).
+pub fn silu_backward_in_place(x: &[f32], g: &mut [f32]) {
+    g.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(g, x)| silu_backward_run(x, g));
 }
 
 /// The exact (erf) GELU `x·Φ(x)` in place, parallel.

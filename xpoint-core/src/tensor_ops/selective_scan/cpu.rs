@@ -1,6 +1,6 @@
 //! CPU kernels of the selective scan (Mamba, arXiv 2312.00752; VMamba, arXiv 2401.10166), on
-//! the packed inputs `ud` = `2×B×(K·D)×L` (u, delta), `bc` = `2×B×K×N×L` (B, C) and
-//! `p` = `(K·D)·N + 2·K·D` (A, D, delta_bias).
+//! the inputs `u`, `delta` (`B×(K·D)×L` each) and the packed small ones, `rest` =
+//! `2·B·K·N·L + (K·D)·N + 2·K·D` values (B, C, A, D, delta_bias).
 //!
 //! Forward: one sequential recurrence per (batch, channel) row, rows in parallel. Its
 //! transcendental part (`Δ = softplus(·)`, the decays `exp(Δ·A)`) does not depend on the state,
@@ -53,23 +53,28 @@ struct Row<'a> {
 }
 
 impl<'a> Views<'a> {
-    fn new(ud: &'a [f32], bc: &'a [f32], p: &'a [f32], s: ScanDims) -> candle_core::Result<Self> {
+    fn new(
+        u: &'a [f32],
+        delta: &'a [f32],
+        rest: &'a [f32],
+        s: ScanDims,
+    ) -> candle_core::Result<Self> {
         let (m, bn, kd) = (
             s.batch * s.channels() * s.l,
             s.batch * s.k * s.n * s.l,
             s.channels(),
         );
-        if ud.len() != 2 * m || bc.len() != 2 * bn || p.len() != kd * (s.n + 2) {
+        if u.len() != m || delta.len() != m || rest.len() != 2 * bn + kd * (s.n + 2) {
             return Err(candle_core::Error::Msg(format!(
-                "selective_scan: packed inputs of {}, {}, {} values do not match {s:?}",
-                ud.len(),
-                bc.len(),
-                p.len()
+                "selective_scan: inputs of {}, {}, {} values do not match {s:?}",
+                u.len(),
+                delta.len(),
+                rest.len()
             )));
         }
-        let (u, delta) = ud.split_at(m);
-        let (b, c) = bc.split_at(bn);
-        let (a, rest) = p.split_at(kd * s.n);
+        let (b, rest) = rest.split_at(bn);
+        let (c, rest) = rest.split_at(bn);
+        let (a, rest) = rest.split_at(kd * s.n);
         let (skip, bias) = rest.split_at(kd);
         Ok(Views {
             u,
@@ -266,34 +271,34 @@ impl CustomOp3 for SelectiveScanOp {
 
     fn bwd(
         &self,
-        ud: &Tensor,
-        bc: &Tensor,
-        p: &Tensor,
+        u: &Tensor,
+        delta: &Tensor,
+        rest: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
-        let (dud, dbc, dp) = with_f32(ud, self.name(), |ud| {
-            with_f32(bc, self.name(), |bc| {
-                with_f32(p, self.name(), |p| {
+        let (du, ddelta, drest) = with_f32(u, self.name(), |u| {
+            with_f32(delta, self.name(), |delta| {
+                with_f32(rest, self.name(), |rest| {
                     with_f32(&grad, self.name(), |g| {
-                        let v = Views::new(ud, bc, p, self.dims)?;
+                        let v = Views::new(u, delta, rest, self.dims)?;
                         Ok::<_, candle_core::Error>(self.backward(&v, g))
                     })
                 })
             })
         })?????;
-        let dev = ud.device();
+        let dev = u.device();
         Ok((
-            Some(Tensor::from_vec(dud, ud.shape(), dev)?),
-            Some(Tensor::from_vec(dbc, bc.shape(), dev)?),
-            Some(Tensor::from_vec(dp, p.shape(), dev)?),
+            Some(Tensor::from_vec(du, u.shape(), dev)?),
+            Some(Tensor::from_vec(ddelta, delta.shape(), dev)?),
+            Some(Tensor::from_vec(drest, rest.shape(), dev)?),
         ))
     }
 }
 
 impl SelectiveScanOp {
-    /// The packed gradients `(d(u, delta), d(B, C), d(A, D, delta_bias))`.
+    /// The gradients `(du, d delta, d(B, C, A, D, delta_bias))`.
     fn backward(&self, v: &Views, g: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let s = self.dims;
         let (l, n, kd, nl) = (s.l.max(1), s.n, s.channels(), s.n * s.l);
@@ -302,8 +307,7 @@ impl SelectiveScanOp {
         let split = (4 * rayon::current_num_threads()).div_ceil(groups.max(1));
         let rows = s.d.div_ceil(split.max(1)).max(1);
         let m = s.batch * kd * s.l;
-        let mut dud = vec![0f32; 2 * m];
-        let (du, ddelta) = dud.split_at_mut(m);
+        let (mut du, mut ddelta) = (vec![0f32; m], vec![0f32; m]);
         let partials: Vec<Vec<Partial>> = du
             .par_chunks_mut((s.d * l).max(1))
             .zip(ddelta.par_chunks_mut((s.d * l).max(1)))
@@ -342,8 +346,9 @@ impl SelectiveScanOp {
             })
             .collect();
 
-        let mut dbc = vec![0f32; 2 * groups * nl];
-        let (db, dc) = dbc.split_at_mut(groups * nl);
+        let mut drest = vec![0f32; 2 * groups * nl + kd * (n + 2)];
+        let (db, rest) = drest.split_at_mut(groups * nl);
+        let (dc, dp_out) = rest.split_at_mut(groups * nl);
         let mut dp = vec![0f64; kd * (n + 2)];
         for (gi, parts) in partials.iter().enumerate() {
             let (dbg, dcg) = (&mut db[gi * nl..][..nl], &mut dc[gi * nl..][..nl]);
@@ -361,6 +366,9 @@ impl SelectiveScanOp {
                 }
             }
         }
-        (dud, dbc, dp.into_iter().map(|v| v as f32).collect())
+        for (o, v) in dp_out.iter_mut().zip(dp) {
+            *o = v as f32;
+        }
+        (du, ddelta, drest)
     }
 }

@@ -9,9 +9,9 @@
 //! * output `y`: `B×(K·D)×L`, with `Δ = softplus(delta + delta_bias)`,
 //!   `h_l = exp(Δ_l·A)⊙h_{l−1} + Δ_l·B_l·u_l` (`h_0 = 0`, `h ∈ ℝᴺ`), `y_l = C_l·h_l + D·u_l`.
 //!
-//! candle's custom ops take at most three tensors, so the seven inputs are packed with
-//! differentiable candle ops (`stack`/`cat`) into `(u, delta)`, `(B, C)` and
-//! `(A, D, delta_bias)`; the op returns packed gradients and candle's autograd unpacks them.
+//! candle's custom ops take at most three tensors: `u` and `delta` (the large ones) go in as
+//! they are, and the five small ones are packed with a differentiable `cat` into
+//! `(B, C, A, D, delta_bias)`, whose packed gradient candle's autograd unpacks.
 
 mod cpu;
 mod cross;
@@ -112,12 +112,19 @@ pub fn selective_scan(
     {
         return selective_scan_reference(u, delta, a, b, c, d, delta_bias, delta_softplus);
     }
-    let ud = Tensor::stack(&[u, delta], 0)?;
-    let bc = Tensor::stack(&[b, c], 0)?;
-    let p = Tensor::cat(&[&a.flatten_all()?, d, delta_bias], 0)?;
+    let rest = Tensor::cat(
+        &[
+            &b.flatten_all()?,
+            &c.flatten_all()?,
+            &a.flatten_all()?,
+            d,
+            delta_bias,
+        ],
+        0,
+    )?;
     let op = cpu::SelectiveScanOp {
         dims,
         softplus: delta_softplus,
     };
-    Ok(ud.apply_op3(&bc, &p, op)?)
+    Ok(u.contiguous()?.apply_op3(&delta.contiguous()?, &rest, op)?)
 }
