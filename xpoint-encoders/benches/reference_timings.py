@@ -9,26 +9,16 @@ Prints the median (and min, max) of `runs` timed calls after one warm-up call pe
 the same shapes as `cargo bench -p xpoint-encoders --bench swin` and
 `cargo bench -p xpoint-heads --bench cnn_model -- forward`.
 """
-import statistics
 import sys
-import time
 
 import timm
 import torch
 from torch import nn
 
+from timing import median_time
+
 torch.set_num_threads(2)
 torch.manual_seed(0)
-
-
-def median_time(fn, runs):
-    fn()
-    ts = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts), min(ts), max(ts)
 
 
 def conv_unit(cin, cout, k=3):

@@ -17,13 +17,13 @@ output, so that the timed model is known to be the reference's. `time` prints th
 max) of the three benchmark cases with random weights; `step` times one case alone.
 """
 import math
-import statistics
 import sys
-import time
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from timing import median_time
 
 torch.set_num_threads(2)
 torch.manual_seed(0)
@@ -194,16 +194,6 @@ def check(folder):
         print(f"{name}: max |diff| {diff:.2e} (largest value {scale:.2e})")
     if worst > 1e-3:
         sys.exit(f"relative difference {worst:.2e} is above 1e-3")
-
-
-def median_time(fn, runs):
-    fn()
-    ts = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts), min(ts), max(ts)
 
 
 def forward_case(h, w):

@@ -147,16 +147,37 @@ pub fn relu(x: &Tensor) -> Result<Tensor> {
     Ok((x * mask)?)
 }
 
-struct Gelu;
+/// An elementwise activation with vectorised kernels: `forward` runs in place on a copy of
+/// the input, `backward(x, y, g)` turns the output gradient `g` into the input gradient in
+/// place, with the input `x` and the output `y` at hand.
+struct Pointwise {
+    name: &'static str,
+    forward: fn(&mut [f32]),
+    backward: fn(&[f32], &[f32], &mut [f32]),
+}
 
-impl CustomOp1 for Gelu {
+/// GELU (exact): `d/dx x·Φ(x) = Φ(x) + x·φ(x)` in one pass, `Φ(x)` read off the output.
+const GELU: Pointwise = Pointwise {
+    name: "gelu-erf",
+    forward: gelu_in_place,
+    backward: gelu_backward_in_place,
+};
+
+/// SiLU: `d/dx x·σ(x)` in one pass from the input alone.
+const SILU: Pointwise = Pointwise {
+    name: "silu",
+    forward: silu_in_place,
+    backward: |x, _, g| silu_backward_in_place(x, g),
+};
+
+impl CustomOp1 for Pointwise {
     fn name(&self) -> &'static str {
-        "gelu-erf"
+        self.name
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let mut out = f32_slice(s, l, self.name())?.to_vec();
-        gelu_in_place(&mut out);
+        let mut out = f32_slice(s, l, self.name)?.to_vec();
+        (self.forward)(&mut out);
         Ok((CpuStorage::F32(out), l.shape().clone()))
     }
 
@@ -166,13 +187,10 @@ impl CustomOp1 for Gelu {
         res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<Option<Tensor>> {
-        // d/dx x·Φ(x) = Φ(x) + x·φ(x) in one pass, Φ(x) read off the output.
         let (arg, res, grad) = (arg.contiguous()?, res.contiguous()?, grad.contiguous()?);
-        let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
-        with_f32(&arg, self.name(), |x| {
-            with_f32(&res, self.name(), |y| {
-                gelu_backward_in_place(x, y, &mut out)
-            })
+        let mut out = with_f32(&grad, self.name, |g| g.to_vec())?;
+        with_f32(&arg, self.name, |x| {
+            with_f32(&res, self.name, |y| (self.backward)(x, y, &mut out))
         })??;
         Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))
     }
@@ -183,42 +201,16 @@ impl CustomOp1 for Gelu {
 /// parallel pass each way; others candle's `gelu_erf`, whose backward is a dozen ops.
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
     if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
-        return Ok(x.contiguous()?.apply_op1(Gelu)?);
+        return Ok(x.contiguous()?.apply_op1(GELU)?);
     }
     Ok(x.gelu_erf()?)
-}
-
-struct Silu;
-
-impl CustomOp1 for Silu {
-    fn name(&self) -> &'static str {
-        "silu"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let mut out = f32_slice(s, l, self.name())?.to_vec();
-        silu_in_place(&mut out);
-        Ok((CpuStorage::F32(out), l.shape().clone()))
-    }
-
-    fn bwd(
-        &self,
-        arg: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> candle_core::Result<Option<Tensor>> {
-        let (arg, grad) = (arg.contiguous()?, grad.contiguous()?);
-        let mut out = with_f32(&grad, self.name(), |g| g.to_vec())?;
-        with_f32(&arg, self.name(), |x| silu_backward_in_place(x, &mut out))?;
-        Ok(Some(Tensor::from_vec(out, arg.shape(), arg.device())?))
-    }
 }
 
 /// SiLU `x·sigmoid(x)` (VMamba's SS2D activation). f32 CPU tensors take one parallel pass each
 /// way; others candle's `silu`, whose backward is eight elementwise ops.
 pub fn silu(x: &Tensor) -> Result<Tensor> {
     if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
-        return Ok(x.contiguous()?.apply_op1(Silu)?);
+        return Ok(x.contiguous()?.apply_op1(SILU)?);
     }
     Ok(x.silu()?)
 }
