@@ -56,24 +56,23 @@ type Grads = (Vec<f32>, Vec<f32>, Vec<f32>);
 pub(super) fn last_backward(x: &[f32], w: &[f32], g: &[f32], c: usize, eps: f64) -> Grads {
     let mut dx = vec![0f32; x.len()];
     let chunk = c * rows_per_task(c);
-    let zero = || (vec![0f64; c], vec![0f64; c]);
-    // Per task the weight and bias gradients are summed in f32 over its rows, across tasks in
-    // f64.
-    let (dw, db) = dx
+    // Per task the weight and bias gradients are summed in f32 over its rows, then across
+    // tasks in f64 in task order: a fixed order, so that a run repeats bit for bit whatever
+    // the thread schedule (rayon's fold and reduce group by it).
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = dx
         .par_chunks_mut(chunk)
         .zip(x.par_chunks(chunk).zip(g.par_chunks(chunk)))
-        .fold(zero, |(mut dw, mut db), (dxc, (xc, gc))| {
+        .map(|(dxc, (xc, gc))| {
             let (mut tw, mut tb) = (vec![0f32; c], vec![0f32; c]);
             rows::backward_rows((xc, gc, w), dxc, (&mut tw, &mut tb), eps);
-            dw.iter_mut().zip(&tw).for_each(|(a, &t)| *a += t as f64);
-            db.iter_mut().zip(&tb).for_each(|(a, &t)| *a += t as f64);
-            (dw, db)
+            (tw, tb)
         })
-        .reduce(zero, |(mut w1, mut b1), (w2, b2)| {
-            w1.iter_mut().zip(&w2).for_each(|(a, b)| *a += b);
-            b1.iter_mut().zip(&b2).for_each(|(a, b)| *a += b);
-            (w1, b1)
-        });
+        .collect();
+    let (mut dw, mut db) = (vec![0f64; c], vec![0f64; c]);
+    for (tw, tb) in &partials {
+        dw.iter_mut().zip(tw).for_each(|(a, &t)| *a += t as f64);
+        db.iter_mut().zip(tb).for_each(|(a, &t)| *a += t as f64);
+    }
     let narrow = |v: Vec<f64>| v.into_iter().map(|a| a as f32).collect();
     (dx, narrow(dw), narrow(db))
 }

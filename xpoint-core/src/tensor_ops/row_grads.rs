@@ -15,10 +15,12 @@ fn rows_per_task(c: usize) -> usize {
     (16384 / c.max(1)).max(1)
 }
 
-/// The column sums of `g` (`rows × c`): a bias's gradient.
+/// The column sums of `g` (`rows × c`): a bias's gradient. Per task over its rows, then over
+/// the tasks in task order, so that the result does not depend on the thread schedule.
 pub fn column_sums(g: &[f32], c: usize) -> Vec<f32> {
     let c = c.max(1);
-    g.par_chunks(c * rows_per_task(c))
+    let partials: Vec<Vec<f32>> = g
+        .par_chunks(c * rows_per_task(c))
         .map(|rows| {
             let mut acc = vec![0f32; c];
             for row in rows.chunks_exact(c) {
@@ -26,13 +28,12 @@ pub fn column_sums(g: &[f32], c: usize) -> Vec<f32> {
             }
             acc
         })
-        .reduce(
-            || vec![0f32; c],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                a
-            },
-        )
+        .collect();
+    let mut sum = vec![0f32; c];
+    for p in &partials {
+        sum.iter_mut().zip(p).for_each(|(a, b)| *a += b);
+    }
+    sum
 }
 
 /// What the input gradient of [`linear_rows_backward`] does with its buffer.
