@@ -5,7 +5,7 @@
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use rand::Rng;
 
-use super::util::{ensure_cpu_f32, f32_slice, with_f32};
+use super::util::{ensure_cpu_f32, f32_slice, is_cpu_f32, with_f32};
 use super::vmath::{gelu_backward_in_place, gelu_in_place, silu_backward_in_place, silu_in_place};
 use crate::{Error, Result};
 
@@ -140,7 +140,7 @@ impl CustomOp1 for Relu {
 /// `max(x, 0)` with PyTorch's gradient at 0 (zero; candle's `relu` passes it, as `x ≥ 0`).
 /// One pass on f32 CPU tensors; other tensors use a masked product.
 pub fn relu(x: &Tensor) -> Result<Tensor> {
-    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+    if is_cpu_f32(x) {
         return Ok(x.contiguous()?.apply_op1(Relu)?);
     }
     let mask = x.gt(0.0)?.to_dtype(x.dtype())?;
@@ -200,7 +200,7 @@ impl CustomOp1 for Pointwise {
 /// (not the tanh approximation that candle's `gelu` computes). f32 CPU tensors take one
 /// parallel pass each way; others candle's `gelu_erf`, whose backward is a dozen ops.
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
-    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+    if is_cpu_f32(x) {
         return Ok(x.contiguous()?.apply_op1(GELU)?);
     }
     Ok(x.gelu_erf()?)
@@ -209,7 +209,7 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
 /// SiLU `x·sigmoid(x)` (VMamba's SS2D activation). f32 CPU tensors take one parallel pass each
 /// way; others candle's `silu`, whose backward is eight elementwise ops.
 pub fn silu(x: &Tensor) -> Result<Tensor> {
-    if x.dtype() == candle_core::DType::F32 && x.device().is_cpu() {
+    if is_cpu_f32(x) {
         return Ok(x.contiguous()?.apply_op1(SILU)?);
     }
     Ok(x.silu()?)

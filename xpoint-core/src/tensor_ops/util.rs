@@ -25,6 +25,11 @@ pub(crate) fn to_f32_vec(t: &Tensor) -> candle_core::Result<Vec<f32>> {
         .to_vec1::<f32>()
 }
 
+/// Whether `t` is f32 on the CPU, where the custom ops have their kernels.
+pub(crate) fn is_cpu_f32(t: &Tensor) -> bool {
+    t.dtype() == candle_core::DType::F32 && t.device().is_cpu()
+}
+
 /// Errors unless `t` is f32 on the CPU (the custom ops' only kernel).
 pub(crate) fn ensure_cpu_f32(t: &Tensor, op: &str) -> crate::Result<()> {
     if t.dtype() != candle_core::DType::F32 || !t.device().is_cpu() {

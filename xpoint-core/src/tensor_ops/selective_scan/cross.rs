@@ -10,14 +10,11 @@
 //! backward). Everywhere else, and for the channel-last pair, each map is one `index_select`
 //! over the flattened positions (whose backward is an index-add).
 
-use candle_core::{DType, Tensor};
+use candle_core::Tensor;
 
 use super::cross_op::{CrossMergeOp, CrossScanOp, Grid};
+use crate::tensor_ops::util::is_cpu_f32;
 use crate::{Error, Result};
-
-fn has_kernel(t: &Tensor) -> bool {
-    t.dtype() == DType::F32 && t.device().is_cpu()
-}
 
 /// Position in the column-major sequence of spatial index `i` (row-major) on an `h×w` grid.
 fn column_major(i: usize, h: usize, w: usize) -> usize {
@@ -62,7 +59,7 @@ fn bad(op: &str, t: &Tensor, want: &str) -> Error {
 
 /// Channel-first cross scan: `B×C×H×W → B×4×C×(H·W)`.
 pub fn cross_scan(x: &Tensor) -> Result<Tensor> {
-    if has_kernel(x) {
+    if is_cpu_f32(x) {
         let (b, c, h, w) = x.dims4().map_err(|_| bad("cross_scan", x, "B×C×H×W"))?;
         return Ok(x
             .contiguous()?
@@ -91,7 +88,7 @@ fn merge_dims(y: &Tensor) -> Result<(usize, usize, usize, usize)> {
 /// Channel-first cross merge: `B×4×C×H×W → B×C×(H·W)`.
 pub fn cross_merge(y: &Tensor) -> Result<Tensor> {
     let (b, c, h, w) = merge_dims(y)?;
-    if has_kernel(y) {
+    if is_cpu_f32(y) {
         let y = y.contiguous()?.reshape((b, 4, c, h * w))?;
         return Ok(y.apply_op1(CrossMergeOp(Grid { b, c, h, w }))?);
     }

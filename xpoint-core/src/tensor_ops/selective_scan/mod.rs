@@ -20,11 +20,12 @@ mod reference;
 #[cfg(test)]
 mod tests;
 
-use candle_core::{DType, Tensor};
+use candle_core::Tensor;
 
 pub use cross::{cross_merge, cross_merge_channel_last, cross_scan, cross_scan_channel_last};
 pub use reference::selective_scan_reference;
 
+use crate::tensor_ops::util::is_cpu_f32;
 use crate::{Error, Result};
 
 /// Sizes of one scan: batch, directions `K`, channels per direction `D`, state `N`, length `L`.
@@ -106,10 +107,7 @@ pub fn selective_scan(
 ) -> Result<Tensor> {
     let all = [u, delta, a, b, c, d, delta_bias];
     let dims = check_shapes(all)?;
-    if !all
-        .iter()
-        .all(|t| t.dtype() == DType::F32 && t.device().is_cpu())
-    {
+    if !all.iter().all(|t| is_cpu_f32(t)) {
         return selective_scan_reference(u, delta, a, b, c, d, delta_bias, delta_softplus);
     }
     let rest = Tensor::cat(
