@@ -4,7 +4,9 @@
 //! With the `openblas` feature the product is OpenBLAS's `cblas_sgemm`, one single-threaded
 //! call per block of rows of `C`, the blocks spread over rayon's workers: OpenBLAS's own
 //! thread pool would compete with rayon's for the cores. On two AVX2 cores its kernels ran the
-//! Swin layer shapes 1.3–1.8× faster than the `gemm` crate, which is the fallback.
+//! Swin layer shapes 1.3–1.8× faster than the `gemm` crate, which is the fallback: without
+//! the feature, and at run time when the OpenBLAS found is a single-threaded build (Debian's
+//! `libopenblas0-serial`), whose calls share unlocked buffers and so must not overlap.
 
 use crate::{Error, Result};
 
@@ -60,7 +62,7 @@ pub(crate) fn sgemm(
         return Ok(());
     }
     // SAFETY: `c` holds the m × n values the product writes.
-    unsafe { imp::sgemm((m, n, k), a, b, c.as_mut_ptr(), accumulate) };
+    unsafe { product((m, n, k), a, b, c.as_mut_ptr(), accumulate) };
     Ok(())
 }
 
@@ -83,7 +85,7 @@ pub(crate) fn sgemm_new(
         // SAFETY: the spare capacity holds m × n values, the operands fit (checked above) and
         // the product writes all of C (β = 0) before `set_len` exposes it.
         unsafe {
-            imp::sgemm(
+            product(
                 (m, n, k),
                 a,
                 b,
@@ -96,10 +98,29 @@ pub(crate) fn sgemm_new(
     Ok(out)
 }
 
+/// # Safety
+/// `c` points to `m × n` writable values (read too when `accumulate`), and both operands
+/// fit their dimensions (`Operand::fits`).
+unsafe fn product(
+    shape: (usize, usize, usize),
+    a: Operand<'_>,
+    b: Operand<'_>,
+    c: *mut f32,
+    accumulate: bool,
+) {
+    #[cfg(feature = "openblas")]
+    if openblas::reentrant() {
+        // SAFETY: as this function's.
+        return unsafe { openblas::sgemm(shape, a, b, c, accumulate) };
+    }
+    // SAFETY: as this function's.
+    unsafe { gemm_crate::sgemm(shape, a, b, c, accumulate) }
+}
+
 #[cfg(feature = "openblas")]
-mod imp {
+mod openblas {
     use std::os::raw::c_int;
-    use std::sync::Once;
+    use std::sync::OnceLock;
 
     use rayon::prelude::*;
 
@@ -128,16 +149,29 @@ mod imp {
             ldc: c_int,
         );
         fn openblas_set_num_threads(n: c_int);
+        fn openblas_get_parallel() -> c_int;
     }
 
-    static SINGLE_THREADED: Once = Once::new();
+    static SETUP: OnceLock<bool> = OnceLock::new();
+
+    /// Whether the library may be entered from several threads at once: its threaded builds
+    /// (pthreads or OpenMP) lock their buffer pool, the single-threaded build does not. The
+    /// first call also turns OpenBLAS's own threads off, rayon's workers splitting the work.
+    pub(super) fn reentrant() -> bool {
+        *SETUP.get_or_init(|| {
+            // SAFETY: documented OpenBLAS entry points, taking and returning plain integers.
+            unsafe {
+                openblas_set_num_threads(1);
+                openblas_get_parallel() != 0
+            }
+        })
+    }
 
     /// Multiply-adds below which one call does the whole product.
     const SPLIT_WORK: usize = 1 << 18;
 
     /// # Safety
-    /// `c` points to `m × n` writable values (read too when `accumulate`), and both operands
-    /// fit their dimensions (`Operand::fits`).
+    /// As [`super::product`]'s; [`reentrant`] has returned true.
     pub(super) unsafe fn sgemm(
         (m, n, k): (usize, usize, usize),
         a: Operand<'_>,
@@ -145,8 +179,6 @@ mod imp {
         c: *mut f32,
         accumulate: bool,
     ) {
-        // SAFETY: a documented OpenBLAS entry point taking a plain integer.
-        SINGLE_THREADED.call_once(|| unsafe { openblas_set_num_threads(1) });
         let out = Out(c);
         // The product of rows r0..r0+mr and columns c0..c0+nc of C.
         let block = |r0: usize, mr: usize, c0: usize, nc: usize| {
@@ -210,8 +242,7 @@ mod imp {
     }
 }
 
-#[cfg(not(feature = "openblas"))]
-mod imp {
+mod gemm_crate {
     use gemm::{gemm, Parallelism};
 
     use super::Operand;
@@ -226,7 +257,7 @@ mod imp {
     }
 
     /// # Safety
-    /// As the OpenBLAS variant's.
+    /// As [`super::product`]'s.
     pub(super) unsafe fn sgemm(
         (m, n, k): (usize, usize, usize),
         a: Operand<'_>,
@@ -326,17 +357,71 @@ mod tests {
                     // The unfilled output gives the same product.
                     assert_eq!(sgemm_new((m, n, k), ops.0, ops.1).unwrap(), c);
                 }
+                // The gemm crate, the fallback, whichever backend the product above took.
+                let mut fallback = vec![2f32; m * n];
+                // SAFETY: the operands fit (the checked product above succeeded).
+                unsafe {
+                    gemm_crate::sgemm((m, n, k), ops.0, ops.1, fallback.as_mut_ptr(), accumulate)
+                };
                 for i in 0..m {
                     for j in 0..n {
                         let want: f32 = (0..k).map(|l| at(i, l) * bt(l, j)).sum::<f32>()
                             + if accumulate { 2.0 } else { 0.0 };
-                        let got = c[i * n + j];
-                        assert!(
-                            (got - want).abs() < 1e-3,
-                            "{ta} {tb} {accumulate} ({i}, {j})"
-                        );
+                        for got in [c[i * n + j], fallback[i * n + j]] {
+                            assert!(
+                                (got - want).abs() < 1e-3,
+                                "{ta} {tb} {accumulate} ({i}, {j})"
+                            );
+                        }
                     }
                 }
+            }
+        }
+    }
+
+    /// Products run at once from many threads give what each gives alone: the row kernels call
+    /// `sgemm` from rayon's workers, and a BLAS that is not safe to enter from several threads
+    /// (OpenBLAS built single-threaded) hands one call's buffers to another.
+    #[test]
+    fn concurrent_products_match_single_ones() {
+        use rayon::prelude::*;
+        struct Case {
+            shape: (usize, usize, usize),
+            a: Vec<f32>,
+            b: Vec<f32>,
+        }
+        // Small products (one call each, no split) so that calls start and end often.
+        let shapes = [(64, 48, 96), (40, 72, 64), (96, 32, 48)];
+        let cases: Vec<Case> = (0..600)
+            .map(|s| {
+                let (m, n, k) = shapes[s % shapes.len()];
+                let val = |i: usize, f: usize| (((i + s) * f) % 23) as f32 * 0.125 - 1.25;
+                Case {
+                    shape: (m, n, k),
+                    a: (0..m * k).map(|i| val(i, 7)).collect(),
+                    b: (0..k * n).map(|i| val(i, 11)).collect(),
+                }
+            })
+            .collect();
+        let product = |case: &Case| {
+            let (_, n, k) = case.shape;
+            let op = |data, ld| Operand {
+                data,
+                ld,
+                trans: false,
+            };
+            sgemm_new(case.shape, op(&case.a, k), op(&case.b, n)).unwrap()
+        };
+        let alone: Vec<Vec<f32>> = cases.iter().map(product).collect();
+        for _ in 0..16 {
+            let together: Vec<Vec<f32>> = cases.par_iter().map(product).collect();
+            for (i, (x, y)) in alone.iter().zip(&together).enumerate() {
+                let worst = x
+                    .iter()
+                    .zip(y)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0f32, f32::max);
+                assert!(worst < 1e-3, "product {i}: off by {worst}");
             }
         }
     }
