@@ -44,6 +44,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Before any thread starts (see the function's docs).
+    xpoint_core::threads::elementwise_ops_on_caller();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::List(a) => commands::list::run(a),

@@ -19,6 +19,7 @@ pub mod plot;
 pub mod pool;
 pub mod registry;
 pub mod tensor_ops;
+pub mod threads;
 pub mod traits;
 pub mod types;
 pub mod warp;

@@ -49,5 +49,15 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// As the `xpoint` binary runs: candle's elementwise ops stay on the calling thread.
+fn config() -> Criterion {
+    xpoint_core::threads::elementwise_ops_on_caller();
+    Criterion::default()
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = bench
+}
 criterion_main!(benches);

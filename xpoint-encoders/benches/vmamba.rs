@@ -50,5 +50,15 @@ fn forward_backward(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, forward, forward_backward);
+/// As the `xpoint` binary runs: candle's elementwise ops stay on the calling thread.
+fn config() -> Criterion {
+    xpoint_core::threads::elementwise_ops_on_caller();
+    Criterion::default()
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = forward, forward_backward
+}
 criterion_main!(benches);

@@ -112,5 +112,15 @@ fn train_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, forward, train_step);
+/// As the `xpoint` binary runs: candle's elementwise ops stay on the calling thread.
+fn config() -> Criterion {
+    xpoint_core::threads::elementwise_ops_on_caller();
+    Criterion::default()
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = forward, train_step
+}
 criterion_main!(benches);
