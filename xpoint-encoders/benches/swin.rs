@@ -18,6 +18,8 @@ fn encoder() -> SwinEncoder {
 }
 
 fn bench(c: &mut Criterion) {
+    // As the `xpoint` binary runs (criterion calls every target, this one first).
+    xpoint_core::threads::elementwise_ops_on_caller();
     let enc = encoder();
     let mut g = c.benchmark_group("swin_v2_t");
     g.sample_size(10);
@@ -49,15 +51,5 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-/// As the `xpoint` binary runs: candle's elementwise ops stay on the calling thread.
-fn config() -> Criterion {
-    xpoint_core::threads::elementwise_ops_on_caller();
-    Criterion::default()
-}
-
-criterion_group! {
-    name = benches;
-    config = config();
-    targets = bench
-}
+criterion_group!(benches, bench);
 criterion_main!(benches);

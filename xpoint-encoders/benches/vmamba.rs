@@ -22,6 +22,8 @@ fn encoder() -> VmambaEncoder {
 }
 
 fn forward(c: &mut Criterion) {
+    // As the `xpoint` binary runs (criterion calls every target, this one first).
+    xpoint_core::threads::elementwise_ops_on_caller();
     let enc = encoder();
     let mut g = c.benchmark_group("vmamba");
     g.sample_size(10);
@@ -50,15 +52,5 @@ fn forward_backward(c: &mut Criterion) {
     g.finish();
 }
 
-/// As the `xpoint` binary runs: candle's elementwise ops stay on the calling thread.
-fn config() -> Criterion {
-    xpoint_core::threads::elementwise_ops_on_caller();
-    Criterion::default()
-}
-
-criterion_group! {
-    name = benches;
-    config = config();
-    targets = forward, forward_backward
-}
+criterion_group!(benches, forward, forward_backward);
 criterion_main!(benches);

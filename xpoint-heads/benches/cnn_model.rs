@@ -27,6 +27,8 @@ fn model() -> Model {
 }
 
 fn forward(c: &mut Criterion) {
+    // As the `xpoint` binary runs (criterion calls every target, this one first).
+    xpoint_core::threads::elementwise_ops_on_caller();
     let m = model();
     let x = Tensor::rand(0f32, 1., (1, 1, 512, 640), &Device::Cpu).unwrap();
     let mut g = c.benchmark_group("cnn_model");
@@ -112,15 +114,5 @@ fn train_step(c: &mut Criterion) {
     g.finish();
 }
 
-/// As the `xpoint` binary runs: candle's elementwise ops stay on the calling thread.
-fn config() -> Criterion {
-    xpoint_core::threads::elementwise_ops_on_caller();
-    Criterion::default()
-}
-
-criterion_group! {
-    name = benches;
-    config = config();
-    targets = forward, train_step
-}
+criterion_group!(benches, forward, train_step);
 criterion_main!(benches);
