@@ -357,6 +357,11 @@ impl CustomOp3 for WindowAttnCore {
     }
 }
 
+/// Window-head tasks whose bias and scale gradients one partial sum collects: enough groups
+/// to spread over the workers even for the last stage (a few windows), few enough that the
+/// partials stay small.
+const TASKS_PER_PARTIAL: usize = 16;
+
 impl WindowAttnCore {
     /// The backward pass on plain data: the gradients of qkv (on the grid), bias and scale for
     /// the output gradient `gout`, with the probabilities the forward kept or, without them,
@@ -379,19 +384,18 @@ impl WindowAttnCore {
             return Err(msg("input sizes"));
         }
         let mut dbuf = vec![0f32; self.windows() * heads * n * 3 * d];
-        // Per worker: the bias and scale gradients summed over its tasks, and its scratch.
-        let (dbias, dscale) = dbuf
-            .par_chunks_mut((n * 3 * d).max(1))
+        let task_len = (n * 3 * d).max(1);
+        // The bias and scale gradients summed per fixed group of tasks, then over the groups
+        // in order, so that the sums do not depend on the thread schedule.
+        let partials: Vec<(Vec<f32>, Vec<f64>)> = dbuf
+            .par_chunks_mut(task_len * TASKS_PER_PARTIAL)
             .enumerate()
-            .try_fold(
-                || {
-                    (
-                        vec![0f32; heads * n * n],
-                        vec![0f64; heads],
-                        Scratch::new(n, d),
-                    )
-                },
-                |(mut db, mut ds, mut sc), (task, dst)| -> candle_core::Result<_> {
+            .map(|(group, dsts)| -> candle_core::Result<_> {
+                let mut db = vec![0f32; heads * n * n];
+                let mut ds = vec![0f64; heads];
+                let mut sc = Scratch::new(n, d);
+                for (i, dst) in dsts.chunks_mut(task_len).enumerate() {
+                    let task = group * TASKS_PER_PARTIAL + i;
                     let (wi, head) = (task / heads, task % heads);
                     let kept = probs.map(|p| &p[task * n * n..(task + 1) * n * n]);
                     self.head_backward(
@@ -404,18 +408,16 @@ impl WindowAttnCore {
                             &mut ds[head],
                         ),
                     )?;
-                    Ok((db, ds, sc))
-                },
-            )
-            .map(|r| r.map(|(db, ds, _)| (db, ds)))
-            .try_reduce(
-                || (vec![0f32; heads * n * n], vec![0f64; heads]),
-                |(mut a, mut x), (b, y)| {
-                    a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                    x.iter_mut().zip(&y).for_each(|(x, y)| *x += y);
-                    Ok((a, x))
-                },
-            )?;
+                }
+                Ok((db, ds))
+            })
+            .collect::<candle_core::Result<_>>()?;
+        let mut dbias = vec![0f32; heads * n * n];
+        let mut dscale = vec![0f64; heads];
+        for (db, ds) in &partials {
+            dbias.iter_mut().zip(db).for_each(|(a, b)| *a += b);
+            dscale.iter_mut().zip(ds).for_each(|(a, b)| *a += b);
+        }
         let dscale = dscale.iter().map(|&v| v as f32).collect();
         Ok((self.scatter(&dbuf, 3), dbias, dscale))
     }

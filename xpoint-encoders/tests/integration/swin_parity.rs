@@ -147,6 +147,41 @@ fn gradients_reach_everything(v2: bool) {
     }
 }
 
+/// Two train-mode forwards and backwards from one seed agree bit for bit: the kernels' sums
+/// over threads (the attention's bias and scale gradients among them) follow a fixed order.
+#[test]
+fn training_steps_repeat_bit_for_bit_from_one_seed() {
+    let step = || {
+        let store = ParamStore::new(4);
+        // Drop path on; grids that are window multiples, so the whole-block op runs.
+        let s = spec(true, 16, &[2, 2], &[2, 4], 4);
+        let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 4).unwrap();
+        let vars: Vec<(String, Var)> = store.trainable().unwrap();
+        for (i, (name, v)) in vars.iter().enumerate() {
+            let r = xpoint_core::tensor_ops::seeded_uniform(200 + i as u64, -0.5f32, 0.5, v.dims())
+                .unwrap();
+            store.set(name, &r).unwrap();
+        }
+        let x = xpoint_core::tensor_ops::seeded_uniform(5, 0f32, 1., (4, 1, 64, 64)).unwrap();
+        let mut out = Vec::new();
+        for _ in 0..2 {
+            let y = enc.forward_t(&x, true).unwrap();
+            let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+            out.push(y.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+            for (_, var) in &vars {
+                let g = grads.get(var.as_tensor()).map(|g| g.flatten_all().unwrap());
+                out.push(g.map(|g| g.to_vec1::<f32>().unwrap()).unwrap_or_default());
+            }
+        }
+        out
+    };
+    let (a, b) = (step(), step());
+    for (i, (a, b)) in a.iter().zip(&b).enumerate() {
+        let same = a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(same, "tensor {i} differs between two runs from one seed");
+    }
+}
+
 #[test]
 fn v2_gradients_reach_every_variable() {
     gradients_reach_everything(true);
