@@ -16,7 +16,7 @@ use xpoint_core::traits::Encoder;
 use xpoint_encoders::swin::{import_pretrained, SwinKeyLayout, SwinSpec};
 use xpoint_encoders::{SwinEncoder, SwinV2EncoderConfig};
 
-use crate::common::{errors, load};
+use crate::common::{assert_repeats_bit_for_bit, errors, load, training_steps};
 
 const TOL: f32 = 1e-4;
 
@@ -151,35 +151,19 @@ fn gradients_reach_everything(v2: bool) {
 /// over threads (the attention's bias and scale gradients among them) follow a fixed order.
 #[test]
 fn training_steps_repeat_bit_for_bit_from_one_seed() {
-    let step = || {
+    assert_repeats_bit_for_bit(|| {
         let store = ParamStore::new(4);
         // Drop path on; grids that are window multiples, so the whole-block op runs.
         let s = spec(true, 16, &[2, 2], &[2, 4], 4);
         let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 4).unwrap();
-        let vars: Vec<(String, Var)> = store.trainable().unwrap();
-        for (i, (name, v)) in vars.iter().enumerate() {
+        for (i, (name, v)) in store.trainable().unwrap().iter().enumerate() {
             let r = xpoint_core::tensor_ops::seeded_uniform(200 + i as u64, -0.5f32, 0.5, v.dims())
                 .unwrap();
             store.set(name, &r).unwrap();
         }
         let x = xpoint_core::tensor_ops::seeded_uniform(5, 0f32, 1., (4, 1, 64, 64)).unwrap();
-        let mut out = Vec::new();
-        for _ in 0..2 {
-            let y = enc.forward_t(&x, true).unwrap();
-            let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
-            out.push(y.flatten_all().unwrap().to_vec1::<f32>().unwrap());
-            for (_, var) in &vars {
-                let g = grads.get(var.as_tensor()).map(|g| g.flatten_all().unwrap());
-                out.push(g.map(|g| g.to_vec1::<f32>().unwrap()).unwrap_or_default());
-            }
-        }
-        out
-    };
-    let (a, b) = (step(), step());
-    for (i, (a, b)) in a.iter().zip(&b).enumerate() {
-        let same = a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
-        assert!(same, "tensor {i} differs between two runs from one seed");
-    }
+        training_steps(&enc, &store, &x)
+    });
 }
 
 #[test]

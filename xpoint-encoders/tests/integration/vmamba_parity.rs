@@ -21,7 +21,7 @@ fn fixtures(what: &str) -> Option<PathBuf> {
     Some(shared_dir(what)?.join("fixtures"))
 }
 
-use crate::common::{errors, load};
+use crate::common::{assert_repeats_bit_for_bit, errors, load, training_steps};
 
 fn small_config() -> VmambaEncoderConfig {
     VmambaEncoderConfig {
@@ -156,27 +156,12 @@ fn every_variable_gets_a_gradient_in_training() {
 #[test]
 fn training_steps_repeat_bit_for_bit_from_one_seed() {
     // Drop path on, batch large enough that the kernels split their work over threads.
-    let step = || {
+    assert_repeats_bit_for_bit(|| {
         let store = ParamStore::new(5);
         let enc = VmambaEncoder::new(&small_config(), &store, "encoder", 5).unwrap();
         let x = xpoint_core::tensor_ops::seeded_uniform(3, 0f32, 1f32, (4, 3, 64, 64)).unwrap();
-        let mut out = Vec::new();
-        for _ in 0..2 {
-            let y = enc.forward_t(&x, true).unwrap();
-            let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
-            out.push(y.flatten_all().unwrap().to_vec1::<f32>().unwrap());
-            for (_, var) in store.trainable().unwrap() {
-                let g = grads.get(var.as_tensor()).map(|g| g.flatten_all().unwrap());
-                out.push(g.map(|g| g.to_vec1::<f32>().unwrap()).unwrap_or_default());
-            }
-        }
-        out
-    };
-    let (a, b) = (step(), step());
-    for (i, (a, b)) in a.iter().zip(&b).enumerate() {
-        let same = a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
-        assert!(same, "tensor {i} differs between two runs from one seed");
-    }
+        training_steps(&enc, &store, &x)
+    });
 }
 
 #[test]

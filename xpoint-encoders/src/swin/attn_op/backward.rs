@@ -22,16 +22,12 @@ impl WindowAttnCore {
         gout: &[f32],
         probs: Option<&[f32]>,
     ) -> candle_core::Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
-        self.check_geometry()?;
-        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
+        let (n, d, heads) = self.check_slices(inputs)?;
         let g = &self.geometry;
-        if inputs.0.len() != g.b * g.h * g.w * 3 * g.c
-            || inputs.1.len() != heads * n * n
-            || inputs.2.len() != heads
-            || gout.len() != g.b * g.h * g.w * g.c
+        if gout.len() != g.b * g.h * g.w * g.c
             || probs.is_some_and(|p| p.len() != self.windows() * heads * n * n)
         {
-            return Err(msg("input sizes"));
+            return Err(msg("gradient or probability sizes"));
         }
         let mut dbuf = vec![0f32; self.windows() * heads * n * 3 * d];
         let task_len = (n * 3 * d).max(1);

@@ -248,6 +248,23 @@ impl WindowAttnCore {
         out
     }
 
+    /// Checks the geometry and the lengths of qkv, bias and scale; returns `(N, d, heads)`.
+    fn check_slices(
+        &self,
+        (qkv, bias, scale): (&[f32], &[f32], &[f32]),
+    ) -> candle_core::Result<(usize, usize, usize)> {
+        self.check_geometry()?;
+        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
+        let g = &self.geometry;
+        if qkv.len() != g.b * g.h * g.w * 3 * g.c
+            || bias.len() != heads * n * n
+            || scale.len() != heads
+        {
+            return Err(msg("input sizes"));
+        }
+        Ok((n, d, heads))
+    }
+
     /// The forward pass on plain data: qkv on the grid, bias `h×N×N`, scale `h`; the output on
     /// the grid, and with `keep` the probabilities (`windows × heads × N×N`) for
     /// [`Self::backward_slices`]. Shared by the inference path, which builds no autograd graph.
@@ -256,15 +273,7 @@ impl WindowAttnCore {
         inputs: (&[f32], &[f32], &[f32]),
         keep: bool,
     ) -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
-        self.check_geometry()?;
-        let (n, d, heads) = (self.n(), self.d(), self.geometry.heads);
-        let g = &self.geometry;
-        if inputs.0.len() != g.b * g.h * g.w * 3 * g.c
-            || inputs.1.len() != heads * n * n
-            || inputs.2.len() != heads
-        {
-            return Err(msg("input sizes"));
-        }
+        let (n, d, heads) = self.check_slices(inputs)?;
         let tasks = self.windows() * heads;
         let mut buf = vec![0f32; tasks * n * d];
         let mut probs = vec![0f32; if keep { tasks * n * n } else { 0 }];
