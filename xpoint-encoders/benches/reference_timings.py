@@ -74,14 +74,20 @@ class Features(nn.Module):
 
 def main():
     runs = int(sys.argv[1]) if len(sys.argv) > 1 else 10
-    def swin(name, h, w):
-        return Features(timm.create_model(name, pretrained=False, img_size=(h, w), num_classes=0))
+    def swin(name, h, w, drop_path=0.0):
+        return Features(timm.create_model(name, pretrained=False, img_size=(h, w), num_classes=0,
+                                          drop_path_rate=drop_path))
     cases = [
         ("swinv2_tiny_window8_256 forward 1x3x256x256",
          lambda: forward_case(swin("swinv2_tiny_window8_256", 256, 256), torch.rand(1, 3, 256, 256))),
         ("swinv2_tiny_window8_256 forward 1x3x512x640",
          lambda: forward_case(swin("swinv2_tiny_window8_256", 512, 640), torch.rand(1, 3, 512, 640))),
-        ("swinv2_tiny_window8_256 forward+backward 4x3x256x256",
+        # Stochastic depth 0.2 as the reference trains (spec §4.3) and as our default config;
+        # timm's default is 0, which the second case keeps for a like-for-like check.
+        ("swinv2_tiny_window8_256 forward+backward 4x3x256x256 (drop path 0.2)",
+         lambda: backward_case(swin("swinv2_tiny_window8_256", 256, 256, 0.2),
+                               torch.rand(4, 3, 256, 256))),
+        ("swinv2_tiny_window8_256 forward+backward 4x3x256x256 (drop path 0)",
          lambda: backward_case(swin("swinv2_tiny_window8_256", 256, 256), torch.rand(4, 3, 256, 256))),
         ("swin_tiny_patch4_window7_224 forward 1x3x224x224",
          lambda: forward_case(swin("swin_tiny_patch4_window7_224", 224, 224), torch.rand(1, 3, 224, 224))),

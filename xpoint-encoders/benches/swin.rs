@@ -11,16 +11,21 @@ use xpoint_core::tensor_ops::ParamStore;
 use xpoint_core::traits::Encoder;
 use xpoint_encoders::{SwinEncoder, SwinEncoderConfig, SwinV2EncoderConfig};
 
-fn encoder() -> SwinEncoder {
+/// SwinV2-T as configured by default (stochastic depth 0.2, as the reference trains), or with
+/// `drop_path_rate` instead.
+fn encoder(drop_path_rate: Option<f64>) -> SwinEncoder {
     let store = ParamStore::new(0);
-    let spec = SwinV2EncoderConfig::default().spec();
-    SwinEncoder::new(&spec, &store.scope("encoder"), store.clone(), 0).unwrap()
+    let mut cfg = SwinV2EncoderConfig::default();
+    if let Some(p) = drop_path_rate {
+        cfg.drop_path_rate = p;
+    }
+    SwinEncoder::new(&cfg.spec(), &store.scope("encoder"), store.clone(), 0).unwrap()
 }
 
 fn bench(c: &mut Criterion) {
     // As the `xpoint` binary runs (criterion calls every target, this one first).
     xpoint_core::threads::elementwise_ops_on_caller();
-    let enc = encoder();
+    let enc = encoder(None);
     let mut g = c.benchmark_group("swin_v2_t");
     g.sample_size(10);
     for (h, w) in [(256, 256), (512, 640)] {
@@ -32,12 +37,18 @@ fn bench(c: &mut Criterion) {
     let x = Tensor::rand(0f32, 1., (4, 3, 256, 256), &Device::Cpu).unwrap();
     // As `xpoint train` runs: freed tensors are reused without fresh page faults.
     xpoint_core::memory::reuse_freed_memory();
-    g.bench_function("forward_backward_4x3x256x256", |b| {
-        b.iter(|| {
-            let y = enc.forward_t(&x, true).unwrap();
-            y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
-        })
-    });
+    let no_drop = encoder(Some(0.0));
+    for (name, enc) in [
+        ("forward_backward_4x3x256x256", &enc),
+        ("forward_backward_4x3x256x256_no_drop_path", &no_drop),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let y = enc.forward_t(&x, true).unwrap();
+                y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
+            })
+        });
+    }
     g.finish();
     let store = ParamStore::new(0);
     let spec = SwinEncoderConfig::default().spec();

@@ -147,22 +147,7 @@ pub fn layer_norm_rows(
     b: &[f32],
     eps: f64,
 ) -> Result<Vec<f32>> {
-    let c = w.len();
-    if c == 0
-        || b.len() != c
-        || !y.len().is_multiple_of(c)
-        || res.is_some_and(|r| r.len() != y.len())
-    {
-        return Err(Error::SizeMismatch {
-            what: format!(
-                "layer norm: {} values, weight {c}, bias {}, residual {:?}",
-                y.len(),
-                b.len(),
-                res.map(<[f32]>::len)
-            ),
-        });
-    }
-    let chunk = c * (8192 / c).max(1);
+    let chunk = layer_norm_chunk(y.len(), res, w, b)?;
     y.par_chunks_mut(chunk).enumerate().for_each(|(i, yc)| {
         let res = res.map(|r| &r[i * chunk..i * chunk + yc.len()]);
         forward_rows(yc, res, (w, b), eps);
@@ -170,7 +155,38 @@ pub fn layer_norm_rows(
     Ok(y)
 }
 
-/// `a + b` elementwise in `a`'s buffer, parallel.
+/// [`layer_norm_rows`] of `x` into a new vector, which it leaves as it is: one pass over
+/// memory, where a copy and then the in-place norm would make two.
+pub fn layer_norm_rows_of(
+    x: &[f32],
+    res: Option<&[f32]>,
+    w: &[f32],
+    b: &[f32],
+    eps: f64,
+) -> Result<Vec<f32>> {
+    let chunk = layer_norm_chunk(x.len(), res, w, b)?;
+    Ok(super::par_copy_map(x, chunk, |i, yc| {
+        let res = res.map(|r| &r[i * chunk..i * chunk + yc.len()]);
+        forward_rows(yc, res, (w, b), eps);
+    }))
+}
+
+/// Checks the sizes of a row layer norm over `len` values; returns the values per task (whole
+/// rows).
+fn layer_norm_chunk(len: usize, res: Option<&[f32]>, w: &[f32], b: &[f32]) -> Result<usize> {
+    let c = w.len();
+    if c == 0 || b.len() != c || !len.is_multiple_of(c) || res.is_some_and(|r| r.len() != len) {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "layer norm: {len} values, weight {c}, bias {}, residual {:?}",
+                b.len(),
+                res.map(<[f32]>::len)
+            ),
+        });
+    }
+    Ok(c * (8192 / c).max(1))
+}
+
 pub fn add_rows(mut a: Vec<f32>, b: &[f32]) -> Result<Vec<f32>> {
     if a.len() != b.len() {
         return Err(Error::SizeMismatch {
@@ -234,6 +250,12 @@ mod tests {
         let (gv, rv) = (vec_of(&g), vec_of(&res));
         let ln = layer_norm_rows(got.clone(), Some(&rv), &gv, &bv, 1e-5).unwrap();
         assert!(max_diff(&ln, &vec_of(&want)) < 1e-5);
+        // Out of place: the same values, the input left as it was.
+        assert_eq!(
+            layer_norm_rows_of(&got, Some(&rv), &gv, &bv, 1e-5).unwrap(),
+            ln
+        );
+        assert!(layer_norm_rows_of(&got, Some(&rv[1..]), &gv, &bv, 1e-5).is_err());
         assert_eq!(
             add_rows(got.clone(), &rv).unwrap(),
             vec_of(&(&y + &res).unwrap())
@@ -242,6 +264,7 @@ mod tests {
         let mut h = got.clone();
         gelu_in_place(&mut h);
         assert_eq!(h, vec_of(&gelu(&y).unwrap()));
+        assert_eq!(crate::tensor_ops::gelu_of(&got), h);
         let view = F32View::new(&y, "test").unwrap();
         assert_eq!(view.as_slice(), &got[..]);
         assert!(F32View::new(&y.t().unwrap(), "test").is_err());

@@ -18,6 +18,7 @@ mod conv;
 mod conv_block;
 mod conv_direct;
 mod conv_train;
+mod copy;
 mod eval;
 pub mod gradcheck;
 mod grid_sample;
@@ -41,7 +42,10 @@ pub use activation::{drop_path, drop_path_scales, dropout, gelu, relu, silu, sof
 pub use bias::add_bias;
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
-pub use eval::{add_rows, layer_norm_rows, linear_rows, linear_rows_into, F32View};
+pub use copy::{par_concat, par_copy, par_copy_map};
+pub use eval::{
+    add_rows, layer_norm_rows, layer_norm_rows_of, linear_rows, linear_rows_into, F32View,
+};
 pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
@@ -49,7 +53,7 @@ pub use linear_op::linear;
 pub use norm::{batch_norm_eval, batch_norm_train, l2_normalize, relu_batch_norm_train};
 pub use optim::{Adam, AdamConfig, LrSchedule};
 pub use pad::reflection_pad2d;
-pub use params::{ParamInit, ParamStore, Scope};
+pub use params::{PackPart, ParamInit, ParamStore, Scope};
 pub use pool::{max_pool2d, max_pool_nms};
 pub use random::{seeded_normal, seeded_uniform};
 pub use row_grads::{
@@ -63,6 +67,6 @@ pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_d
 pub use small_matmul::{matmul_small, matmul_small_tn};
 pub use util::f32_slice;
 pub use vmath::{
-    exp_in_place, exp_shifted_sum, gelu_backward_in_place, gelu_in_place, sigmoid_in_place,
-    softplus_in_place,
+    exp_in_place, exp_shifted_sum, gelu_backward_in_place, gelu_in_place, gelu_of,
+    sigmoid_in_place, softplus_in_place,
 };

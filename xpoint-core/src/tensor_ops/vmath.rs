@@ -274,6 +274,12 @@ pub fn gelu_in_place(x: &mut [f32]) {
     x.par_chunks_mut(CHUNK).for_each(gelu_run);
 }
 
+/// The exact GELU of `x` into a new vector, parallel, in one pass over memory (each task
+/// copies a chunk and transforms it in cache).
+pub fn gelu_of(x: &[f32]) -> Vec<f32> {
+    super::par_copy_map(x, CHUNK, |_, c| gelu_run(c))
+}
+
 /// `g ← g·GELU′(x)` elementwise (the exact GELU's derivative `Φ(x) + x·φ(x)`), parallel, with
 /// the forward's output `y = GELU(x)` at hand: `Φ(x)` is `y/x`, which leaves one `exp` per
 /// element. All three have the same length.

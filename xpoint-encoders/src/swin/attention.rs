@@ -271,29 +271,16 @@ impl WindowAttention {
         })
     }
 
-    /// What the whole-block training op takes of this layer for a `w×w` window: the qkv
-    /// weight and bias (zeros when the layer has none), the projection's weight and bias, the
-    /// per-head bias and logit scale as one `h·N·N + h` tensor, and the cosine `eps` (v2).
-    pub(crate) fn op_inputs(&self, w: usize) -> Result<([Tensor; 4], Tensor, Option<f32>)> {
-        let qkv_b = match self.qkv_bias()? {
-            Some(b) => b,
-            None => Tensor::zeros(3 * self.dim, self.qkv_w.dtype(), self.qkv_w.device())?,
-        };
+    /// What the whole-block training op takes of this layer for a `w×w` window besides the
+    /// packed parameters: the per-head bias and logit scale as one `h·N·N + h` tensor, and the
+    /// cosine `eps` (v2).
+    pub(crate) fn op_inputs(&self, w: usize) -> Result<(Tensor, Option<f32>)> {
         let extras = Tensor::cat(
             &[self.position_bias(w)?.flatten_all()?, self.head_scale()?],
             0,
         )?;
         let eps = self.logit_scale.as_ref().map(|_| COSINE_EPS);
-        Ok((
-            [
-                self.qkv_w.clone(),
-                qkv_b,
-                self.proj_w.clone(),
-                self.proj_b.clone(),
-            ],
-            extras,
-            eps,
-        ))
+        Ok((extras, eps))
     }
 
     /// The inference path, with no autograd graph: attends within the `w×w` windows of the

@@ -12,14 +12,15 @@
 //! `s` are stochastic depth's per-sample factors (1 without). The forward keeps the
 //! intermediates the backward needs, the attention probabilities included.
 
+use std::borrow::Cow;
 use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 use xpoint_core::tensor_ops::{
-    add_rows, f32_slice, gelu_backward_in_place, gelu_in_place, layer_norm_rows,
-    layer_norm_rows_backward, linear_rows, linear_rows_backward, linear_rows_input_grad, F32View,
-    InputGrad,
+    add_rows, f32_slice, gelu_backward_in_place, gelu_of, layer_norm_rows_backward,
+    layer_norm_rows_of, linear_rows, linear_rows_backward, linear_rows_input_grad, par_concat,
+    par_copy, par_copy_map, F32View, InputGrad,
 };
 
 use super::attn_op::WindowAttnCore;
@@ -81,15 +82,23 @@ fn add_branch(out: &mut [f32], res: &[f32], scales: Option<&[f32]>, per_sample: 
         });
 }
 
-/// `g·s_b` per sample (a copy of `g` without factors).
-fn scale_branch(g: &[f32], scales: Option<&[f32]>, per_sample: usize) -> Vec<f32> {
-    let mut out = g.to_vec();
-    if let Some(s) = scales {
-        out.par_chunks_mut(per_sample.max(1))
-            .enumerate()
-            .for_each(|(b, o)| o.iter_mut().for_each(|v| *v *= s[b]));
-    }
-    out
+/// `g·s_b` per sample: `g` itself without factors, else a scaled copy made in one pass.
+fn scale_branch<'a>(g: &'a [f32], scales: Option<&[f32]>, per_sample: usize) -> Cow<'a, [f32]> {
+    const CHUNK: usize = 1 << 14;
+    let Some(s) = scales else {
+        return Cow::Borrowed(g);
+    };
+    let ps = per_sample.max(1);
+    Cow::Owned(par_copy_map(g, CHUNK, |i, c| {
+        // A chunk may straddle samples: scale it run by run.
+        let mut start = 0;
+        while start < c.len() {
+            let b = (i * CHUNK + start) / ps;
+            let end = ((b + 1) * ps - i * CHUNK).min(c.len());
+            c[start..end].iter_mut().for_each(|v| *v *= s[b]);
+            start = end;
+        }
+    }))
 }
 
 /// Moves `parts` into `grads` from index `at`.
@@ -133,6 +142,18 @@ impl SwinBlockOp {
         }
     }
 
+    /// The qkv bias to use: v2 (post-norm) has no key bias, so its key part is zero whatever
+    /// the packed values hold there (a pack set as a whole may have written it).
+    fn qkv_bias<'a>(&self, qb: &'a [f32]) -> Cow<'a, [f32]> {
+        let c = self.attn.geometry.c;
+        if !self.post_norm || qb[c..2 * c].iter().all(|&v| v == 0.0) {
+            return Cow::Borrowed(qb);
+        }
+        let mut b = qb.to_vec();
+        b[c..2 * c].fill(0.0);
+        Cow::Owned(b)
+    }
+
     fn sizes(&self) -> [usize; 12] {
         part_sizes(self.attn.geometry.c, self.mlp_hidden)
     }
@@ -172,34 +193,34 @@ impl SwinBlockOp {
         let [qw, qb, pw, pb, n1w, n1b, f1w, f1b, f2w, f2b, n2w, n2b] = split(p, &self.sizes())?;
         let (bias, scale) = self.extras(e)?;
         let (c, m, ps) = (self.attn.geometry.c, self.mlp_hidden, self.per_sample());
+        let qb = self.qkv_bias(qb);
         let (d1, d2) = (self.drop[0].as_deref(), self.drop[1].as_deref());
         let lin =
             |v: &[f32], cin: usize, w: &[f32], b: &[f32]| wrap(linear_rows(v, cin, w, Some(b)));
-        let ln = |v: Vec<f32>, w: &[f32], b: &[f32]| wrap(layer_norm_rows(v, None, w, b, LN_EPS));
+        let ln = |v: &[f32], w: &[f32], b: &[f32]| wrap(layer_norm_rows_of(v, None, w, b, LN_EPS));
         let fc1_gelu = |v: &[f32]| -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
             let hidden = lin(v, c, f1w, f1b)?;
-            let mut act = hidden.clone();
-            gelu_in_place(&mut act);
+            let act = gelu_of(&hidden);
             Ok((hidden, act))
         };
         let (y, saved) = if self.post_norm {
-            let qkv = lin(x, c, qw, qb)?;
+            let qkv = lin(x, c, qw, &qb)?;
             let (attn, probs) = self.attn.forward_slices((&qkv, bias, scale), true)?;
             let pre1 = lin(&attn, c, pw, pb)?;
-            let mut x1 = ln(pre1.clone(), n1w, n1b)?;
+            let mut x1 = ln(&pre1, n1w, n1b)?;
             add_branch(&mut x1, x, d1, ps);
             let (hidden, act) = fc1_gelu(&x1)?;
             let pre2 = lin(&act, m, f2w, f2b)?;
-            let mut y = ln(pre2.clone(), n2w, n2b)?;
+            let mut y = ln(&pre2, n2w, n2b)?;
             add_branch(&mut y, &x1, d2, ps);
             (y, [qkv, attn, probs, pre1, x1, pre2, hidden, act])
         } else {
-            let pre1 = ln(x.to_vec(), n1w, n1b)?;
-            let qkv = lin(&pre1, c, qw, qb)?;
+            let pre1 = ln(x, n1w, n1b)?;
+            let qkv = lin(&pre1, c, qw, &qb)?;
             let (attn, probs) = self.attn.forward_slices((&qkv, bias, scale), true)?;
             let mut x1 = lin(&attn, c, pw, pb)?;
             add_branch(&mut x1, x, d1, ps);
-            let pre2 = ln(x1.clone(), n2w, n2b)?;
+            let pre2 = ln(&x1, n2w, n2b)?;
             let (hidden, act) = fc1_gelu(&pre2)?;
             let mut y = lin(&act, m, f2w, f2b)?;
             add_branch(&mut y, &x1, d2, ps);
@@ -239,7 +260,7 @@ impl SwinBlockOp {
         let lin = |v: &[f32], cin: usize, w: &[f32], g: &[f32], dv: InputGrad<'_>| {
             wrap(linear_rows_backward(v, cin, w, g, dv))
         };
-        let mut dx = gout.to_vec();
+        let mut dx = par_copy(gout);
         let mut grads: [Vec<f32>; 12] = Default::default();
         let da = if self.post_norm {
             let dn2 = scale_branch(gout, d2, ps);
@@ -278,7 +299,9 @@ impl SwinBlockOp {
             self.attn
                 .backward_slices((&s.qkv, bias, scale), &da, Some(&s.probs))?;
         if self.post_norm {
-            let (dqw, dqb) = lin(x, c, qw, &dqkv, InputGrad::Add(&mut dx))?;
+            let (dqw, mut dqb) = lin(x, c, qw, &dqkv, InputGrad::Add(&mut dx))?;
+            // v2's key bias is no parameter (see `qkv_bias`).
+            dqb[c..2 * c].fill(0.0);
             put(&mut grads, 0, [dqw, dqb]);
         } else {
             let (dqw, dqb) = lin(&s.pre1, c, qw, &dqkv, InputGrad::Skip)?;
@@ -290,7 +313,7 @@ impl SwinBlockOp {
         }
         let mut dextras = dbias;
         dextras.extend(dscale);
-        Ok([dx, grads.concat(), dextras])
+        Ok([dx, par_concat(&grads), dextras])
     }
 }
 

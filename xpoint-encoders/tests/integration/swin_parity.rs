@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use candle_core::{Tensor, Var};
+use candle_core::Tensor;
 use xpoint_core::registry::{BuildContext, EncoderConfig};
 use xpoint_core::tensor_ops::ParamStore;
 use xpoint_core::testutil::shared_dir;
@@ -126,10 +126,11 @@ fn gradients_reach_everything(v2: bool) {
     let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 0).unwrap();
     // Random values everywhere (v2's res-post-norm init zeroes the block norms, which would
     // block the attention gradients).
-    let vars: Vec<(String, Var)> = store.trainable().unwrap();
-    for (i, (name, v)) in vars.iter().enumerate() {
-        let r = xpoint_core::tensor_ops::seeded_uniform(100 + i as u64, -0.5f32, 0.5, v.dims())
-            .unwrap();
+    let entries = store.trainable_shapes().unwrap();
+    for (i, (name, dims)) in entries.iter().enumerate() {
+        let r =
+            xpoint_core::tensor_ops::seeded_uniform(100 + i as u64, -0.5f32, 0.5, dims.as_slice())
+                .unwrap();
         store.set(name, &r).unwrap();
     }
     let x = xpoint_core::tensor_ops::seeded_uniform(2, 0f32, 1., (2, 1, 32, 48)).unwrap();
@@ -137,11 +138,13 @@ fn gradients_reach_everything(v2: bool) {
     assert_eq!(y.dims(), &[2, 2, 16, 24]);
     let proj = xpoint_core::tensor_ops::seeded_uniform(3, -1f32, 1., y.dims()).unwrap();
     let grads = (y * proj).unwrap().sum_all().unwrap().backward().unwrap();
-    assert!(vars.len() > 20);
-    for (name, v) in &vars {
-        let g = grads
-            .get(v.as_tensor())
-            .unwrap_or_else(|| panic!("{name}: no gradient"));
+    assert!(entries.len() > 20);
+    let named = store.named_grads(&grads).unwrap();
+    assert_eq!(
+        named.iter().map(|(n, _)| n).collect::<Vec<_>>(),
+        entries.iter().map(|(n, _)| n).collect::<Vec<_>>()
+    );
+    for (name, g) in &named {
         let m: f32 = g.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
         assert!(m > 0.0 && m.is_finite(), "{name}: gradient {m}");
     }
@@ -156,9 +159,14 @@ fn training_steps_repeat_bit_for_bit_from_one_seed() {
         // Drop path on; grids that are window multiples, so the whole-block op runs.
         let s = spec(true, 16, &[2, 2], &[2, 4], 4);
         let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 4).unwrap();
-        for (i, (name, v)) in store.trainable().unwrap().iter().enumerate() {
-            let r = xpoint_core::tensor_ops::seeded_uniform(200 + i as u64, -0.5f32, 0.5, v.dims())
-                .unwrap();
+        for (i, (name, dims)) in store.trainable_shapes().unwrap().iter().enumerate() {
+            let r = xpoint_core::tensor_ops::seeded_uniform(
+                200 + i as u64,
+                -0.5f32,
+                0.5,
+                dims.as_slice(),
+            )
+            .unwrap();
             store.set(name, &r).unwrap();
         }
         let x = xpoint_core::tensor_ops::seeded_uniform(5, 0f32, 1., (4, 1, 64, 64)).unwrap();

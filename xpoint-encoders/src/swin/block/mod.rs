@@ -16,7 +16,7 @@ use candle_core::{DType, Device, Tensor};
 use rand::rngs::StdRng;
 use xpoint_core::tensor_ops::{
     add_rows, drop_path, drop_path_scales, gelu, gelu_in_place, layer_norm, layer_norm_rows,
-    linear, linear_rows, F32View, ParamInit, Scope,
+    linear, linear_rows, F32View, PackPart, ParamInit, Scope,
 };
 use xpoint_core::Result;
 
@@ -34,6 +34,39 @@ pub(crate) fn norm_params(scope: &Scope, c: usize, init_w: f64) -> Result<(Tenso
         scope.get("weight", &[c], ParamInit::Const(init_w))?,
         scope.get("bias", &[c], ParamInit::Const(0.0))?,
     ))
+}
+
+/// Packs the block's parameters under `scope` in the training op's order
+/// ([`SwinBlockOp`]'s): qkv weight and bias (v2: `q_bias`, the key part, which has no
+/// parameter and stays zero, and `v_bias`), projection, norm1, fc1, fc2 and norm2, weight then
+/// bias each.
+fn pack(scope: &Scope, s: &BlockSpec) -> Result<Tensor> {
+    let (c, m) = (s.dim, s.mlp_hidden);
+    let (qkv_w, sq, fc1_w, fc2_w) = ([3 * c, c], [c, c], [m, c], [c, m]);
+    let (vc, v3c, vm) = ([c], [3 * c], [m]);
+    let mut parts = vec![PackPart::Param("attn.qkv.weight", &qkv_w)];
+    if s.v2 {
+        parts.extend([
+            PackPart::Param("attn.q_bias", &vc),
+            PackPart::Zeros(c),
+            PackPart::Param("attn.v_bias", &vc),
+        ]);
+    } else {
+        parts.push(PackPart::Param("attn.qkv.bias", &v3c));
+    }
+    parts.extend([
+        PackPart::Param("attn.proj.weight", &sq),
+        PackPart::Param("attn.proj.bias", &vc),
+        PackPart::Param("norm1.weight", &vc),
+        PackPart::Param("norm1.bias", &vc),
+        PackPart::Param("mlp.fc1.weight", &fc1_w),
+        PackPart::Param("mlp.fc1.bias", &vm),
+        PackPart::Param("mlp.fc2.weight", &fc2_w),
+        PackPart::Param("mlp.fc2.bias", &vc),
+        PackPart::Param("norm2.weight", &vc),
+        PackPart::Param("norm2.bias", &vc),
+    ]);
+    scope.pack("packed", &parts)
 }
 
 /// The shifted-window mask `nW×N×N` for a padded `hp×wp` grid, window `w`, shift `s`.
@@ -90,6 +123,9 @@ pub(crate) struct SwinBlock {
     norm2: (Tensor, Tensor),
     fc1: (Tensor, Option<Tensor>),
     fc2: (Tensor, Option<Tensor>),
+    /// Every parameter above but the attention's position bias and logit scale, in the
+    /// training op's order; the fields are views of it.
+    packed: Tensor,
     post_norm: bool,
     window: usize,
     shifted: bool,
@@ -114,6 +150,8 @@ pub(crate) struct BlockSpec {
 impl SwinBlock {
     /// Creates the parameters under `scope` (`layers.i.blocks.j`).
     pub(crate) fn new(scope: &Scope, s: BlockSpec) -> Result<Self> {
+        // Declared first, initialised by the calls below in their usual order.
+        let packed = pack(scope, &s)?;
         // v2's res-post-norm init zeroes the block norms (spec §4.3).
         let nw = if s.v2 { 0.0 } else { 1.0 };
         let attn = WindowAttention::new(&scope.pp("attn"), s.dim, s.heads, s.window, s.v2)?;
@@ -124,6 +162,7 @@ impl SwinBlock {
             norm2: norm_params(&scope.pp("norm2"), s.dim, nw)?,
             fc1: linear_params(&mlp.pp("fc1"), s.dim, s.mlp_hidden, true)?,
             fc2: linear_params(&mlp.pp("fc2"), s.mlp_hidden, s.dim, true)?,
+            packed,
             post_norm: s.v2,
             window: s.window,
             shifted: s.shifted,
@@ -293,30 +332,7 @@ impl SwinBlock {
             window: ws,
             shift,
         };
-        let ([qw, qb, pw, pb], extras, cosine_eps) = self.attn.op_inputs(ws)?;
-        let bias = |l: &(Tensor, Option<Tensor>)| match &l.1 {
-            Some(b) => Ok(b.clone()),
-            None => Tensor::zeros(l.0.dim(0)?, l.0.dtype(), l.0.device()),
-        };
-        let parts = [
-            qw,
-            qb,
-            pw,
-            pb,
-            self.norm1.0.clone(),
-            self.norm1.1.clone(),
-            self.fc1.0.clone(),
-            bias(&self.fc1)?,
-            self.fc2.0.clone(),
-            bias(&self.fc2)?,
-            self.norm2.0.clone(),
-            self.norm2.1.clone(),
-        ];
-        let flat = parts
-            .iter()
-            .map(Tensor::flatten_all)
-            .collect::<candle_core::Result<Vec<_>>>()?;
-        let packed = Tensor::cat(&flat, 0)?;
+        let (extras, cosine_eps) = self.attn.op_inputs(ws)?;
         let p = self.drop_path;
         if !(0.0..1.0).contains(&p) {
             return Err(xpoint_core::Error::invalid(
@@ -336,7 +352,7 @@ impl SwinBlock {
             self.post_norm,
             drop,
         );
-        Ok(x.contiguous()?.apply_op3(&packed, &extras, op)?)
+        Ok(x.contiguous()?.apply_op3(&self.packed, &extras, op)?)
     }
 
     /// Runs the block on `x` (`B×H×W×C`): grids that need no padding take the inference path
@@ -373,201 +389,4 @@ impl SwinBlock {
 }
 
 #[cfg(test)]
-mod tests {
-    #![allow(clippy::unwrap_used)]
-    use super::*;
-    use xpoint_core::tensor_ops::seeded_uniform;
-
-    #[test]
-    fn mask_separates_regions_of_the_last_window() {
-        // 8×8 grid, window 4, shift 2: window 0 is one region, window 3 has four.
-        let m = window_mask(8, 8, 4, 2).unwrap();
-        assert_eq!(m.dims(), &[4, 16, 16]);
-        let v: Vec<Vec<Vec<f32>>> = m.to_vec3().unwrap();
-        assert!(v[0].iter().flatten().all(|&x| x == 0.0));
-        // Token 0 (region 0,0) and token 3 (row 0, col 3: region 0,1) of window 3.
-        assert_eq!(v[3][0][3], -100.0);
-        assert_eq!(v[3][0][1], 0.0);
-    }
-
-    /// A block of width 12 (3 heads, window 4) with parameters uniform in `±amplitude`; v2's
-    /// heads are sharp (logit scales e¹, e³, e⁵), where the mask's magnitude matters.
-    fn random_block(
-        seed: u64,
-        v2: bool,
-        shifted: bool,
-        amplitude: f32,
-    ) -> (xpoint_core::tensor_ops::ParamStore, SwinBlock) {
-        random_block_with(seed, v2, shifted, amplitude, 0.0)
-    }
-
-    /// [`random_block`] with stochastic depth `drop_path`.
-    fn random_block_with(
-        seed: u64,
-        v2: bool,
-        shifted: bool,
-        amplitude: f32,
-        drop_path: f64,
-    ) -> (xpoint_core::tensor_ops::ParamStore, SwinBlock) {
-        let store = xpoint_core::tensor_ops::ParamStore::new(seed);
-        let spec = BlockSpec {
-            dim: 12,
-            heads: 3,
-            window: 4,
-            mlp_hidden: 24,
-            shifted,
-            drop_path,
-            v2,
-        };
-        let block = SwinBlock::new(&store.scope("b"), spec).unwrap();
-        for (i, (name, v)) in store.trainable().unwrap().into_iter().enumerate() {
-            let r =
-                seeded_uniform(seed * 1000 + i as u64, -amplitude, amplitude, v.dims()).unwrap();
-            store.set(&name, &r).unwrap();
-        }
-        if v2 {
-            let ls = Tensor::new(&[[[1.0f32]], [[3.0]], [[5.0]]], &Device::Cpu).unwrap();
-            store.set("b.attn.logit_scale", &ls).unwrap();
-        }
-        (store, block)
-    }
-
-    /// The output `y` and the gradients of `x` and of the `vars` for the loss `Σ y·r`, named.
-    fn output_and_gradients(
-        y: Tensor,
-        r: &Tensor,
-        x: &candle_core::Var,
-        vars: Vec<(String, candle_core::Var)>,
-    ) -> Vec<(String, Vec<f32>)> {
-        let g = (&y * r).unwrap().sum_all().unwrap().backward().unwrap();
-        let mut out = vec![(
-            "output".to_string(),
-            y.flatten_all().unwrap().to_vec1().unwrap(),
-        )];
-        for (name, v) in std::iter::once(("x".to_string(), x.clone())).chain(vars) {
-            let gv = g.get(v.as_tensor()).unwrap_or_else(|| panic!("{name}"));
-            out.push((name, gv.flatten_all().unwrap().to_vec1().unwrap()));
-        }
-        out
-    }
-
-    /// Every named vector of `a` within `2e-5` of its largest magnitude in `b`, the logit
-    /// scales within `3e-4`. A logit scale's gradient is one sum over every window's `N²`
-    /// logits, with heavy cancellation, which the composed path adds up in f32: over 900 seeded
-    /// cases its difference from the op's (partial sums in f64) reached 7.6e-5 of the
-    /// largest, where every other gradient stayed under 6e-6.
-    fn assert_all_close(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)], case: &str) {
-        assert_eq!(a.len(), b.len());
-        for ((name, a), (_, b)) in a.iter().zip(b) {
-            let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-            let tol = if name.ends_with("logit_scale") {
-                3e-4
-            } else {
-                2e-5
-            };
-            for (i, (p, q)) in a.iter().zip(b).enumerate() {
-                assert!(
-                    (p - q).abs() <= tol * scale + 1e-6,
-                    "{case} {name}[{i}]: {p} vs {q}"
-                );
-            }
-        }
-    }
-
-    /// The fused inference path gives the op-by-op path's output (v1 and v2, plain and shifted
-    /// windows, batch 2, a non-square grid, random parameters).
-    #[test]
-    fn fused_inference_matches_the_op_path() {
-        use rand::SeedableRng;
-        for v2 in [false, true] {
-            for shifted in [false, true] {
-                let (_, block) = random_block(3, v2, shifted, 0.8);
-                let x = seeded_uniform(2, -1f32, 1., (2, 8, 12, 12)).unwrap();
-                let mut rng = StdRng::seed_from_u64(0);
-                let op = block.forward_composed(&x, true, &mut rng).unwrap();
-                let fused = block.forward(&x, false, &mut rng).unwrap();
-                let d = (op - fused).unwrap().abs().unwrap().max_all().unwrap();
-                let d = d.to_scalar::<f32>().unwrap();
-                assert!(d < 1e-5, "v2 {v2}, shifted {shifted}: max |Δ| {d}");
-            }
-        }
-    }
-
-    /// The fused training op against the composed candle ops: the output and every gradient
-    /// (input, qkv and projection weights and biases, logit scale, position bias), for v1 and
-    /// v2, plain and shifted windows, and a grid that needs padding.
-    #[test]
-    fn fused_window_attention_matches_the_composed_path_and_its_gradients() {
-        for v2 in [false, true] {
-            for (shifted, (h, w)) in [(false, (8, 12)), (true, (8, 12)), (true, (7, 10))] {
-                let (store, block) = random_block(5, v2, shifted, 0.6);
-                let x = candle_core::Var::from_tensor(
-                    &seeded_uniform(3, -1f32, 1., (2, h, w, 12)).unwrap(),
-                )
-                .unwrap();
-                let r = seeded_uniform(4, -1f32, 1., (2, h, w, 12)).unwrap();
-                let run = |fused: bool| {
-                    let y = if fused {
-                        block.window_attention_fused(x.as_tensor())
-                    } else {
-                        block.window_attention_composed(x.as_tensor())
-                    }
-                    .unwrap();
-                    let vars = store
-                        .trainable()
-                        .unwrap()
-                        .into_iter()
-                        .filter(|(n, _)| n.contains("attn"))
-                        .collect();
-                    output_and_gradients(y, &r, &x, vars)
-                };
-                let case = format!("v2 {v2} shifted {shifted} {h}×{w}");
-                assert_all_close(&run(true), &run(false), &case);
-            }
-        }
-    }
-
-    /// The one-op training path against the composed ops: the output and the gradients of the
-    /// input and of every parameter, for v1 and v2, plain and shifted windows, with stochastic
-    /// depth (both paths draw the same factors from the same seed; batch 4 at rate 0.4 drops
-    /// some samples and keeps others).
-    #[test]
-    fn block_op_matches_the_composed_block_and_its_gradients() {
-        use rand::SeedableRng;
-        for v2 in [false, true] {
-            for shifted in [false, true] {
-                let (store, block) = random_block_with(9, v2, shifted, 0.5, 0.4);
-                let x = candle_core::Var::from_tensor(
-                    &seeded_uniform(5, -1f32, 1., (4, 8, 12, 12)).unwrap(),
-                )
-                .unwrap();
-                let r = seeded_uniform(6, -1f32, 1., (4, 8, 12, 12)).unwrap();
-                let run = |op: bool| {
-                    let mut rng = StdRng::seed_from_u64(11);
-                    let y = if op {
-                        block.forward_op(x.as_tensor(), &mut rng)
-                    } else {
-                        block.forward_composed(x.as_tensor(), true, &mut rng)
-                    }
-                    .unwrap();
-                    output_and_gradients(y, &r, &x, store.trainable().unwrap())
-                };
-                let case = format!("v2 {v2} shifted {shifted}");
-                assert_all_close(&run(true), &run(false), &case);
-            }
-        }
-    }
-
-    #[test]
-    fn partition_round_trips() {
-        let x = Tensor::arange(0f32, 2. * 8. * 12. * 3., &Device::Cpu)
-            .unwrap()
-            .reshape((2, 8, 12, 3))
-            .unwrap();
-        let p = partition(&x, 4).unwrap();
-        assert_eq!(p.dims(), &[12, 16, 3]);
-        let back = reverse(&p, 4, 2, 8, 12).unwrap();
-        let d = (back - x).unwrap().abs().unwrap().sum_all().unwrap();
-        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0);
-    }
-}
+mod tests;
