@@ -9,13 +9,18 @@ use rayon::prelude::*;
 /// Values per task: large enough to amortise the scheduling, small enough to balance.
 const CHUNK: usize = 1 << 16;
 
-/// Copies `src` into `dst`, in parallel over chunks.
-fn copy_into(dst: &mut [MaybeUninit<f32>], src: &[f32]) {
-    dst.par_chunks_mut(CHUNK)
-        .zip(src.par_chunks(CHUNK))
-        .for_each(|(d, s)| {
-            write_chunk(d, s);
-        });
+/// Copies `src` into `dst` (of one length) chunk by chunk in parallel, each chunk handed to `f`
+/// with its index once written.
+fn copy_map_into(
+    dst: &mut [MaybeUninit<f32>],
+    src: &[f32],
+    chunk: usize,
+    f: &(impl Fn(usize, &mut [f32]) + Sync),
+) {
+    dst.par_chunks_mut(chunk.max(1))
+        .zip(src.par_chunks(chunk.max(1)))
+        .enumerate()
+        .for_each(|(i, (d, s))| f(i, write_chunk(d, s)));
 }
 
 /// Copies `s` into `d` (of one length) and returns it, now initialised.
@@ -30,7 +35,7 @@ fn write_chunk<'a>(d: &'a mut [MaybeUninit<f32>], s: &[f32]) -> &'a mut [f32] {
 
 /// `src.to_vec()`, the copy spread over rayon's workers.
 pub fn par_copy(src: &[f32]) -> Vec<f32> {
-    par_concat(&[src])
+    par_copy_map(src, CHUNK, |_, _| {})
 }
 
 /// A copy of `src` transformed by `f`, in parallel over chunks of `chunk` values (the last may
@@ -39,11 +44,7 @@ pub fn par_copy(src: &[f32]) -> Vec<f32> {
 /// pass over memory instead of two.
 pub fn par_copy_map(src: &[f32], chunk: usize, f: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
     let mut out = Vec::with_capacity(src.len());
-    out.spare_capacity_mut()[..src.len()]
-        .par_chunks_mut(chunk.max(1))
-        .zip(src.par_chunks(chunk.max(1)))
-        .enumerate()
-        .for_each(|(i, (d, s))| f(i, write_chunk(d, s)));
+    copy_map_into(&mut out.spare_capacity_mut()[..src.len()], src, chunk, &f);
     // SAFETY: the tasks above wrote all `src.len()` values.
     unsafe { out.set_len(src.len()) };
     out
@@ -62,7 +63,7 @@ pub fn par_concat<P: AsRef<[f32]> + Sync>(parts: &[P]) -> Vec<f32> {
     let mut rest = &mut out.spare_capacity_mut()[..total];
     for p in parts {
         let (head, tail) = rest.split_at_mut(p.as_ref().len());
-        copy_into(head, p.as_ref());
+        copy_map_into(head, p.as_ref(), CHUNK, &|_, _| {});
         rest = tail;
     }
     // SAFETY: the loop above wrote all `total` values (the parts' lengths sum to it).

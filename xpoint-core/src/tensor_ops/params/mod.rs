@@ -153,8 +153,13 @@ impl ParamStore {
     /// of its pack.
     pub fn get(&self, name: &str, shape: &[usize], init: ParamInit) -> Result<Tensor> {
         let mut inner = self.inner.lock().map_err(|_| poisoned())?;
+        if inner.packs.contains_key(name) {
+            return Err(Error::msg(format!(
+                "parameter store: `{name}` is a pack of parameters, not a parameter"
+            )));
+        }
         if let Some(have) = inner.dims(name) {
-            if have != shape || inner.packs.contains_key(name) {
+            if have != shape {
                 return Err(Error::SizeMismatch {
                     what: format!("parameter {name}: exists as {have:?}, requested {shape:?}"),
                 });
@@ -184,10 +189,11 @@ impl ParamStore {
         Ok(t)
     }
 
-    /// Creates the pack `name`: one 1-D variable holding `parts` in order, zero until each
-    /// part's first [`get`](Self::get) initialises it. `parts` names are full names; none may
-    /// exist yet. Returns the pack's tensor.
-    pub fn pack(&self, name: &str, parts: &[(Option<String>, Vec<usize>)]) -> Result<Tensor> {
+    /// Creates the pack `name` ([`Scope::pack`], with full names): one 1-D variable holding
+    /// `parts` in order, zero until each part's first [`get`](Self::get) initialises it. None
+    /// of the names may exist yet, unless the pack exists with this very layout. Returns the
+    /// pack's tensor.
+    fn pack(&self, name: &str, parts: &[(Option<String>, Vec<usize>)]) -> Result<Tensor> {
         let mut inner = self.inner.lock().map_err(|_| poisoned())?;
         if let Some(t) = inner.same_pack(name, parts) {
             // A layer built twice on one scope shares its parameters, packed ones included.
@@ -423,8 +429,10 @@ impl Scope {
         self.store.get(&self.pp(name).prefix, shape, init)
     }
 
-    /// Packs `parts` (names under this scope) into one variable `prefix.name`, in order (see
-    /// [`ParamStore::pack`]); each part is initialised by its first [`get`](Self::get).
+    /// Packs `parts` (names under this scope) into one 1-D variable `prefix.name`, in order,
+    /// zero until each part's first [`get`](Self::get) initialises it; none of the names may
+    /// exist yet, unless the pack exists with this very layout (a layer built twice on one
+    /// scope), which is then returned. Returns the pack's tensor.
     pub fn pack(&self, name: &str, parts: &[PackPart<'_>]) -> Result<Tensor> {
         let full: Vec<(Option<String>, Vec<usize>)> = parts
             .iter()
