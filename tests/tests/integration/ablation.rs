@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use serde_yaml_ng::Value;
-use xpoint_core::ExperimentConfig;
 use xpoint_train::ablation::{discover_rows, load_row, Preset, PAPER_ROWS};
+use xpoint_train::ExperimentConfig;
 
 fn ablation_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/ablation")

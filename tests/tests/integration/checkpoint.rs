@@ -6,10 +6,10 @@
 use std::path::PathBuf;
 
 use candle_core::{DType, Tensor};
-use xpoint_core::checkpoint::{import_into, map_names, read_checkpoint, Checkpoint, KeyTable};
-use xpoint_core::tensor_ops::ParamStore;
 use xpoint_core::testutil::{project_fixtures, shared_dir};
 use xpoint_core::Error;
+use xpoint_nn::checkpoint::{import_into, map_names, read_checkpoint, Checkpoint, KeyTable};
+use xpoint_nn::ParamStore;
 use xpoint_tests as _;
 
 const F16_NAME: &str = "detector_head_convolutions.5.weight";

@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use xpoint_core::registry::{catalog, check_example};
-use xpoint_core::ExperimentConfig;
 use xpoint_tests as _;
+use xpoint_train::ExperimentConfig;
 
 fn configs_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

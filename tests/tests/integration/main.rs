@@ -3,6 +3,5 @@
 mod ablation;
 mod checkpoint;
 mod config;
-mod example_program;
 mod model;
 mod plugin;

@@ -8,10 +8,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use xpoint_core::config::ExperimentConfig;
-use xpoint_core::model::{LearnedDetector, XPointModel};
 use xpoint_core::{BaseDetector, BuildContext, Image};
+use xpoint_model::{LearnedDetector, XPointModel};
 use xpoint_tests as _;
+use xpoint_train::config::ExperimentConfig;
 
 fn networks(test: &str) -> Option<PathBuf> {
     Some(xpoint_core::testutil::shared_dir(test)?.join("fixtures/networks"))
@@ -21,7 +21,7 @@ fn load(path: impl AsRef<Path>) -> HashMap<String, Tensor> {
     candle_core::safetensors::load(path, &Device::Cpu).unwrap()
 }
 
-use xpoint_core::testutil::max_abs;
+use xpoint_nn::testutil::max_abs;
 
 const CNN: &str = "
 model:
@@ -67,7 +67,13 @@ fn learned_detector_matches_the_reference_extraction() {
     };
     let mut cfg = config();
     cfg.infer.weights = Some(dir.join("xpoint_cnn").join("weights.safetensors"));
-    let det = LearnedDetector::from_config(&cfg, &BuildContext::default(), None).unwrap();
+    let det = LearnedDetector::from_config(
+        cfg.model.as_ref(),
+        &cfg.infer,
+        &BuildContext::default(),
+        None,
+    )
+    .unwrap();
     let io = load(dir.join("xpoint_cnn").join("io.safetensors"));
     for s in ["optical", "thermal"] {
         let x = &io[&format!("input.{s}")];
@@ -118,9 +124,8 @@ fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
     let cfg = config();
     let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
     let dev = Device::Cpu;
-    let a = xpoint_core::tensor_ops::seeded_uniform(1, 0f32, 1.0, (2, 1, 32, 32)).unwrap();
-    let b = (xpoint_core::tensor_ops::seeded_uniform(2, 0f32, 1.0, (2, 1, 32, 32)).unwrap() * 3.0)
-        .unwrap();
+    let a = xpoint_nn::seeded_uniform(1, 0f32, 1.0, (2, 1, 32, 32)).unwrap();
+    let b = (xpoint_nn::seeded_uniform(2, 0f32, 1.0, (2, 1, 32, 32)).unwrap() * 3.0).unwrap();
     let pair = model.forward_pair(&a, &b, true).unwrap();
     let alone = model.forward_t(&b, true).unwrap();
     // The second spectrum's outputs do not depend on the first's batch.
@@ -144,9 +149,14 @@ fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
 #[test]
 fn missing_weights_are_a_config_error() {
     let cfg = config();
-    let err = LearnedDetector::from_config(&cfg, &BuildContext::default(), None)
-        .unwrap_err()
-        .to_string();
+    let err = LearnedDetector::from_config(
+        cfg.model.as_ref(),
+        &cfg.infer,
+        &BuildContext::default(),
+        None,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("infer.weights"), "{err}");
 }
 
@@ -160,7 +170,7 @@ model:
 
 #[test]
 fn superpoint_loads_through_its_key_table_and_matches() {
-    use xpoint_core::checkpoint::{import_into, read_checkpoint, KeyTable};
+    use xpoint_nn::checkpoint::{import_into, read_checkpoint, KeyTable};
     let cfg = ExperimentConfig::from_yaml_str(SUPERPOINT, "superpoint test").unwrap();
     let model = XPointModel::build(cfg.model.as_ref().unwrap(), &BuildContext::default()).unwrap();
     let Some(shared) = xpoint_core::testutil::shared_dir("superpoint parity") else {

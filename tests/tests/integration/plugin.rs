@@ -3,8 +3,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use xpoint_core::registry::{catalog, check_example, ComponentKind};
-use xpoint_core::{BuildContext, Descriptors, ExperimentConfig, Features, Keypoint};
+use xpoint_core::{BuildContext, Descriptors, Features, Keypoint};
 use xpoint_tests as _;
+use xpoint_train::ExperimentConfig;
 
 #[test]
 fn plugin_matcher_is_listed_and_its_example_round_trips() {

@@ -1,0 +1,60 @@
+//! `xpoint detect IMAGE --out features.json`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use serde::Serialize;
+
+use xpoint_core::{Image, Keypoint};
+
+/// Arguments of `xpoint detect`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The image (PNG, JPEG, BMP or TIFF).
+    pub image: PathBuf,
+    /// Output JSON file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Experiment config whose `infer.detector` is used (default: the embedded pipeline).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Weights (safetensors) of the learned pipeline, for a config with a `model` section.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct Output<'a> {
+    image: String,
+    width: usize,
+    height: usize,
+    keypoints: &'a [Keypoint],
+    descriptor_dim: Option<usize>,
+    descriptors: Option<Vec<&'a [f32]>>,
+}
+
+/// Detects and writes the features.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
+    super::apply_weights(&mut cfg, args.weights.as_deref())?;
+    let detector = cfg.build_detector(&ctx, None)?;
+    let image = Image::load(&args.image)?;
+    let features = detector.detect(&image)?;
+    let descriptors = features.descriptors.as_ref();
+    let out = Output {
+        image: args.image.display().to_string(),
+        width: image.width(),
+        height: image.height(),
+        keypoints: &features.keypoints,
+        descriptor_dim: descriptors.map(|d| d.dim()),
+        descriptors: descriptors.map(|d| (0..d.len()).map(|i| d.row(i)).collect()),
+    };
+    xpoint_core::io::write_json_atomic(&args.out, &out)?;
+    eprintln!(
+        "{}: {} keypoints -> {}",
+        args.image.display(),
+        features.len(),
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,261 @@
+//! What every config file shares: the `infer` section of the pipeline, errors that name the
+//! file and key path, the overlay of a user's YAML on defaults, and typed parsing with key-path
+//! tracking. The experiment document built from these lives in `xpoint-train`.
+
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use serde_yaml_ng::Value;
+
+use crate::registry::{
+    names, BuildContext, ComponentKind, DetectorConfig, MatcherConfig, RejectorConfig,
+};
+use crate::{Error, Result};
+
+/// Inference: a base detector (classical pipeline) or a model, then matcher and rejector.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferConfig {
+    /// Classical detector; when absent the `model` section is used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detector: Option<Box<dyn DetectorConfig>>,
+    /// Weights of the model (safetensors), relative to the config file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<PathBuf>,
+    /// Detection threshold on the keypoint probability.
+    #[serde(default = "defaults::threshold")]
+    pub threshold: f64,
+    /// Side of the NMS box in pixels.
+    #[serde(default = "defaults::nms_radius")]
+    pub nms_radius: usize,
+    /// Fewest inliers for an estimate to count as a registration; below it `H` is null.
+    #[serde(default = "defaults::min_inliers")]
+    pub min_inliers: usize,
+    /// Descriptor matcher.
+    pub matcher: Box<dyn MatcherConfig>,
+    /// Robust homography estimator.
+    pub rejector: Box<dyn RejectorConfig>,
+}
+
+impl InferConfig {
+    /// Validates every component and value; errors carry their key path under `infer`.
+    pub fn validate(&self, ctx: &BuildContext, has_model: bool) -> Result<()> {
+        let at = |key: &str, r: Result<()>| r.map_err(|e| keyed(e, key));
+        if let Some(d) = &self.detector {
+            at("infer.detector", d.validate(ctx))?;
+        } else if !has_model {
+            return Err(keyed(
+                Error::msg(
+                    "needs either `infer.detector` (classical pipeline) or a `model` section",
+                ),
+                "infer",
+            ));
+        }
+        if !(self.threshold.is_finite() && (0.0..=1.0).contains(&self.threshold)) {
+            return Err(keyed(
+                Error::invalid("threshold", self.threshold, "must be in [0, 1]"),
+                "infer.threshold",
+            ));
+        }
+        if self.min_inliers < 4 {
+            return Err(keyed(
+                Error::invalid(
+                    "min_inliers",
+                    self.min_inliers,
+                    "a homography needs at least 4",
+                ),
+                "infer.min_inliers",
+            ));
+        }
+        at("infer.matcher", self.matcher.validate(ctx))?;
+        at("infer.rejector", self.rejector.validate(ctx))
+    }
+}
+
+/// The defaults that several sections share, written once.
+pub mod defaults {
+    /// Detection threshold on a keypoint probability (spec §2.2).
+    pub fn threshold() -> f64 {
+        0.015
+    }
+    /// Side of the NMS box in pixels.
+    pub fn nms_radius() -> usize {
+        8
+    }
+    /// Fewest inliers for a registration.
+    pub fn min_inliers() -> usize {
+        crate::pipeline::DEFAULT_MIN_INLIERS
+    }
+    /// `true`, for flags that default on.
+    pub fn yes() -> bool {
+        true
+    }
+}
+
+/// Parses YAML `text` (standing for `file` in errors) into `T` after overlaying it on
+/// `defaults` with `merge`; errors name the file and the key path, and list the registered
+/// choices for an unknown component `type`.
+pub fn parse_document<T: DeserializeOwned>(
+    text: &str,
+    file: &Path,
+    defaults: &str,
+    merge: impl FnOnce(Value, serde_yaml_ng::Mapping) -> Value,
+) -> Result<T> {
+    let cfg_err = |key: String, reason: String| Error::Config {
+        file: file.to_path_buf(),
+        key,
+        reason,
+    };
+    let user: Value = if text.trim().is_empty() {
+        Value::Mapping(serde_yaml_ng::Mapping::new())
+    } else {
+        serde_yaml_ng::from_str(text).map_err(|e| cfg_err(String::new(), e.to_string()))?
+    };
+    let Value::Mapping(user) = user else {
+        return Err(cfg_err(
+            String::new(),
+            "the document must be a mapping of sections".into(),
+        ));
+    };
+    let defaults: Value = serde_yaml_ng::from_str(defaults)
+        .map_err(|e| cfg_err(String::new(), format!("embedded defaults: {e}")))?;
+    let merged = merge(defaults, user);
+    serde_path_to_error::deserialize::<_, T>(merged).map_err(|e| {
+        let key = e.path().to_string();
+        let key = if key == "." { String::new() } else { key };
+        let reason = explain(&key, &e.inner().to_string());
+        cfg_err(key, reason)
+    })
+}
+
+/// Gives an error raised by `validate` the key path of its component.
+pub fn keyed(e: Error, key: &str) -> Error {
+    match e {
+        Error::Config {
+            file,
+            key: inner,
+            reason,
+        } => {
+            let key = if inner.is_empty() {
+                key.to_string()
+            } else {
+                format!("{key}.{inner}")
+            };
+            Error::Config { file, key, reason }
+        }
+        other => Error::Config {
+            file: PathBuf::new(),
+            key: key.to_string(),
+            reason: other.to_string(),
+        },
+    }
+}
+
+pub fn in_file(e: Error, file: &Path) -> Error {
+    match e {
+        Error::Config {
+            file: f,
+            key,
+            reason,
+        } if f.as_os_str().is_empty() => Error::Config {
+            file: file.to_path_buf(),
+            key,
+            reason,
+        },
+        other => other,
+    }
+}
+
+/// Which slot a key path names, for listing the valid choices of an unknown `type`.
+fn slot_of(key: &str) -> Option<ComponentKind> {
+    let last = key.rsplit('.').next().unwrap_or(key);
+    Some(match last {
+        "detector" => ComponentKind::Detector,
+        "acceptance" => ComponentKind::Acceptance,
+        "encoder" => ComponentKind::Encoder,
+        "interest_point" => ComponentKind::InterestPointHead,
+        "descriptor" => ComponentKind::DescriptorHead,
+        "homography" if key.contains("heads") => ComponentKind::HomographyHead,
+        "matcher" => ComponentKind::Matcher,
+        "rejector" => ComponentKind::Rejector,
+        _ => return None,
+    })
+}
+
+fn explain(key: &str, inner: &str) -> String {
+    let unknown_type = inner.contains("unknown variant")
+        || inner.contains("missing field `type`")
+        || inner.contains("tag");
+    match slot_of(key) {
+        Some(kind) if unknown_type => {
+            let choices = names(kind);
+            let list = if choices.is_empty() {
+                "none are linked into this build".to_string()
+            } else {
+                choices.join(", ")
+            };
+            format!("{inner}; valid {} types: {list}", kind.label())
+        }
+        _ => inner.to_string(),
+    }
+}
+
+/// Overlays `user` on `default`: mappings merge key by key, anything else is replaced. A
+/// component mapping whose `type` differs from the default's replaces it whole.
+pub fn overlay(default: Value, user: Value) -> Value {
+    match (default, user) {
+        (Value::Mapping(d), Value::Mapping(u)) => {
+            let ty = Value::String("type".into());
+            if let (Some(dt), Some(ut)) = (d.get(&ty), u.get(&ty)) {
+                if dt != ut {
+                    return Value::Mapping(u);
+                }
+            }
+            let mut out = d;
+            for (k, v) in u {
+                let merged = match out.remove(&k) {
+                    Some(dv) => overlay(dv, v),
+                    None => v,
+                };
+                out.insert(k, merged);
+            }
+            Value::Mapping(out)
+        }
+        (_, u) => u,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn yaml(s: &str) -> Value {
+        serde_yaml_ng::from_str(s).unwrap()
+    }
+
+    #[test]
+    fn overlay_keeps_default_type_and_merges_fields() {
+        let d = yaml("{ matcher: { type: mnn, metric: l2 }, rejector: { type: magsac } }");
+        let out = overlay(d, yaml("{ matcher: { ratio: 0.8 } }"));
+        assert_eq!(
+            out,
+            yaml("{ matcher: { type: mnn, metric: l2, ratio: 0.8 }, rejector: { type: magsac } }")
+        );
+    }
+
+    #[test]
+    fn overlay_replaces_a_component_of_another_type() {
+        let d = yaml("{ matcher: { type: mnn, metric: l2 } }");
+        let out = overlay(d, yaml("{ matcher: { type: other } }"));
+        assert_eq!(out, yaml("{ matcher: { type: other } }"));
+    }
+
+    #[test]
+    fn non_mapping_document_is_rejected() {
+        let e = parse_document::<Value>("- a\n- b\n", Path::new("list.yaml"), "", |d, _| d)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("list.yaml") && e.contains("mapping"), "{e}");
+    }
+}

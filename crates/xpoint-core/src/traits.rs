@@ -1,0 +1,119 @@
+//! The runtime traits of the classical pipeline slots (detector, acceptance, matcher, outlier
+//! rejector). They are object safe and carry no serde: the YAML side lives in
+//! [`crate::registry`], whose config traits build these. The network slots' traits (encoder and
+//! heads) live in `xpoint-nn`, since they speak in tensors.
+
+use crate::{Features, Homography, Image, Matches, Point, Result};
+
+/// A classical keypoint detector (SURF, RIFT2, …): pseudo-label source and a pipeline on its own.
+pub trait BaseDetector: Send + Sync + std::fmt::Debug {
+    /// Detects keypoints (with scores, and descriptors where the detector describes).
+    fn detect(&self, image: &Image) -> Result<Features>;
+
+    /// Builds what depends only on the image size (filter banks, FFT plans), so that images of
+    /// one size detected at the same time share one build. The default does nothing.
+    fn prepare(&self, _width: usize, _height: usize) -> Result<()> {
+        Ok(())
+    }
+
+    /// Detects keypoints in two images (a registration's pair); the default runs both
+    /// detections at the same time. A detector may order the work differently, with the same
+    /// results as two [`detect`](Self::detect) calls.
+    fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
+        let (a, b) = rayon::join(|| self.detect(first), || self.detect(second));
+        Ok((a?, b?))
+    }
+}
+
+/// A dense per-pixel map (row-major `height × width`), used for detection probabilities,
+/// view counts and accumulators during homographic adaptation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProbMap {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Row-major values.
+    pub data: Vec<f32>,
+}
+
+impl ProbMap {
+    /// A map of zeros.
+    pub fn zeros(width: usize, height: usize) -> Self {
+        ProbMap {
+            width,
+            height,
+            data: vec![0.0; width * height],
+        }
+    }
+}
+
+/// Where an acceptance rule combines the two spectra of one view.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CombineFrame {
+    /// In the warped frame, before the result is brought back (MultiPoint's product).
+    Warped,
+    /// After each spectrum is brought back to the original frame (the window rules).
+    Original,
+}
+
+/// The result of combining the two spectra of a view.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Combined {
+    /// One map shared by both spectra.
+    Shared(ProbMap),
+    /// One map per spectrum (first, second).
+    PerSpectrum(ProbMap, ProbMap),
+}
+
+/// How detections of the two spectra are accepted as pseudo labels (the ablation varies this).
+pub trait KeypointAcceptance: Send + Sync + std::fmt::Debug {
+    /// The frame in which [`KeypointAcceptance::combine`] runs.
+    fn frame(&self) -> CombineFrame;
+    /// Combines one view's maps of the two spectra.
+    fn combine(&self, first: &ProbMap, second: &ProbMap) -> Result<Combined>;
+    /// Turns the accumulated sums and the per-pixel view count into final probabilities.
+    fn finish(&self, accumulated: Combined, count: &ProbMap) -> Result<Combined>;
+}
+
+/// Matches two feature sets by their descriptors; empty input gives empty matches.
+pub trait Matcher: Send + Sync + std::fmt::Debug {
+    /// Matches `first` (queries) against `second` (train set).
+    fn match_features(&self, first: &Features, second: &Features) -> Result<Matches>;
+}
+
+/// The outcome of robust estimation. "No model" is a value, not an error.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Estimate {
+    /// The homography `src → dst`, when one was found.
+    pub homography: Option<Homography>,
+    /// Per-correspondence inlier flags (all false when no model was found).
+    pub inliers: Vec<bool>,
+    /// Iterations (hypotheses) evaluated.
+    pub iterations: usize,
+    /// Why no model was returned, when none was.
+    pub reason: Option<String>,
+}
+
+impl Estimate {
+    /// No model, for `reason`.
+    pub fn none(n: usize, iterations: usize, reason: impl Into<String>) -> Self {
+        Estimate {
+            homography: None,
+            inliers: vec![false; n],
+            iterations,
+            reason: Some(reason.into()),
+        }
+    }
+
+    /// Number of inliers.
+    pub fn num_inliers(&self) -> usize {
+        self.inliers.iter().filter(|&&b| b).count()
+    }
+}
+
+/// Robustly estimates a homography from putative correspondences `src[i] ↔ dst[i]`.
+pub trait OutlierRejector: Send + Sync + std::fmt::Debug {
+    /// Estimates `src → dst`; inputs of different lengths or non-finite points are errors.
+    fn estimate(&self, src: &[Point], dst: &[Point]) -> Result<Estimate>;
+}

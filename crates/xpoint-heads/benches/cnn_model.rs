@@ -1,0 +1,118 @@
+//! CPU speed of the XPoint CNN model (encoder + interest-point + descriptor heads) against the
+//! PyTorch numbers of `../shared/fixtures/networks/README.md`:
+//!
+//! * `forward_512x640`: eval forward of 1×1×512×640 (PyTorch 2 threads: 0.54–0.62 s).
+//! * `train_step_<B>x256`: one training step on a pair of B×1×256×256 batches (optical and
+//!   thermal through the shared model, both detector losses and the descriptor loss, backward,
+//!   Adam). `XPOINT_BENCH_BATCH` sets B (default 8; the README's loaded-machine PyTorch number
+//!   is for 16).
+//!
+//! Run: `cargo bench -p xpoint-heads --bench cnn_model`.
+
+#![allow(clippy::unwrap_used)] // a benchmark: a failure should stop it loudly
+
+use candle_core::{DType, Device, Tensor};
+use criterion::{criterion_group, criterion_main, Criterion};
+use xpoint_heads::Cell65HeadConfig;
+use xpoint_nn::traits::{DescriptorHead, Encoder, InterestPointHead};
+use xpoint_nn::{Adam, AdamConfig};
+
+// The same model the parity tests assemble.
+#[path = "../tests/integration/common/mod.rs"]
+mod common;
+use common::Model;
+
+fn model() -> Model {
+    Model::new(Cell65HeadConfig::default())
+}
+
+fn forward(c: &mut Criterion) {
+    // As the `xpoint` binary runs (criterion calls every target, this one first).
+    xpoint_kernels::threads::elementwise_ops_on_caller();
+    let m = model();
+    let x = Tensor::rand(0f32, 1., (1, 1, 512, 640), &Device::Cpu).unwrap();
+    let mut g = c.benchmark_group("cnn_model");
+    g.sample_size(10);
+    g.bench_function("forward_512x640", |b| {
+        b.iter(|| {
+            let f = m.encoder.forward_t(&x, false).unwrap();
+            let p = m
+                .detector
+                .probabilities(&m.detector.forward_t(&f, false).unwrap())
+                .unwrap();
+            let d = m.descriptor.forward_t(&f, false).unwrap();
+            (p, d)
+        })
+    });
+    g.finish();
+}
+
+fn train_step(c: &mut Criterion) {
+    // As `xpoint train` runs: freed tensors are reused without fresh page faults.
+    xpoint_kernels::memory::reuse_freed_memory();
+    let b: usize = std::env::var("XPOINT_BENCH_BATCH")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(8);
+    let m = model();
+    let dev = Device::Cpu;
+    let opt_vars = m
+        .store
+        .trainable()
+        .unwrap()
+        .into_iter()
+        .map(|(_, v)| v)
+        .collect();
+    let mut opt = Adam::new(
+        opt_vars,
+        AdamConfig {
+            lr: 1e-4,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let img = |s: f64| (Tensor::rand(0f32, 1., (b, 1, 256, 256), &dev).unwrap() * s).unwrap();
+    let (xo, xt) = (img(1.0), img(0.9));
+    let labels = Tensor::rand(0f32, 1., (b, 256, 256), &dev)
+        .unwrap()
+        .ge(0.995)
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap();
+    let valid = Tensor::ones((b, 256, 256), DType::F32, &dev).unwrap();
+    let eye = Tensor::eye(3, DType::F32, &dev)
+        .unwrap()
+        .unsqueeze(0)
+        .unwrap()
+        .repeat((b, 1, 1))
+        .unwrap();
+    let mut g = c.benchmark_group("cnn_model");
+    g.sample_size(10);
+    g.bench_function(format!("train_step_{b}x256"), |bench| {
+        bench.iter(|| {
+            let fo = m.encoder.forward_t(&xo, true).unwrap();
+            let ft = m.encoder.forward_t(&xt, true).unwrap();
+            let (lo, lt) = (
+                m.detector.forward_t(&fo, true).unwrap(),
+                m.detector.forward_t(&ft, true).unwrap(),
+            );
+            let (d_o, d_t) = (
+                m.descriptor.forward_t(&fo, true).unwrap(),
+                m.descriptor.forward_t(&ft, true).unwrap(),
+            );
+            let loss = (m.detector.loss(&lo, &labels, &valid).unwrap()
+                + m.detector.loss(&lt, &labels, &valid).unwrap())
+            .unwrap();
+            let desc = m
+                .descriptor
+                .loss(&d_o, &d_t, &eye, &eye, &valid, &valid)
+                .unwrap();
+            let loss = (loss + desc.total).unwrap();
+            opt.step(&loss.backward().unwrap()).unwrap();
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, forward, train_step);
+criterion_main!(benches);

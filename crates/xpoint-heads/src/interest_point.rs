@@ -1,0 +1,259 @@
+//! The interest-point head `cell65` and its detector loss (XPoint, arXiv 2411.07430; the
+//! SuperPoint decoder), spec §4.5 and §5.1.
+//!
+//! Shapes: features `B×C×Hc×Wc` → logits `B×(s²+1)×Hc×Wc` (65 at stride s = 8: class
+//! `s·dy + dx` for the pixel at offset (dy, dx) of its cell, then the dustbin) → probabilities
+//! `B×H×W` (softmax over the classes, dustbin dropped, depth-to-space). Labels and valid masks
+//! are `B×H×W` with `H = s·Hc`.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use candle_core::{DType, Tensor};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use xpoint_core::registry::BuildContext;
+use xpoint_core::{Error, Result};
+use xpoint_nn::registry::InterestPointHeadConfig;
+use xpoint_nn::traits::InterestPointHead;
+use xpoint_nn::NetContext;
+use xpoint_nn::{depth_to_space, space_to_depth, ParamStore, Scope};
+
+use crate::conv_head::{ConvHead, ConvHeadLayout};
+
+/// How a cell with several keypoints becomes a target (spec §5.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Assignment {
+    /// Each of the cell's `n` keypoints gets `1/(n+1e-6)`, the dustbin the rest (XPoint-EXP1).
+    Soft,
+    /// One of the cell's keypoints, drawn uniformly, or the dustbin when there is none (the
+    /// paper's "randomly selected").
+    Hard,
+}
+
+/// Configuration of the `cell65` interest-point head.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Cell65HeadConfig {
+    /// Channels of the 3×3 convolution.
+    pub hidden: usize,
+    /// Reflection (true) or zero (false) padding before the 3×3 convolution.
+    pub reflection_pad: bool,
+    /// Batch norm after the 3×3 convolution (false: SuperPoint's plain ReLU).
+    pub batch_norm: bool,
+    /// Batch norm before the ReLU instead of after it.
+    pub bn_first: bool,
+    /// Batch norm on the logits.
+    pub final_batch_norm: bool,
+    /// Cross-entropy weight of the dustbin class (0.025 in XPoint-EXP1, 1 in configs/cmt.yaml).
+    pub dustbin_weight: f64,
+    /// Target construction for cells with several keypoints.
+    pub assignment: Assignment,
+    /// A safetensors checkpoint with the reference's names (`detector_head_convolutions.*`).
+    pub weights: Option<PathBuf>,
+}
+
+impl Default for Cell65HeadConfig {
+    fn default() -> Self {
+        Cell65HeadConfig {
+            hidden: 256,
+            reflection_pad: true,
+            batch_norm: true,
+            bn_first: false,
+            final_batch_norm: true,
+            dustbin_weight: 0.025,
+            assignment: Assignment::Soft,
+            weights: None,
+        }
+    }
+}
+
+#[typetag::serde(name = "cell65")]
+impl InterestPointHeadConfig for Cell65HeadConfig {
+    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+        if self.hidden == 0 {
+            return Err(Error::invalid("hidden", self.hidden, "must be positive"));
+        }
+        if !(self.dustbin_weight.is_finite() && self.dustbin_weight >= 0.0) {
+            return Err(Error::invalid(
+                "dustbin_weight",
+                self.dustbin_weight,
+                "must be finite and >= 0",
+            ));
+        }
+        Ok(())
+    }
+
+    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn InterestPointHead>> {
+        self.validate(ctx)?;
+        let (c, s) = crate::encoder_dims(ctx, "cell65")?;
+        let store = ctx.store(1);
+        let head = Cell65Head::new(
+            self,
+            c,
+            s,
+            &store.scope("detector_head_convolutions"),
+            store.clone(),
+            ctx.seed,
+        )?;
+        ctx.load_component_weights(
+            &store,
+            "detector_head_convolutions",
+            self.weights.as_deref(),
+        )?;
+        Ok(Box::new(head))
+    }
+}
+
+xpoint_core::register_component!(
+    dyn InterestPointHeadConfig,
+    "cell65",
+    "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard cross-entropy (spec §4.5, §5.1)",
+    "type: cell65\ndustbin_weight: 0.025\nassignment: soft\n"
+);
+
+/// The interest-point head (see the module docs).
+#[derive(Debug)]
+pub struct Cell65Head {
+    layers: ConvHead,
+    cell: usize,
+    dustbin_weight: f64,
+    assignment: Assignment,
+    rng: Mutex<StdRng>,
+    store: ParamStore,
+}
+
+impl Cell65Head {
+    /// Creates the layers under `scope` for `in_channels` features at stride `cell`; `seed`
+    /// drives the hard assignment's random choice.
+    pub fn new(
+        cfg: &Cell65HeadConfig,
+        in_channels: usize,
+        cell: usize,
+        scope: &Scope,
+        store: ParamStore,
+        seed: u64,
+    ) -> Result<Self> {
+        cfg.validate(&BuildContext::default())?;
+        let layout = ConvHeadLayout {
+            in_channels,
+            hidden: cfg.hidden,
+            out_channels: cell * cell + 1,
+            reflection_pad: cfg.reflection_pad,
+            batch_norm: cfg.batch_norm,
+            bn_first: cfg.bn_first,
+            final_batch_norm: cfg.final_batch_norm,
+        };
+        Ok(Cell65Head {
+            layers: ConvHead::new(scope, layout)?,
+            cell,
+            dustbin_weight: cfg.dustbin_weight,
+            assignment: cfg.assignment,
+            rng: Mutex::new(StdRng::seed_from_u64(seed)),
+            store,
+        })
+    }
+
+    /// The parameter store holding this head's variables.
+    pub fn params(&self) -> &ParamStore {
+        &self.store
+    }
+
+    /// `B×H×W` (or `B×1×H×W`) → `B×s²×Hc×Wc`, checking the size against the logits.
+    fn to_cells(&self, map: &Tensor, hc: usize, wc: usize, what: &str) -> Result<Tensor> {
+        let b = map.dim(0)?;
+        let (h, w) = (hc * self.cell, wc * self.cell);
+        if map.elem_count() != b * h * w {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "cell65 loss: {what} {:?} does not match logits at {hc}x{wc} cells ({h}x{w})",
+                    map.dims()
+                ),
+            });
+        }
+        space_to_depth(&map.to_dtype(DType::F32)?.reshape((b, 1, h, w))?, self.cell)
+    }
+
+    /// One-hot targets `B×(s²+1)×Hc×Wc`: one of each cell's keypoints, drawn uniformly, or the
+    /// dustbin.
+    fn hard_targets(&self, labels: &Tensor) -> Result<Tensor> {
+        let (b, k, hc, wc) = labels.dims4()?;
+        let l = labels.flatten_all()?.to_vec1::<f32>()?;
+        let n = hc * wc;
+        let mut t = vec![0f32; b * (k + 1) * n];
+        let mut rng = self
+            .rng
+            .lock()
+            .map_err(|_| Error::msg("cell65: rng lock poisoned"))?;
+        for bi in 0..b {
+            for p in 0..n {
+                let hits: Vec<usize> = (0..k).filter(|&c| l[(bi * k + c) * n + p] > 0.5).collect();
+                let class = if hits.is_empty() {
+                    k
+                } else {
+                    hits[rng.random_range(0..hits.len())]
+                };
+                t[(bi * (k + 1) + class) * n + p] = 1.0;
+            }
+        }
+        Ok(Tensor::from_vec(t, (b, k + 1, hc, wc), labels.device())?)
+    }
+}
+
+/// `log softmax` over dimension 1, composed of differentiable ops.
+pub(crate) fn log_softmax_dim1(x: &Tensor) -> Result<Tensor> {
+    let m = x.max_keepdim(1)?.detach();
+    let shifted = x.broadcast_sub(&m)?;
+    let lse = shifted.exp()?.sum_keepdim(1)?.log()?;
+    Ok(shifted.broadcast_sub(&lse)?)
+}
+
+impl InterestPointHead for Cell65Head {
+    fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor> {
+        self.layers.forward_t(features, train)
+    }
+
+    fn probabilities(&self, logits: &Tensor) -> Result<Tensor> {
+        let k = self.cell * self.cell;
+        let p = log_softmax_dim1(logits)?.exp()?;
+        let p = depth_to_space(&p.narrow(1, 0, k)?, self.cell)?;
+        Ok(p.squeeze(1)?)
+    }
+
+    fn loss(&self, logits: &Tensor, labels: &Tensor, valid: &Tensor) -> Result<Tensor> {
+        let (b, c, hc, wc) = logits.dims4()?;
+        let k = self.cell * self.cell;
+        if c != k + 1 {
+            return Err(Error::SizeMismatch {
+                what: format!("cell65 loss: logits have {c} channels, need {}", k + 1),
+            });
+        }
+        let labels = self.to_cells(labels, hc, wc, "labels")?;
+        let valid = self
+            .to_cells(valid, hc, wc, "valid mask")?
+            .min_keepdim(1)?
+            .squeeze(1)?;
+        let target = match self.assignment {
+            Assignment::Soft => {
+                let n = labels.sum_keepdim(1)?;
+                let t = labels.broadcast_div(&(n + 1e-6)?)?;
+                let dust = (1.0 - t.sum_keepdim(1)?)?;
+                Tensor::cat(&[t, dust], 1)?
+            }
+            Assignment::Hard => self.hard_targets(&labels)?,
+        };
+        let mut w = vec![1f32; k + 1];
+        w[k] = self.dustbin_weight as f32;
+        let w = Tensor::from_vec(w, (1, k + 1, 1, 1), logits.device())?;
+        let ce = (target.broadcast_mul(&w)? * log_softmax_dim1(&logits.to_dtype(DType::F32)?)?)?
+            .sum(1)?
+            .neg()?;
+        let per_image = (ce * &valid)?.sum((1, 2))?;
+        let count = valid.sum((1, 2))?.maximum(1.0)?;
+        Ok((per_image / count)?
+            .sum_all()?
+            .affine(1.0 / b as f64, 0.0)?)
+    }
+}

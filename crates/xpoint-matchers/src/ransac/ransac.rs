@@ -1,0 +1,192 @@
+//! Plain RANSAC (Fischler & Bolles 1981) for homographies: inlier counting at a fixed threshold,
+//! adaptive iteration count, and a least-squares refit on the inliers.
+
+use serde::{Deserialize, Serialize};
+use xpoint_core::registry::{BuildContext, RejectorConfig};
+use xpoint_core::{Estimate, Homography, OutlierRejector, Point, Result};
+use xpoint_geometry::{dlt, refine_lm};
+
+use super::minimal::solve_four;
+use super::sampler::UniformSampler;
+use super::scoring::{entries, residual_sq};
+use super::{adaptive_iterations, check_input, check_settings, gather, REASON_DEGENERATE};
+
+xpoint_core::register_component!(
+    dyn RejectorConfig,
+    "ransac",
+    "RANSAC homography: inlier counting, adaptive iterations, DLT + LM refit on the inliers",
+    "type: ransac\nthreshold: 3.0\nconfidence: 0.9999\nmax_iterations: 10000\nseed: 0\nrefine: true\n"
+);
+
+/// Config of [`RansacRejector`] (`type: ransac`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RansacConfig {
+    /// Inlier threshold on the forward reprojection error, px (default 3.0).
+    pub threshold: f64,
+    /// Probability of having drawn an all-inlier sample when iteration stops (default 0.9999).
+    pub confidence: f64,
+    /// Cap on the number of samples (default 10000).
+    pub max_iterations: usize,
+    /// Seed of the sampler (default 0); equal seeds give equal results.
+    pub seed: u64,
+    /// Refine the inlier refit by Levenberg–Marquardt on the reprojection error (default true).
+    pub refine: bool,
+}
+
+impl Default for RansacConfig {
+    fn default() -> Self {
+        RansacConfig {
+            threshold: 3.0,
+            confidence: 0.9999,
+            max_iterations: 10_000,
+            seed: 0,
+            refine: true,
+        }
+    }
+}
+
+#[typetag::serde(name = "ransac")]
+impl RejectorConfig for RansacConfig {
+    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+        check_settings(self.threshold, self.confidence, self.max_iterations)
+    }
+
+    fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn OutlierRejector>> {
+        Ok(Box::new(RansacRejector::new(self.clone())?))
+    }
+}
+
+/// RANSAC homography estimator.
+#[derive(Debug, Clone)]
+pub struct RansacRejector {
+    config: RansacConfig,
+}
+
+/// Refit rounds on the growing inlier set.
+const REFIT_ROUNDS: usize = 5;
+/// Levenberg–Marquardt iterations per refit.
+const LM_ITERATIONS: usize = 20;
+
+/// Inlier count, then (for ties) the truncated squared error: larger count, smaller error wins.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Support {
+    count: usize,
+    error: f64,
+}
+
+impl Support {
+    fn beats(&self, other: &Support) -> bool {
+        self.count > other.count || (self.count == other.count && self.error < other.error)
+    }
+}
+
+impl RansacRejector {
+    /// An estimator for a validated `config`.
+    pub fn new(config: RansacConfig) -> Result<Self> {
+        check_settings(config.threshold, config.confidence, config.max_iterations)?;
+        Ok(RansacRejector { config })
+    }
+
+    /// The config it runs with.
+    pub fn config(&self) -> &RansacConfig {
+        &self.config
+    }
+
+    fn support(&self, h: &Homography, src: &[Point], dst: &[Point]) -> Support {
+        let t2 = self.config.threshold * self.config.threshold;
+        let e = entries(h);
+        let mut s = Support {
+            count: 0,
+            error: 0.0,
+        };
+        for (p, q) in src.iter().zip(dst) {
+            let r2 = residual_sq(&e, *p, *q);
+            if r2 < t2 {
+                s.count += 1;
+                s.error += r2;
+            } else {
+                s.error += t2;
+            }
+        }
+        s
+    }
+
+    fn mask(&self, h: &Homography, src: &[Point], dst: &[Point]) -> Vec<bool> {
+        let t2 = self.config.threshold * self.config.threshold;
+        let e = entries(h);
+        src.iter()
+            .zip(dst)
+            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
+            .collect()
+    }
+
+    /// Least squares on the inliers, repeated while the support grows.
+    fn refit(&self, mut h: Homography, src: &[Point], dst: &[Point]) -> Homography {
+        let mut support = self.support(&h, src, dst);
+        let mut mask = self.mask(&h, src, dst);
+        for _ in 0..REFIT_ROUNDS {
+            let (s, d) = gather(src, dst, &mask);
+            let Ok(mut candidate) = dlt(&s, &d) else {
+                break;
+            };
+            if self.config.refine {
+                if let Ok(r) = refine_lm(&candidate, &s, &d, LM_ITERATIONS) {
+                    candidate = r;
+                }
+            }
+            let cs = self.support(&candidate, src, dst);
+            if !(cs.beats(&support) || cs == support) {
+                break;
+            }
+            h = candidate;
+            support = cs;
+            let next = self.mask(&h, src, dst);
+            if next == mask {
+                break;
+            }
+            mask = next;
+        }
+        h
+    }
+}
+
+impl OutlierRejector for RansacRejector {
+    fn estimate(&self, src: &[Point], dst: &[Point]) -> Result<Estimate> {
+        if let Some(none) = check_input(src, dst)? {
+            return Ok(none);
+        }
+        let n = src.len();
+        let mut sampler = UniformSampler::new(n, self.config.seed);
+        let mut best: Option<(Homography, Support)> = None;
+        let mut limit = self.config.max_iterations;
+        let mut iterations = 0;
+        while iterations < limit {
+            iterations += 1;
+            let Some(idx) = sampler.sample() else { break };
+            let Some(h) = solve_four(&idx.map(|i| src[i]), &idx.map(|i| dst[i])) else {
+                continue;
+            };
+            let s = self.support(&h, src, dst);
+            if best.as_ref().is_none_or(|(_, b)| s.beats(b)) {
+                limit = adaptive_iterations(
+                    s.count,
+                    n,
+                    self.config.confidence,
+                    self.config.max_iterations,
+                );
+                best = Some((h, s));
+            }
+        }
+        let Some((h, _)) = best else {
+            return Ok(Estimate::none(n, iterations, REASON_DEGENERATE));
+        };
+        let h = self.refit(h, src, dst);
+        Ok(Estimate {
+            homography: Some(h),
+            inliers: self.mask(&h, src, dst),
+            iterations,
+            reason: None,
+        })
+    }
+}

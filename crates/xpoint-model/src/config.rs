@@ -1,0 +1,56 @@
+//! The `model` section of a config: an encoder and its heads.
+
+use serde::{Deserialize, Serialize};
+use xpoint_core::config::keyed;
+use xpoint_core::registry::BuildContext;
+use xpoint_core::Result;
+use xpoint_nn::{
+    DescriptorHeadConfig, EncoderConfig, HomographyHeadConfig, InterestPointHeadConfig,
+};
+
+/// The network: an encoder and its heads.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// The shared backbone.
+    pub encoder: Box<dyn EncoderConfig>,
+    /// The heads on top of it.
+    pub heads: HeadsConfig,
+    /// Let the homography loss train the encoder (the paper's stated intent). The reference
+    /// feeds the homography head detached features (spec §9 item 2), so the default is false.
+    #[serde(default)]
+    pub hom_head_grad_to_encoder: bool,
+}
+
+/// The heads of the network.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadsConfig {
+    /// Keypoint logits.
+    pub interest_point: Box<dyn InterestPointHeadConfig>,
+    /// Dense descriptors.
+    pub descriptor: Box<dyn DescriptorHeadConfig>,
+    /// Homography regression; omitted to disable.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub homography: Option<Box<dyn HomographyHeadConfig>>,
+}
+
+impl ModelConfig {
+    /// Validates every component; errors carry their key path under `model`.
+    pub fn validate(&self, ctx: &BuildContext) -> Result<()> {
+        let at = |key: &str, r: Result<()>| r.map_err(|e| keyed(e, key));
+        at("model.encoder", self.encoder.validate(ctx))?;
+        at(
+            "model.heads.interest_point",
+            self.heads.interest_point.validate(ctx),
+        )?;
+        at(
+            "model.heads.descriptor",
+            self.heads.descriptor.validate(ctx),
+        )?;
+        if let Some(h) = &self.heads.homography {
+            at("model.heads.homography", h.validate(ctx))?;
+        }
+        Ok(())
+    }
+}

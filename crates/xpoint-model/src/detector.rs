@@ -1,0 +1,121 @@
+//! The learned pipeline's detector (XPoint, arXiv 2411.07430, spec §7.1–§7.2): the network in
+//! eval mode on one grey image, keypoints from its probability map, descriptors sampled from
+//! its dense map. It is a [`BaseDetector`] like the classical ones, so matching, outlier
+//! rejection, `register` and evaluation need nothing else.
+//!
+//! Shapes: image `H×W` → padded input `1×C×H'×W'` (`H'`, `W'` the next multiples of the
+//! encoder's input multiple, reflection padded at the bottom and right) → probabilities
+//! `H'×W'` cut back to `H×W` → keypoints `N` and descriptors `N×D`.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use candle_core::{Device, Tensor};
+
+use super::{extract_keypoints, sample_descriptors, ExtractConfig, ModelConfig, XPointModel};
+use xpoint_core::registry::BuildContext;
+use xpoint_core::traits::BaseDetector;
+use xpoint_core::{Descriptors, Error, Features, Image, InferConfig, Result};
+use xpoint_nn::reflection_pad2d;
+
+/// Keypoints and descriptors from the network (see the module docs).
+#[derive(Debug, Clone)]
+pub struct LearnedDetector {
+    model: Arc<XPointModel>,
+    extract: ExtractConfig,
+}
+
+impl LearnedDetector {
+    /// Wraps a model (with its weights loaded) and the extraction settings.
+    pub fn new(model: Arc<XPointModel>, extract: ExtractConfig) -> Self {
+        LearnedDetector { model, extract }
+    }
+
+    /// The learned detector of a config: its `model` section, the weights of `weights` (or
+    /// else `infer.weights`, relative to the config's folder) and the `infer` threshold and
+    /// NMS size.
+    pub fn from_config(
+        model: Option<&ModelConfig>,
+        infer: &InferConfig,
+        ctx: &BuildContext,
+        weights: Option<&Path>,
+    ) -> Result<Self> {
+        let file = ctx.base_dir.clone().unwrap_or_default();
+        let model_cfg = model.ok_or_else(|| Error::Config {
+            file: file.clone(),
+            key: "infer.detector".into(),
+            reason: "name a classical detector (for example `type: rift2`), or give a `model` \
+                     section and weights for the learned pipeline"
+                .into(),
+        })?;
+        let weights = match weights {
+            Some(w) => w.to_path_buf(),
+            None => ctx.resolve(infer.weights.as_deref().ok_or_else(|| {
+                Error::Config {
+                    file,
+                    key: "infer.weights".into(),
+                    reason: "the learned pipeline needs weights: set `infer.weights` or pass \
+                             --weights"
+                        .into(),
+                }
+            })?),
+        };
+        let model = XPointModel::build(model_cfg, ctx)?;
+        model.load_weights(&weights)?;
+        let extract = ExtractConfig {
+            threshold: infer.threshold as f32,
+            nms_size: infer.nms_radius,
+            ..ExtractConfig::default()
+        };
+        Ok(LearnedDetector::new(Arc::new(model), extract))
+    }
+
+    /// The network.
+    pub fn model(&self) -> &XPointModel {
+        &self.model
+    }
+
+    /// Probabilities `H'×W'` and descriptors `D×H'/s×W'/s` of one image, with the padded size.
+    fn infer(&self, image: &Image) -> Result<(Tensor, Tensor, usize, usize)> {
+        let (w, h) = (image.width(), image.height());
+        let m = self.model.encoder().input_multiple().max(1);
+        let (hp, wp) = (h.div_ceil(m) * m, w.div_ceil(m) * m);
+        // The heads reflection-pad the coarse map, which needs two cells per side.
+        let min = (2 * self.model.encoder().stride()).max(m);
+        if h < min || w < min {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "image {w}x{h} is too small for the network (it needs at least {min}x{min})"
+                ),
+            });
+        }
+        let gray = image.to_gray();
+        let x = Tensor::from_slice(gray.data(), (1, 1, h, w), &Device::Cpu)?;
+        let x = if (hp, wp) != (h, w) {
+            reflection_pad2d(&x, [0, wp - w, 0, hp - h])?
+        } else {
+            x
+        };
+        let out = self.model.forward_t(&x, false)?;
+        let prob = self.model.probabilities(&out.logits)?.squeeze(0)?;
+        Ok((prob, out.descriptors.squeeze(0)?, hp, wp))
+    }
+}
+
+impl BaseDetector for LearnedDetector {
+    fn detect(&self, image: &Image) -> Result<Features> {
+        if !image.is_finite() {
+            return Err(Error::NonFinite(
+                "image given to the learned detector".into(),
+            ));
+        }
+        let (w, h) = (image.width(), image.height());
+        let (prob, desc, hp, wp) = self.infer(image)?;
+        let prob = prob.narrow(0, 0, h)?.narrow(1, 0, w)?;
+        let keypoints = extract_keypoints(&prob, &self.extract)?;
+        let d = sample_descriptors(&desc, &keypoints, hp, wp)?;
+        let dim = d.dim(1)?;
+        let data = d.flatten_all()?.to_vec1::<f32>()?;
+        Features::new(keypoints, Some(Descriptors::new(dim, data)?))
+    }
+}

@@ -1,0 +1,214 @@
+//! xpoint-model: the XPoint network assembled from config (XPoint, arXiv 2411.07430, spec §4.1): one encoder,
+//! the interest-point and descriptor heads, and the optional homography head, all in one
+//! [`ParamStore`] under the reference's PyTorch names, so that its checkpoints load directly.
+//!
+//! Shapes: images `B×C×H×W` (`H`, `W` multiples of [`Encoder::input_multiple`]) → features
+//! `B×F×H/s×W/s` → logits `B×(s²+1)×H/s×W/s` and descriptors `B×D×H/s×W/s`; the homography
+//! head maps a pair of feature maps to `B×8` corner displacements.
+
+pub mod config;
+mod detector;
+
+use std::path::Path;
+
+use candle_core::Tensor;
+
+pub use config::{HeadsConfig, ModelConfig};
+pub use detector::LearnedDetector;
+pub use xpoint_heads::extract::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
+
+use xpoint_core::registry::BuildContext;
+use xpoint_core::{Error, Result};
+use xpoint_nn::checkpoint::{import_into, read_checkpoint, ImportReport, KeyTable};
+use xpoint_nn::traits::{DescriptorHead, Encoder, HomographyHead, InterestPointHead};
+use xpoint_nn::{NetContext, ParamStore};
+
+/// What the network computes for one batch of images of one spectrum.
+#[derive(Debug)]
+pub struct Outputs {
+    /// Encoder features `B×F×Hc×Wc`.
+    pub features: Tensor,
+    /// Interest-point logits `B×(s²+1)×Hc×Wc`.
+    pub logits: Tensor,
+    /// Dense descriptors `B×D×Hc×Wc`.
+    pub descriptors: Tensor,
+}
+
+/// What the network computes for a batch of pairs.
+#[derive(Debug)]
+pub struct PairOutputs {
+    /// The first spectrum's outputs.
+    pub first: Outputs,
+    /// The second spectrum's outputs.
+    pub second: Outputs,
+    /// Predicted corner displacements `B×8`, when the model has a homography head.
+    pub homography: Option<Tensor>,
+}
+
+/// The assembled network (see the module docs).
+#[derive(Debug)]
+pub struct XPointModel {
+    store: ParamStore,
+    encoder: Box<dyn Encoder>,
+    interest_point: Box<dyn InterestPointHead>,
+    descriptor: Box<dyn DescriptorHead>,
+    homography: Option<Box<dyn HomographyHead>>,
+    hom_grad_to_encoder: bool,
+}
+
+impl XPointModel {
+    /// Builds the encoder, then the heads on its channels and stride, into one store (that of
+    /// `ctx.params()` when given, else a new one seeded from `ctx.seed`).
+    pub fn build(cfg: &ModelConfig, ctx: &BuildContext) -> Result<Self> {
+        let store = ctx.params().unwrap_or_else(|| ParamStore::new(ctx.seed));
+        let mut ctx = ctx.clone();
+        ctx.set_params(store.clone());
+        let encoder = cfg.encoder.build(&ctx)?;
+        ctx.encoder_channels = Some(encoder.out_channels());
+        ctx.encoder_stride = Some(encoder.stride());
+        let interest_point = cfg.heads.interest_point.build(&ctx)?;
+        let descriptor = cfg.heads.descriptor.build(&ctx)?;
+        let homography = match &cfg.heads.homography {
+            Some(h) => Some(h.build(&ctx)?),
+            None => None,
+        };
+        Ok(XPointModel {
+            store,
+            encoder,
+            interest_point,
+            descriptor,
+            homography,
+            hom_grad_to_encoder: cfg.hom_head_grad_to_encoder,
+        })
+    }
+
+    /// Every variable of the model, under the reference's names.
+    pub fn store(&self) -> &ParamStore {
+        &self.store
+    }
+
+    /// The encoder.
+    pub fn encoder(&self) -> &dyn Encoder {
+        self.encoder.as_ref()
+    }
+
+    /// The interest-point head (its loss included).
+    pub fn interest_point(&self) -> &dyn InterestPointHead {
+        self.interest_point.as_ref()
+    }
+
+    /// The descriptor head (its loss included).
+    pub fn descriptor(&self) -> &dyn DescriptorHead {
+        self.descriptor.as_ref()
+    }
+
+    /// The homography head, if configured.
+    pub fn homography(&self) -> Option<&dyn HomographyHead> {
+        self.homography.as_deref()
+    }
+
+    /// Loads the whole model from a checkpoint: our safetensors, or a reference PyTorch
+    /// `.pth` (through the `xpoint` key table). Every variable must be present.
+    pub fn load_weights(&self, path: &Path) -> Result<ImportReport> {
+        let ckpt = read_checkpoint(path)?;
+        let report = import_into(&self.store, &ckpt, &KeyTable::preset("xpoint")?)?;
+        if !report.missing.is_empty() {
+            return Err(Error::Checkpoint {
+                path: path.to_path_buf(),
+                key: report.missing[0].clone(),
+                reason: format!(
+                    "the model needs {} tensor(s) the checkpoint lacks ({})",
+                    report.missing.len(),
+                    report.missing.join(", ")
+                ),
+            });
+        }
+        Ok(report)
+    }
+
+    /// Saves the whole model to a safetensors checkpoint, atomically.
+    pub fn save_weights(&self, path: &Path) -> Result<()> {
+        self.store.save(path)
+    }
+
+    /// One spectrum's batch; `train` selects batch statistics and dropout. Gray (1-channel)
+    /// batches are repeated to the encoder's channels, as the reference feeds its RGB
+    /// encoders.
+    pub fn forward_t(&self, images: &Tensor, train: bool) -> Result<Outputs> {
+        let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
+            what: format!("model input: expected B×C×H×W, got {:?}", images.dims()),
+        })?;
+        let want = self.encoder.in_channels();
+        let repeated;
+        let images = if c == 1 && want > 1 {
+            repeated = images.repeat((1, want, 1, 1))?;
+            &repeated
+        } else {
+            images
+        };
+        let c = images.dim(1)?;
+        let m = self.encoder.input_multiple();
+        if c != want || h % m != 0 || w % m != 0 || h == 0 || w == 0 {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "model input {:?}: the encoder needs {} channel(s) and a non-empty size \
+                     that is a multiple of {m}",
+                    images.dims(),
+                    self.encoder.in_channels()
+                ),
+            });
+        }
+        let features = self.encoder.forward_t(images, train)?;
+        let logits = self.interest_point.forward_t(&features, train)?;
+        let descriptors = self.descriptor.forward_t(&features, train)?;
+        Ok(Outputs {
+            features,
+            logits,
+            descriptors,
+        })
+    }
+
+    /// A batch of pairs. Each spectrum goes through the network on its own, so that batch-norm
+    /// statistics (and their running averages) are per spectrum, as in the reference (spec §9
+    /// item 26); the homography head sees both feature maps, detached unless
+    /// `hom_head_grad_to_encoder` is set (spec §9 item 2).
+    pub fn forward_pair(
+        &self,
+        first: &Tensor,
+        second: &Tensor,
+        train: bool,
+    ) -> Result<PairOutputs> {
+        if first.dims() != second.dims() {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "model pair: first {:?} and second {:?} differ",
+                    first.dims(),
+                    second.dims()
+                ),
+            });
+        }
+        let a = self.forward_t(first, train)?;
+        let b = self.forward_t(second, train)?;
+        let homography = match &self.homography {
+            Some(head) => {
+                let (fa, fb) = if self.hom_grad_to_encoder {
+                    (a.features.clone(), b.features.clone())
+                } else {
+                    (a.features.detach(), b.features.detach())
+                };
+                Some(head.forward_t(&fa, &fb, train)?)
+            }
+            None => None,
+        };
+        Ok(PairOutputs {
+            first: a,
+            second: b,
+            homography,
+        })
+    }
+
+    /// Full-resolution keypoint probabilities `B×H×W` of a batch (eval mode).
+    pub fn probabilities(&self, logits: &Tensor) -> Result<Tensor> {
+        self.interest_point.probabilities(logits)
+    }
+}

@@ -1,0 +1,148 @@
+//! The inference path of the networks' `pad → conv → ReLU/BN` units in one pass: the padding
+//! (reflection or zeros) is written once into the buffer the shifted-view GEMMs read, and bias,
+//! ReLU and the eval-mode batch norm (`y·scale + shift` per channel) are applied while the
+//! result is cut out of the padded width. In eager candle the same unit makes five full passes
+//! over tensors of up to 64×512×640 floats. No autograd graph is built: this is for eval mode.
+//!
+//! Shapes: `B×C×H×W → B×O×Ho×Wo` (as [`super::conv2d`] with the unit's padding).
+
+use candle_core::{Device, Tensor};
+
+use super::layers::{BatchNorm2d, Conv2d};
+use super::util::with_f32;
+use crate::{Error, Result};
+use xpoint_kernels::conv_direct::{
+    conv_padded_into, crop_into, pad_plane_into, PadMode, Plane, SCRATCH,
+};
+
+/// What follows the convolution (and its bias).
+#[derive(Clone, Copy, Debug)]
+pub enum Post<'a> {
+    /// Nothing.
+    Identity,
+    /// ReLU.
+    Relu,
+    /// ReLU, then batch norm with running statistics (the reference's `bn_first: false`).
+    ReluBn(&'a BatchNorm2d),
+    /// Batch norm with running statistics, then ReLU (`bn_first: true`).
+    BnRelu(&'a BatchNorm2d),
+    /// Batch norm with running statistics.
+    Bn(&'a BatchNorm2d),
+}
+
+fn vec_of(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.to_dtype(candle_core::DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()?)
+}
+
+/// `pad → conv (+ bias) → post` in eval mode; `reflect_pad` pixels of reflection padding on
+/// every side come before the convolution's own zero padding.
+pub fn conv_block_eval(
+    x: &Tensor,
+    conv: &Conv2d,
+    reflect_pad: usize,
+    post: Post<'_>,
+) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4().map_err(|_| Error::SizeMismatch {
+        what: format!("conv block: input must be B×C×H×W, got {:?}", x.dims()),
+    })?;
+    let (o, ck, kh, kw) = conv.weight().dims4()?;
+    let zero_pad = conv.padding();
+    if ck != c || conv.stride() != 1 || (reflect_pad > 0 && zero_pad > 0) {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "conv block: input {:?}, kernel {:?}, stride {}, reflection {reflect_pad} with \
+                 zero padding {zero_pad} (one kind of padding, stride 1)",
+                x.dims(),
+                conv.weight().dims(),
+                conv.stride()
+            ),
+        });
+    }
+    let pad = reflect_pad.max(zero_pad);
+    if (reflect_pad > 0 && (reflect_pad >= h || reflect_pad >= w))
+        || h + 2 * pad < kh
+        || w + 2 * pad < kw
+    {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "conv block: input {h}x{w} too small for padding {pad} and kernel {kh}x{kw}"
+            ),
+        });
+    }
+    let p = Plane {
+        c,
+        h,
+        w,
+        o,
+        kh,
+        kw,
+        ph: pad,
+        pw: pad,
+    };
+    let mode = if reflect_pad > 0 {
+        PadMode::Reflect
+    } else {
+        PadMode::Zeros
+    };
+    let ws = vec_of(conv.weight())?;
+    let bias = match conv.bias() {
+        Some(t) => vec_of(t)?,
+        None => vec![0.0; o],
+    };
+    let affine = |bn: &BatchNorm2d| -> Result<(Vec<f32>, Vec<f32>)> {
+        let (scale, shift) = bn.eval_affine()?;
+        if scale.len() != o {
+            return Err(Error::SizeMismatch {
+                what: format!(
+                    "conv block: batch norm of {} channels after {o}",
+                    scale.len()
+                ),
+            });
+        }
+        Ok((scale, shift))
+    };
+    let (scale, shift) = match post {
+        Post::ReluBn(bn) | Post::BnRelu(bn) | Post::Bn(bn) => affine(bn)?,
+        Post::Identity | Post::Relu => (vec![1.0; o], vec![0.0; o]),
+    };
+    let (relu_before, relu_after) = match post {
+        Post::Relu | Post::ReluBn(_) => (true, false),
+        Post::BnRelu(_) => (false, true),
+        Post::Identity | Post::Bn(_) => (false, false),
+    };
+    let f = move |oc: usize, v: f32| {
+        let mut y = v + bias[oc];
+        if relu_before {
+            y = y.max(0.0);
+        }
+        y = y * scale[oc] + shift[oc];
+        if relu_after {
+            y = y.max(0.0);
+        }
+        y
+    };
+    let (ho, wo) = p.out_hw();
+    let mut out = vec![0f32; b * o * ho * wo];
+    let chw = c * h * w;
+    let (mut padded, mut wide) = (SCRATCH.take(), SCRATCH.take());
+    let mut run = |xs: &[f32]| {
+        for (bi, dst) in out.chunks_exact_mut(o * ho * wo).enumerate() {
+            pad_plane_into(&xs[bi * chw..(bi + 1) * chw], &p, mode, &mut padded);
+            conv_padded_into(&padded, &ws, &p, &mut wide);
+            crop_into(&wide, &p, dst, &f);
+        }
+    };
+    // The input is read in place when it is contiguous f32 on the CPU (the usual case).
+    let in_place = x.dtype() == candle_core::DType::F32
+        && x.device().is_cpu()
+        && x.is_contiguous()
+        && with_f32(x, "conv block", &mut run).is_ok();
+    if !in_place {
+        run(&vec_of(x)?);
+    }
+    SCRATCH.give(padded);
+    SCRATCH.give(wide);
+    Ok(Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?)
+}

@@ -1,0 +1,231 @@
+//! The `train` section (stage B, spec §6.2–§6.4). Defaults are the shipped XPoint-EXP1 training
+//! config (spec §6.4), kept in the `Default` impls below; the paper's values are noted where
+//! they differ.
+
+use serde::{Deserialize, Serialize};
+
+use xpoint_core::{Error, Result};
+use xpoint_geometry::HomographyParams;
+
+/// Training settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Passes over the training set (3000); ignored when `steps` is set.
+    pub epochs: usize,
+    /// Optimiser steps to run in total; overrides `epochs` when set.
+    pub steps: Option<usize>,
+    /// Pairs per forward pass (16; the paper says 32).
+    pub batch_size: usize,
+    /// Forward passes whose gradients are summed into one optimiser step (1).
+    pub accumulate: usize,
+    /// Learning rate (1e-4; the paper says 1e-3).
+    pub lr: f64,
+    /// Weight decay (0).
+    pub weight_decay: f64,
+    /// Decoupled weight decay (AdamW) instead of L2 added to the gradient (Adam).
+    pub decoupled_weight_decay: bool,
+    /// Learning-rate schedule over optimiser steps (constant, as shipped).
+    pub lr_schedule: LrScheduleConfig,
+    /// Linear warm-up steps (0).
+    pub warmup_steps: usize,
+    /// Crop size `[height, width]`, floored to the encoder's input multiple (256×256).
+    pub crop: [usize; 2],
+    /// Random same/cross-spectrum pairs (false, as shipped; the paper says true).
+    pub random_pairs: bool,
+    /// Warp one random slot of each pair (true).
+    pub homographic: bool,
+    /// Parameters of the training homographies; keys left out take the shipped values.
+    #[serde(deserialize_with = "over_train_homographies")]
+    pub homographies: HomographyParams,
+    /// Reflect-101 border when warping (true), else black.
+    pub border_reflect: bool,
+    /// Valid-mask erosion is twice this (0).
+    pub valid_border_margin: usize,
+    /// Photometric augmentation (off, as shipped).
+    pub photometric: PhotometricConfig,
+    /// Descriptor-loss weight λ (1).
+    pub lambda: f64,
+    /// Homography-loss weight γ (1).
+    pub gamma: f64,
+    /// Reproduce the reference's sample bugs: unwarped labels on the warped image (spec §9
+    /// item 1), label sets not following swapped images (item 19), and the raw, direction-
+    /// dependent homography target (item 3). False = the correct behaviour.
+    pub reference_compat: bool,
+    /// Fraction of pairs held out for a validation loss (0 = none).
+    pub validation_fraction: f64,
+    /// Validation-loss interval in steps (0 = only at the end).
+    pub validate_every: usize,
+    /// Checkpoint interval in steps (500).
+    pub checkpoint_every: usize,
+    /// Checkpoints kept (3).
+    pub keep_checkpoints: usize,
+    /// Encoder frozen for this many steps (fine-tuning from `--init`; 0).
+    pub freeze_encoder_steps: usize,
+    /// Seed of data order, crops, augmentation and the validation split.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            epochs: 3000,
+            steps: None,
+            batch_size: 16,
+            accumulate: 1,
+            lr: 1.0e-4,
+            weight_decay: 0.0,
+            decoupled_weight_decay: false,
+            lr_schedule: LrScheduleConfig::Constant,
+            warmup_steps: 0,
+            crop: [256, 256],
+            random_pairs: false,
+            homographic: true,
+            homographies: train_homographies(),
+            border_reflect: true,
+            valid_border_margin: 0,
+            photometric: PhotometricConfig::default(),
+            lambda: 1.0,
+            gamma: 1.0,
+            reference_compat: false,
+            validation_fraction: 0.0,
+            validate_every: 0,
+            checkpoint_every: 500,
+            keep_checkpoints: 3,
+            freeze_encoder_steps: 0,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Cheap range checks; errors name the key.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |k: &str, v: usize| {
+            if v == 0 {
+                Err(Error::invalid(k, v, "must be positive"))
+            } else {
+                Ok(())
+            }
+        };
+        pos("batch_size", self.batch_size)?;
+        pos("accumulate", self.accumulate)?;
+        pos("crop", self.crop[0].min(self.crop[1]))?;
+        pos("checkpoint_every", self.checkpoint_every)?;
+        pos("keep_checkpoints", self.keep_checkpoints)?;
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(Error::invalid("lr", self.lr, "must be positive"));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return Err(Error::invalid(
+                "weight_decay",
+                self.weight_decay,
+                "must be >= 0",
+            ));
+        }
+        if !(0.0..1.0).contains(&self.validation_fraction) {
+            return Err(Error::invalid(
+                "validation_fraction",
+                self.validation_fraction,
+                "must be in [0, 1)",
+            ));
+        }
+        self.homographies.validate()
+    }
+}
+
+/// Learning-rate schedule over optimiser steps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LrScheduleConfig {
+    /// The base rate throughout.
+    Constant,
+    /// Multiply by `gamma` every `step_size` steps.
+    Step {
+        /// Steps between decays.
+        step_size: usize,
+        /// Decay factor.
+        gamma: f64,
+    },
+    /// Cosine annealing to `min_lr` over the run.
+    Cosine {
+        /// Final rate.
+        min_lr: f64,
+    },
+}
+
+/// Photometric augmentation (spec §6.2 step 5): primitives applied in random order to each
+/// slot independently. Ranges are the reference's, on images in `[0, 1]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhotometricConfig {
+    /// Apply it at all (false: the reference's comment says it does not suit phase-congruency
+    /// labels).
+    pub enabled: bool,
+    /// Brightness shift δ ~ U(−b, b) (0.15).
+    pub brightness: f64,
+    /// Contrast factor about the mean ~ U(lo, hi) ([0.3, 1.8]).
+    pub contrast: [f64; 2],
+    /// Salt-and-pepper probability ~ U(0, p) (0.0035).
+    pub speckle: f64,
+    /// Gaussian noise σ ~ U(0, s) (0.06).
+    pub gaussian_noise: f64,
+    /// Shade ellipses (20).
+    pub shade_ellipses: usize,
+    /// Shade transparency range ([-0.5, 0.8]).
+    pub shade_transparency: [f64; 2],
+    /// Shade blur kernel range, made odd ([50, 100)).
+    pub shade_kernel: [usize; 2],
+    /// Largest motion-blur kernel (3).
+    pub motion_blur_max_kernel: usize,
+}
+
+impl Default for PhotometricConfig {
+    fn default() -> Self {
+        PhotometricConfig {
+            enabled: false,
+            brightness: 0.15,
+            contrast: [0.3, 1.8],
+            speckle: 0.0035,
+            gaussian_noise: 0.06,
+            shade_ellipses: 20,
+            shade_transparency: [-0.5, 0.8],
+            shade_kernel: [50, 100],
+            motion_blur_max_kernel: 3,
+        }
+    }
+}
+
+/// The training homographies of the shipped configs (spec §6.4).
+pub fn train_homographies() -> HomographyParams {
+    HomographyParams {
+        scaling_amplitude: 0.2,
+        perspective_amplitude_x: 0.2,
+        perspective_amplitude_y: 0.2,
+        patch_ratio: 0.85,
+        max_angle: 1.57,
+        allow_artifacts: true,
+        translation_overflow: 0.05,
+        ..Default::default()
+    }
+}
+
+/// Overlays the keys a user wrote on [`train_homographies`], so that a partial mapping does
+/// not fall back to the sampler's own defaults.
+fn over_train_homographies<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<HomographyParams, D::Error> {
+    use serde::de::Error as _;
+    let user = <serde_yaml_ng::Value as Deserialize>::deserialize(d)?;
+    let mut base = serde_yaml_ng::to_value(train_homographies()).map_err(D::Error::custom)?;
+    match (&mut base, &user) {
+        (serde_yaml_ng::Value::Mapping(b), serde_yaml_ng::Value::Mapping(u)) => {
+            for (k, v) in u {
+                b.insert(k.clone(), v.clone());
+            }
+        }
+        _ if user.is_null() => {}
+        _ => return Err(D::Error::custom("`homographies` must be a mapping")),
+    }
+    serde_yaml_ng::from_value(base).map_err(D::Error::custom)
+}

@@ -1,0 +1,23 @@
+//! Stage A: pseudo labels by multispectral homographic adaptation (spec §2).
+
+pub mod acceptance;
+pub mod adaptation;
+pub mod labelset;
+pub mod nms;
+pub mod prob;
+#[cfg(feature = "hdf5")]
+pub mod reference;
+pub mod run;
+
+pub use acceptance::{GaussianProductConfig, ProposedWindowConfig, Window, WindowConfig};
+pub use adaptation::{Accumulator, AdaptationSettings, HomographicAdaptation};
+pub use labelset::{LabelHeader, LabelSet, LabelWriter, PairLabels};
+#[cfg(feature = "hdf5")]
+pub use reference::read_reference_labels;
+
+/// Reads the reference's label HDF5 (spec §2.6): this build has no HDF5 support.
+#[cfg(not(feature = "hdf5"))]
+pub fn read_reference_labels(path: impl AsRef<std::path::Path>) -> xpoint_core::Result<LabelSet> {
+    Err(crate::no_hdf5(path.as_ref()))
+}
+pub use run::{header_for, label_dataset, pair_rng, LabelRunSummary};

@@ -1,0 +1,134 @@
+//! Homographic adaptation end to end with a synthetic detector on synthetic blobs: the views
+//! are warped, detected and brought back consistently, with both warpers.
+
+// Tests may panic on failure, helpers included.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use xpoint_core::registry::{AcceptanceConfig, BuildContext};
+use xpoint_core::{BaseDetector, Features, Image, Keypoint, Result};
+use xpoint_train::labels::{
+    AdaptationSettings, GaussianProductConfig, HomographicAdaptation, ProposedWindowConfig,
+    WindowConfig,
+};
+
+/// Local maxima above 0.5 in a 3×3 neighbourhood, at the intensity centroid.
+#[derive(Debug)]
+struct BlobDetector;
+
+impl BaseDetector for BlobDetector {
+    fn detect(&self, img: &Image) -> Result<Features> {
+        let (w, h) = (img.width(), img.height());
+        let v = |x: usize, y: usize| img.get(x, y, 0);
+        let mut kps = Vec::new();
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let c = v(x, y);
+                let is_max = c > 0.5
+                    && (0..3)
+                        .all(|j| (0..3).all(|i| (i, j) == (1, 1) || v(x + i - 1, y + j - 1) < c));
+                if is_max {
+                    kps.push(Keypoint::new(x as f32, y as f32, c));
+                }
+            }
+        }
+        Features::new(kps, None)
+    }
+}
+
+const BLOBS: [(f64, f64); 4] = [(60.0, 50.0), (100.0, 70.0), (80.0, 110.0), (130.0, 100.0)];
+
+fn blob_image(w: usize, h: usize) -> Image {
+    let mut data = vec![0.0f32; w * h];
+    for (y, row) in data.chunks_mut(w).enumerate() {
+        for (x, v) in row.iter_mut().enumerate() {
+            let s: f64 = BLOBS
+                .iter()
+                .map(|&(bx, by)| {
+                    (-((x as f64 - bx).powi(2) + (y as f64 - by).powi(2)) / 18.0).exp()
+                })
+                .sum();
+            *v = s.min(1.0) as f32;
+        }
+    }
+    Image::from_gray(w, h, data).unwrap()
+}
+
+fn settings(reference_compat: bool) -> AdaptationSettings {
+    AdaptationSettings {
+        num_homographies: 6,
+        homographies: xpoint_geometry::HomographyParams {
+            perspective_amplitude_x: 0.1,
+            perspective_amplitude_y: 0.1,
+            max_angle: 0.5,
+            ..Default::default()
+        },
+        erosion_radius: 3,
+        mask_border: true,
+        min_count: 3,
+        detection_threshold: 0.015,
+        nms: 8,
+        top_k: 0,
+        reference_compat,
+    }
+}
+
+#[test]
+fn labels_land_on_the_blobs_for_every_rule_and_warper() {
+    let img = blob_image(190, 160);
+    let ctx = BuildContext::default();
+    let rules: Vec<Box<dyn AcceptanceConfig>> = vec![
+        Box::new(GaussianProductConfig::default()),
+        Box::new(WindowConfig::default()),
+        Box::new(ProposedWindowConfig::default()),
+    ];
+    for compat in [false, true] {
+        for rule in &rules {
+            let ha = HomographicAdaptation::new(
+                Box::new(BlobDetector),
+                rule.build(&ctx).unwrap(),
+                settings(compat),
+            )
+            .unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let l = ha.label("blobs", &img, &img, &mut rng).unwrap();
+            for pts in [&l.first, &l.second] {
+                assert_eq!(pts.len(), BLOBS.len(), "{rule:?} compat {compat}: {pts:?}");
+                for &(bx, by) in &BLOBS {
+                    let d = pts
+                        .iter()
+                        .map(|&[x, y]| {
+                            ((f64::from(x) - bx).powi(2) + (f64::from(y) - by).powi(2)).sqrt()
+                        })
+                        .fold(f64::INFINITY, f64::min);
+                    assert!(
+                        d <= 1.5,
+                        "{rule:?} compat {compat}: blob ({bx},{by}) nearest label {d}"
+                    );
+                }
+            }
+            // Same seed, same labels.
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            assert_eq!(ha.label("blobs", &img, &img, &mut rng).unwrap(), l);
+        }
+    }
+}
+
+#[test]
+fn pair_size_mismatch_and_bad_settings_are_errors() {
+    let ctx = BuildContext::default();
+    let rule = || WindowConfig::default().build(&ctx).unwrap();
+    let ha = HomographicAdaptation::new(Box::new(BlobDetector), rule(), settings(true)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let a = Image::filled(40, 30, 0.0).unwrap();
+    let b = Image::filled(41, 30, 0.0).unwrap();
+    assert!(ha
+        .label("p", &a, &b, &mut rng)
+        .unwrap_err()
+        .to_string()
+        .contains("41x30"));
+    let mut s = settings(true);
+    s.num_homographies = 0;
+    assert!(HomographicAdaptation::new(Box::new(BlobDetector), rule(), s).is_err());
+}

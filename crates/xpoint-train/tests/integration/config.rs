@@ -1,0 +1,55 @@
+//! The `labels` config section: defaults of the shipped export config, partial overrides of the
+//! homographies, and validation.
+
+// Tests may panic on failure, helpers included.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use xpoint_detectors as _;
+use xpoint_train as _;
+use xpoint_train::config::LabelsConfig;
+
+#[test]
+fn defaults_are_the_export_config_and_partial_homographies_keep_them() {
+    let cfg: LabelsConfig = serde_yaml_ng::from_str(
+        "detector: { type: rift2 }\nacceptance: { type: proposed_window }\nhomographies: { max_angle: 0.5 }\n",
+    )
+    .unwrap();
+    assert_eq!(cfg.num_homographies, 10);
+    assert_eq!(
+        (cfg.erosion_radius, cfg.min_count, cfg.nms, cfg.top_k),
+        (3, 5, 8, 0)
+    );
+    assert!(cfg.mask_border && cfg.reference_compat);
+    assert_eq!(cfg.detection_threshold, 0.015);
+    let h = &cfg.homographies;
+    assert_eq!(h.max_angle, 0.5);
+    assert_eq!(
+        (h.perspective_amplitude_x, h.perspective_amplitude_y),
+        (0.2, 0.2)
+    );
+    assert_eq!(
+        (h.scaling_amplitude, h.patch_ratio, h.translation_overflow),
+        (0.2, 0.85, 0.1)
+    );
+    let full: LabelsConfig =
+        serde_yaml_ng::from_str("detector: { type: rift2 }\nacceptance: { type: window }\n")
+            .unwrap();
+    assert_eq!(full.homographies.max_angle, 1.57);
+    // The resolved form parses back to the same values.
+    let text = serde_yaml_ng::to_string(&cfg).unwrap();
+    let again: LabelsConfig = serde_yaml_ng::from_str(&text).unwrap();
+    assert_eq!(again.homographies, cfg.homographies);
+}
+
+#[test]
+fn bad_keys_are_rejected_with_their_name() {
+    let parse = |extra: &str| {
+        let yaml = format!("detector: {{ type: rift2 }}\nacceptance: {{ type: window }}\n{extra}");
+        serde_yaml_ng::from_str::<LabelsConfig>(&yaml)
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(parse("homographies: { bogus: 1 }\n").contains("bogus"));
+    assert!(parse("nms_size: 3\n").contains("nms_size"));
+    assert!(parse("homographies: 3\n").contains("mapping"));
+}
