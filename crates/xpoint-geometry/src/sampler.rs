@@ -27,7 +27,7 @@ use crate::{Error, Homography, Point, Result};
 ///
 /// ```
 /// use rand::SeedableRng;
-/// use xpoint_core::geometry::{sample_homography, HomographyParams};
+/// use xpoint_geometry::{sample_homography, HomographyParams};
 ///
 /// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
 /// let params = HomographyParams { allow_artifacts: false, ..HomographyParams::default() };

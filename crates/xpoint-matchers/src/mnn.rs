@@ -335,5 +335,4 @@ fn columns_update(d: &[f32], q: u32, best: &mut [f32], query: &mut [u32]) {
 }
 
 #[cfg(test)]
-#[path = "mnn_tests.rs"]
 mod tests;

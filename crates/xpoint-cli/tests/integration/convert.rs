@@ -12,7 +12,7 @@ use xpoint_nn::checkpoint::read_checkpoint;
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/fixtures/pth")
+        .join("../../tests/fixtures/pth")
         .join(name)
 }
 
@@ -88,7 +88,7 @@ fn converts_into_the_model_of_a_config() {
     let Some(shared) = xpoint_core::testutil::shared_dir("convert --config") else {
         return;
     };
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let cfg = root.join("configs/xpoint-cnn.yaml");
     let weights = shared.join("fixtures/networks/xpoint_cnn/weights.safetensors");
     let dir = tempfile::tempdir().unwrap();

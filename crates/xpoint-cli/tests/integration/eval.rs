@@ -10,7 +10,7 @@ use common::{assert_clear_failure, s, text, xpoint};
 use std::path::{Path, PathBuf};
 
 fn config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/surf-magsac.yaml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/surf-magsac.yaml")
 }
 
 fn fraction(v: &serde_json::Value, what: &str) {

@@ -264,7 +264,7 @@ fn rift2_rotation_by_90_degrees_keeps_descriptors() {
 /// the compat mode.
 #[test]
 fn rift2_detect_pair_equals_two_detections() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let thermal = Image::load(root.join("data/thermal-optical/thermal.png")).unwrap();
     let visible = Image::load(root.join("data/thermal-optical/visible.png")).unwrap();
     let crop = Image::from_gray(

@@ -45,7 +45,7 @@ const COORD_LIMIT: f64 = (1u64 << 40) as f64;
 /// Errors when the output size is zero (or too large to allocate).
 ///
 /// ```
-/// use xpoint_core::warp::{warp_perspective, Border, Interpolation};
+/// use xpoint_geometry::warp::{warp_perspective, Border, Interpolation};
 /// use xpoint_core::{Homography, Image};
 ///
 /// let img = Image::filled(64, 48, 0.5)?;

@@ -315,5 +315,4 @@ impl OutlierRejector for MagsacRejector {
 }
 
 #[cfg(test)]
-#[path = "magsac_tests.rs"]
 mod tests;

@@ -417,5 +417,4 @@ fn progress_bar(show: bool, total: usize, at: usize) -> ProgressBar {
 }
 
 #[cfg(test)]
-#[path = "trainer_tests.rs"]
 mod tests;

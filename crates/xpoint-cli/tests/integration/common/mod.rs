@@ -15,7 +15,7 @@ pub fn xpoint(args: &[&str]) -> Output {
 
 /// The repository root.
 pub fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 /// stdout then stderr.
