@@ -1,7 +1,7 @@
 //! Helpers for golden tests: locating `../shared` and reading `.npy` fixtures.
 //!
-//! A test that needs `../shared` skips (printing why) when the folder is absent, and fails
-//! instead when `CI=true`, since CI always has it.
+//! A test that needs `../shared` fails when the folder is absent, unless the run opts out with
+//! `XPOINT_SKIP_GOLDEN=1` (it then skips, printing why).
 
 use std::path::{Path, PathBuf};
 
@@ -20,8 +20,9 @@ pub fn project_fixtures() -> PathBuf {
     workspace_root().join("tests").join("fixtures")
 }
 
-/// The shared data folder (`XPOINT_SHARED`, else `../shared` beside the workspace), or `None`
-/// with a printed reason. Panics when it is absent and `CI=true`.
+/// The shared data folder (`XPOINT_SHARED`, else `../shared` beside the workspace). When it
+/// is absent a golden test fails, unless the run opts out with `XPOINT_SKIP_GOLDEN=1`: then
+/// this returns `None` with a printed reason and the test skips.
 pub fn shared_dir(test: &str) -> Option<PathBuf> {
     let dir = std::env::var_os("XPOINT_SHARED")
         .map(PathBuf::from)
@@ -29,14 +30,15 @@ pub fn shared_dir(test: &str) -> Option<PathBuf> {
     if dir.join("fixtures").is_dir() {
         return Some(dir);
     }
-    let ci = std::env::var("CI").map(|v| v == "true").unwrap_or(false);
+    let skip = std::env::var("XPOINT_SKIP_GOLDEN").is_ok_and(|v| v == "1");
     assert!(
-        !ci,
-        "{test}: shared data folder {} is missing, and CI=true requires it",
+        skip,
+        "{test}: shared data folder {} is missing; point XPOINT_SHARED at it, or set \
+         XPOINT_SKIP_GOLDEN=1 to skip the golden tests",
         dir.display()
     );
     eprintln!(
-        "skipping {test}: shared data folder {} not found (set XPOINT_SHARED to point at it)",
+        "skipping {test}: shared data folder {} not found (XPOINT_SKIP_GOLDEN=1)",
         dir.display()
     );
     None

@@ -138,10 +138,9 @@ fn check_grads(
         let Some(want) = io.get(&format!("{cfg}.grad.{name}")) else {
             continue;
         };
-        let table = std::env::var("XPOINT_GRAD_TABLE").is_ok();
+        // XPOINT_GRAD_TABLE=1 prints a row per gradient as well; the assertions still hold.
         let Some(got) = grads.get(var.as_tensor()) else {
-            assert!(table, "{name}: no gradient");
-            continue;
+            panic!("{name}: no gradient");
         };
         let d = max_abs(got, want);
         let bound = rel * max_of(want) + abs;
@@ -169,7 +168,6 @@ fn check_grads(
                 .unwrap();
             let big = flat.iter().filter(|&&v| v > bound).count();
             println!("{cfg} grad {name}: max |Δ| {d:e}, max |g| {:e}, ratio {:.3}, rel L2 {:e}, {big}/{} over", max_of(want), d / bound, l2(&diff) / l2(&want.to_dtype(candle_core::DType::F32).unwrap()), flat.len());
-            continue;
         }
         assert!(d <= bound, "{cfg} grad {name}: max |Δ| {d:e} > {bound:e}");
         checked += 1;
