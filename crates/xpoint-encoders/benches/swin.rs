@@ -9,6 +9,7 @@ use candle_core::{Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_encoders::{SwinEncoder, SwinEncoderConfig, SwinV2EncoderConfig};
 use xpoint_nn::traits::Encoder;
+use xpoint_nn::Mode;
 use xpoint_nn::ParamStore;
 
 /// SwinV2-T as configured by default (stochastic depth 0.2, as the reference trains), or with
@@ -19,7 +20,7 @@ fn encoder(drop_path_rate: Option<f64>) -> SwinEncoder {
     if let Some(p) = drop_path_rate {
         cfg.drop_path_rate = p;
     }
-    SwinEncoder::new(&cfg.spec(), &store.scope("encoder"), store.clone(), 0).unwrap()
+    SwinEncoder::new(&cfg.spec(), &store.scope("encoder"), store.clone()).unwrap()
 }
 
 fn bench(c: &mut Criterion) {
@@ -31,7 +32,7 @@ fn bench(c: &mut Criterion) {
     for (h, w) in [(256, 256), (512, 640)] {
         let x = Tensor::rand(0f32, 1., (1, 3, h, w), &Device::Cpu).unwrap();
         g.bench_function(format!("forward_1x3x{h}x{w}"), |b| {
-            b.iter(|| enc.forward_t(&x, false).unwrap())
+            b.iter(|| enc.forward_t(&x, Mode::Eval).unwrap())
         });
     }
     let x = Tensor::rand(0f32, 1., (4, 3, 256, 256), &Device::Cpu).unwrap();
@@ -44,7 +45,7 @@ fn bench(c: &mut Criterion) {
     ] {
         g.bench_function(name, |b| {
             b.iter(|| {
-                let y = enc.forward_t(&x, true).unwrap();
+                let y = enc.forward_t(&x, Mode::train(0)).unwrap();
                 y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
             })
         });
@@ -52,12 +53,12 @@ fn bench(c: &mut Criterion) {
     g.finish();
     let store = ParamStore::new(0);
     let spec = SwinEncoderConfig::default().spec();
-    let v1 = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone(), 0).unwrap();
+    let v1 = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone()).unwrap();
     let x = Tensor::rand(0f32, 1., (1, 3, 224, 224), &Device::Cpu).unwrap();
     let mut g = c.benchmark_group("swin_t");
     g.sample_size(10);
     g.bench_function("forward_1x3x224x224", |b| {
-        b.iter(|| v1.forward_t(&x, false).unwrap())
+        b.iter(|| v1.forward_t(&x, Mode::Eval).unwrap())
     });
     g.finish();
 }

@@ -14,11 +14,12 @@ use candle_core::{Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_encoders::{VmambaEncoder, VmambaEncoderConfig};
 use xpoint_nn::traits::Encoder;
+use xpoint_nn::Mode;
 use xpoint_nn::ParamStore;
 
 fn encoder() -> VmambaEncoder {
     let store = ParamStore::new(0);
-    VmambaEncoder::new(&VmambaEncoderConfig::default(), &store, "encoder", 0).unwrap()
+    VmambaEncoder::new(&VmambaEncoderConfig::default(), &store, "encoder").unwrap()
 }
 
 fn forward(c: &mut Criterion) {
@@ -30,7 +31,7 @@ fn forward(c: &mut Criterion) {
     for (h, w) in [(256, 256), (512, 640)] {
         let x = Tensor::rand(0f32, 1., (1, 3, h, w), &Device::Cpu).unwrap();
         g.bench_function(format!("forward_{h}x{w}"), |b| {
-            b.iter(|| enc.forward_t(&x, false).unwrap())
+            b.iter(|| enc.forward_t(&x, Mode::Eval).unwrap())
         });
     }
     g.finish();
@@ -45,7 +46,7 @@ fn forward_backward(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("forward_backward_4x256x256", |b| {
         b.iter(|| {
-            let y = enc.forward_t(&x, true).unwrap();
+            let y = enc.forward_t(&x, Mode::train(0)).unwrap();
             y.sqr().unwrap().mean_all().unwrap().backward().unwrap()
         })
     });

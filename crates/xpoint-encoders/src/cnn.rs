@@ -17,7 +17,9 @@ use xpoint_core::{Error, Result};
 use xpoint_nn::registry::EncoderConfig;
 use xpoint_nn::traits::Encoder;
 use xpoint_nn::NetContext;
-use xpoint_nn::{conv_block_eval, max_pool2d, relu, BatchNorm2d, Conv2d, ParamStore, Post, Scope};
+use xpoint_nn::{
+    conv_block_eval, max_pool2d, relu, BatchNorm2d, Conv2d, Mode, ParamStore, Post, Scope,
+};
 
 /// Configuration of the `cnn` encoder.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -159,7 +161,8 @@ impl CnnEncoder {
 }
 
 impl Encoder for CnnEncoder {
-    fn forward_t(&self, images: &Tensor, train: bool) -> Result<Tensor> {
+    fn forward_t(&self, images: &Tensor, mode: Mode) -> Result<Tensor> {
+        let train = mode.is_train();
         let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
             what: format!(
                 "cnn encoder: images must be B×C×H×W, got {:?}",

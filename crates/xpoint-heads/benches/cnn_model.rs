@@ -15,6 +15,7 @@ use candle_core::{DType, Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use xpoint_heads::Cell65HeadConfig;
 use xpoint_nn::traits::{DescriptorHead, Encoder, InterestPointHead};
+use xpoint_nn::Mode;
 use xpoint_nn::{Adam, AdamConfig};
 
 // The same model the parity tests assemble.
@@ -35,12 +36,12 @@ fn forward(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("forward_512x640", |b| {
         b.iter(|| {
-            let f = m.encoder.forward_t(&x, false).unwrap();
+            let f = m.encoder.forward_t(&x, Mode::Eval).unwrap();
             let p = m
                 .detector
-                .probabilities(&m.detector.forward_t(&f, false).unwrap())
+                .probabilities(&m.detector.forward_t(&f, Mode::Eval).unwrap())
                 .unwrap();
-            let d = m.descriptor.forward_t(&f, false).unwrap();
+            let d = m.descriptor.forward_t(&f, Mode::Eval).unwrap();
             (p, d)
         })
     });
@@ -90,18 +91,23 @@ fn train_step(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function(format!("train_step_{b}x256"), |bench| {
         bench.iter(|| {
-            let fo = m.encoder.forward_t(&xo, true).unwrap();
-            let ft = m.encoder.forward_t(&xt, true).unwrap();
+            let fo = m.encoder.forward_t(&xo, Mode::train(0)).unwrap();
+            let ft = m.encoder.forward_t(&xt, Mode::train(0)).unwrap();
             let (lo, lt) = (
-                m.detector.forward_t(&fo, true).unwrap(),
-                m.detector.forward_t(&ft, true).unwrap(),
+                m.detector.forward_t(&fo, Mode::train(0)).unwrap(),
+                m.detector.forward_t(&ft, Mode::train(0)).unwrap(),
             );
             let (d_o, d_t) = (
-                m.descriptor.forward_t(&fo, true).unwrap(),
-                m.descriptor.forward_t(&ft, true).unwrap(),
+                m.descriptor.forward_t(&fo, Mode::train(0)).unwrap(),
+                m.descriptor.forward_t(&ft, Mode::train(0)).unwrap(),
             );
-            let loss = (m.detector.loss(&lo, &labels, &valid).unwrap()
-                + m.detector.loss(&lt, &labels, &valid).unwrap())
+            let loss = (m
+                .detector
+                .loss(&lo, &labels, &valid, Mode::train(1))
+                .unwrap()
+                + m.detector
+                    .loss(&lt, &labels, &valid, Mode::train(2))
+                    .unwrap())
             .unwrap();
             let desc = m
                 .descriptor

@@ -20,7 +20,7 @@ use xpoint_core::{Error, Homography, Point, Result};
 use xpoint_nn::registry::DescriptorHeadConfig;
 use xpoint_nn::traits::{DescriptorHead, DescriptorLoss};
 use xpoint_nn::NetContext;
-use xpoint_nn::{l2_normalize, relu, space_to_depth, ParamStore, Scope};
+use xpoint_nn::{l2_normalize, relu, space_to_depth, Mode, ParamStore, Scope};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
 use crate::dense_hinge::DenseHinge;
@@ -264,8 +264,8 @@ impl DenseDescriptorHead {
 }
 
 impl DescriptorHead for DenseDescriptorHead {
-    fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor> {
-        let x = self.layers.forward_t(features, train)?;
+    fn forward_t(&self, features: &Tensor, mode: Mode) -> Result<Tensor> {
+        let x = self.layers.forward_t(features, mode.is_train())?;
         l2_normalize(&x, 1, 1e-12)
     }
 

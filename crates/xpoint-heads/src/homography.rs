@@ -10,11 +10,7 @@
 //! length first (the reference's scale-free target; `normalize_target: false` regresses the
 //! raw values).
 
-use std::sync::Mutex;
-
 use candle_core::{DType, Tensor};
-use rand::rngs::StdRng;
-use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
@@ -22,7 +18,7 @@ use xpoint_nn::registry::HomographyHeadConfig;
 use xpoint_nn::traits::HomographyHead;
 use xpoint_nn::NetContext;
 use xpoint_nn::{
-    dropout, l2_normalize, max_pool2d, relu, BatchNorm2d, Conv2d, Linear, ParamStore, Scope,
+    dropout, l2_normalize, max_pool2d, relu, BatchNorm2d, Conv2d, Linear, Mode, ParamStore, Scope,
 };
 
 /// Configuration of the `cost_volume` homography head.
@@ -102,14 +98,7 @@ impl HomographyHeadConfig for CostVolumeHeadConfig {
         self.validate(ctx)?;
         let (c, s) = crate::encoder_dims(ctx, "cost_volume")?;
         let store = ctx.store(3);
-        let head = CostVolumeHead::new(
-            self,
-            c,
-            s,
-            &store.scope("hm_regressor"),
-            store.clone(),
-            ctx.seed,
-        )?;
+        let head = CostVolumeHead::new(self, c, s, &store.scope("hm_regressor"), store.clone())?;
         ctx.load_component_weights(&store, "hm_regressor", self.weights.as_deref())?;
         Ok(Box::new(head))
     }
@@ -133,20 +122,18 @@ pub struct CostVolumeHead {
     fc2: Linear,
     dropout: f64,
     normalize_target: bool,
-    rng: Mutex<StdRng>,
     store: ParamStore,
 }
 
 impl CostVolumeHead {
     /// Creates the layers under `scope` (reference names `layer1.{0,1,3,4}`, `fc.{1,4}`) for
-    /// `in_channels` features at `stride`; `seed` drives dropout.
+    /// `in_channels` features at `stride`.
     pub fn new(
         cfg: &CostVolumeHeadConfig,
         in_channels: usize,
         stride: usize,
         scope: &Scope,
         store: ParamStore,
-        seed: u64,
     ) -> Result<Self> {
         let pooled = cfg.pooled_len(stride)?;
         let l = scope.pp("layer1");
@@ -161,7 +148,6 @@ impl CostVolumeHead {
             fc2: fc.pp(4).linear(cfg.hidden, 8)?,
             dropout: cfg.dropout,
             normalize_target: cfg.normalize_target,
-            rng: Mutex::new(StdRng::seed_from_u64(seed)),
             store,
         })
     }
@@ -210,15 +196,13 @@ impl CostVolumeHead {
 }
 
 impl HomographyHead for CostVolumeHead {
-    fn forward_t(&self, first: &Tensor, second: &Tensor, train: bool) -> Result<Tensor> {
+    fn forward_t(&self, first: &Tensor, second: &Tensor, mode: Mode) -> Result<Tensor> {
+        let train = mode.is_train();
         let x = self.pooled(first, second, train)?;
-        let mut rng = self
-            .rng
-            .lock()
-            .map_err(|_| Error::msg("cost_volume: rng lock poisoned"))?;
-        let x = dropout(&x, self.dropout, train, &mut *rng)?;
+        let mut rng = mode.rng(0);
+        let x = dropout(&x, self.dropout, train, &mut rng)?;
         let x = relu(&self.fc1.forward(&x)?)?;
-        let x = dropout(&x, self.dropout, train, &mut *rng)?;
+        let x = dropout(&x, self.dropout, train, &mut rng)?;
         self.fc2.forward(&x)
     }
 

@@ -7,18 +7,16 @@
 //! are `B×H×W` with `H = s·Hc`.
 
 use std::path::PathBuf;
-use std::sync::Mutex;
 
 use candle_core::{DType, Tensor};
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
 use xpoint_nn::registry::InterestPointHeadConfig;
 use xpoint_nn::traits::InterestPointHead;
 use xpoint_nn::NetContext;
-use xpoint_nn::{depth_to_space, space_to_depth, ParamStore, Scope};
+use xpoint_nn::{depth_to_space, space_to_depth, Mode, ParamStore, Scope};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
 
@@ -96,7 +94,6 @@ impl InterestPointHeadConfig for Cell65HeadConfig {
             s,
             &store.scope("detector_head_convolutions"),
             store.clone(),
-            ctx.seed,
         )?;
         ctx.load_component_weights(
             &store,
@@ -121,20 +118,17 @@ pub struct Cell65Head {
     cell: usize,
     dustbin_weight: f64,
     assignment: Assignment,
-    rng: Mutex<StdRng>,
     store: ParamStore,
 }
 
 impl Cell65Head {
-    /// Creates the layers under `scope` for `in_channels` features at stride `cell`; `seed`
-    /// drives the hard assignment's random choice.
+    /// Creates the layers under `scope` for `in_channels` features at stride `cell`.
     pub fn new(
         cfg: &Cell65HeadConfig,
         in_channels: usize,
         cell: usize,
         scope: &Scope,
         store: ParamStore,
-        seed: u64,
     ) -> Result<Self> {
         cfg.validate(&BuildContext::default())?;
         let layout = ConvHeadLayout {
@@ -151,7 +145,6 @@ impl Cell65Head {
             cell,
             dustbin_weight: cfg.dustbin_weight,
             assignment: cfg.assignment,
-            rng: Mutex::new(StdRng::seed_from_u64(seed)),
             store,
         })
     }
@@ -176,17 +169,14 @@ impl Cell65Head {
         space_to_depth(&map.to_dtype(DType::F32)?.reshape((b, 1, h, w))?, self.cell)
     }
 
-    /// One-hot targets `B×(s²+1)×Hc×Wc`: one of each cell's keypoints, drawn uniformly, or the
-    /// dustbin.
-    fn hard_targets(&self, labels: &Tensor) -> Result<Tensor> {
+    /// One-hot targets `B×(s²+1)×Hc×Wc`: one of each cell's keypoints, drawn uniformly from
+    /// `mode`'s generator, or the dustbin.
+    fn hard_targets(&self, labels: &Tensor, mode: Mode) -> Result<Tensor> {
         let (b, k, hc, wc) = labels.dims4()?;
         let l = labels.flatten_all()?.to_vec1::<f32>()?;
         let n = hc * wc;
         let mut t = vec![0f32; b * (k + 1) * n];
-        let mut rng = self
-            .rng
-            .lock()
-            .map_err(|_| Error::msg("cell65: rng lock poisoned"))?;
+        let mut rng = mode.rng(0);
         for bi in 0..b {
             for p in 0..n {
                 let hits: Vec<usize> = (0..k).filter(|&c| l[(bi * k + c) * n + p] > 0.5).collect();
@@ -211,8 +201,8 @@ pub(crate) fn log_softmax_dim1(x: &Tensor) -> Result<Tensor> {
 }
 
 impl InterestPointHead for Cell65Head {
-    fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor> {
-        self.layers.forward_t(features, train)
+    fn forward_t(&self, features: &Tensor, mode: Mode) -> Result<Tensor> {
+        self.layers.forward_t(features, mode.is_train())
     }
 
     fn probabilities(&self, logits: &Tensor) -> Result<Tensor> {
@@ -222,7 +212,7 @@ impl InterestPointHead for Cell65Head {
         Ok(p.squeeze(1)?)
     }
 
-    fn loss(&self, logits: &Tensor, labels: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    fn loss(&self, logits: &Tensor, labels: &Tensor, valid: &Tensor, mode: Mode) -> Result<Tensor> {
         let (b, c, hc, wc) = logits.dims4()?;
         let k = self.cell * self.cell;
         if c != k + 1 {
@@ -242,7 +232,7 @@ impl InterestPointHead for Cell65Head {
                 let dust = (1.0 - t.sum_keepdim(1)?)?;
                 Tensor::cat(&[t, dust], 1)?
             }
-            Assignment::Hard => self.hard_targets(&labels)?,
+            Assignment::Hard => self.hard_targets(&labels, mode)?,
         };
         let mut w = vec![1f32; k + 1];
         w[k] = self.dustbin_weight as f32;

@@ -14,6 +14,7 @@ mod copy;
 pub mod layer_norm;
 pub mod memory;
 pub mod pool;
+pub mod random;
 mod rows;
 mod small_matmul;
 pub mod threads;
@@ -21,6 +22,7 @@ mod vmath;
 
 pub use blas::{sgemm, sgemm_new, Operand};
 pub use copy::{par_concat, par_copy, par_copy_map};
+pub use random::box_muller;
 pub use rows::{add_rows, layer_norm_rows, layer_norm_rows_of, linear_rows, linear_rows_into};
 pub use small_matmul::{matmul_small, matmul_small_tn};
 pub use vmath::{

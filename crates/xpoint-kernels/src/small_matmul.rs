@@ -146,12 +146,12 @@ fn edge<const FMA: bool, const TL: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha12Rng;
 
     #[test]
     fn matches_the_definition_on_full_and_edge_tiles() {
-        let mut rng = StdRng::seed_from_u64(5);
+        let mut rng = ChaCha12Rng::seed_from_u64(5);
         for (m, n, k) in [
             (64, 64, 32),
             (64, 32, 64),

@@ -16,7 +16,7 @@ use super::{extract_keypoints, sample_descriptors, ExtractConfig, ModelConfig, X
 use xpoint_core::registry::BuildContext;
 use xpoint_core::traits::BaseDetector;
 use xpoint_core::{Descriptors, Error, Features, Image, InferConfig, Result};
-use xpoint_nn::reflection_pad2d;
+use xpoint_nn::{reflection_pad2d, Mode};
 
 /// Keypoints and descriptors from the network (see the module docs).
 #[derive(Debug, Clone)]
@@ -96,7 +96,7 @@ impl LearnedDetector {
         } else {
             x
         };
-        let out = self.model.forward_t(&x, false)?;
+        let out = self.model.forward_t(&x, Mode::Eval)?;
         let prob = self.model.probabilities(&out.logits)?.squeeze(0)?;
         Ok((prob, out.descriptors.squeeze(0)?, hp, wp))
     }

@@ -21,7 +21,15 @@ use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
 use xpoint_nn::checkpoint::{import_into, read_checkpoint, ImportReport, KeyTable};
 use xpoint_nn::traits::{DescriptorHead, Encoder, HomographyHead, InterestPointHead};
-use xpoint_nn::{NetContext, ParamStore};
+use xpoint_nn::{Mode, NetContext, ParamStore};
+
+// The sub-passes of a model's pass, each with randomness of its own (see `Mode::derive`).
+const STREAM_FIRST: u64 = 1;
+const STREAM_SECOND: u64 = 2;
+const STREAM_ENCODER: u64 = 3;
+const STREAM_INTEREST_POINT: u64 = 4;
+const STREAM_DESCRIPTOR: u64 = 5;
+const STREAM_HOMOGRAPHY: u64 = 6;
 
 /// What the network computes for one batch of images of one spectrum.
 #[derive(Debug)]
@@ -131,10 +139,11 @@ impl XPointModel {
         self.store.save(path)
     }
 
-    /// One spectrum's batch; `train` selects batch statistics and dropout. Gray (1-channel)
+    /// One spectrum's batch; `mode` selects batch statistics and drop path and gives their
+    /// randomness (the encoder and each head draw from their own streams). Gray (1-channel)
     /// batches are repeated to the encoder's channels, as the reference feeds its RGB
     /// encoders.
-    pub fn forward_t(&self, images: &Tensor, train: bool) -> Result<Outputs> {
+    pub fn forward_t(&self, images: &Tensor, mode: Mode) -> Result<Outputs> {
         let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
             what: format!("model input: expected B×C×H×W, got {:?}", images.dims()),
         })?;
@@ -158,9 +167,15 @@ impl XPointModel {
                 ),
             });
         }
-        let features = self.encoder.forward_t(images, train)?;
-        let logits = self.interest_point.forward_t(&features, train)?;
-        let descriptors = self.descriptor.forward_t(&features, train)?;
+        let features = self
+            .encoder
+            .forward_t(images, mode.derive(STREAM_ENCODER))?;
+        let logits = self
+            .interest_point
+            .forward_t(&features, mode.derive(STREAM_INTEREST_POINT))?;
+        let descriptors = self
+            .descriptor
+            .forward_t(&features, mode.derive(STREAM_DESCRIPTOR))?;
         Ok(Outputs {
             features,
             logits,
@@ -172,12 +187,7 @@ impl XPointModel {
     /// statistics (and their running averages) are per spectrum, as in the reference (spec §9
     /// item 26); the homography head sees both feature maps, detached unless
     /// `hom_head_grad_to_encoder` is set (spec §9 item 2).
-    pub fn forward_pair(
-        &self,
-        first: &Tensor,
-        second: &Tensor,
-        train: bool,
-    ) -> Result<PairOutputs> {
+    pub fn forward_pair(&self, first: &Tensor, second: &Tensor, mode: Mode) -> Result<PairOutputs> {
         if first.dims() != second.dims() {
             return Err(Error::SizeMismatch {
                 what: format!(
@@ -187,8 +197,8 @@ impl XPointModel {
                 ),
             });
         }
-        let a = self.forward_t(first, train)?;
-        let b = self.forward_t(second, train)?;
+        let a = self.forward_t(first, mode.derive(STREAM_FIRST))?;
+        let b = self.forward_t(second, mode.derive(STREAM_SECOND))?;
         let homography = match &self.homography {
             Some(head) => {
                 let (fa, fb) = if self.hom_grad_to_encoder {
@@ -196,7 +206,7 @@ impl XPointModel {
                 } else {
                     (a.features.detach(), b.features.detach())
                 };
-                Some(head.forward_t(&fa, &fb, train)?)
+                Some(head.forward_t(&fa, &fb, mode.derive(STREAM_HOMOGRAPHY))?)
             }
             None => None,
         };

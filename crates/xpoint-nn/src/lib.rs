@@ -5,6 +5,7 @@
 //! Model-specific ops (VMamba's selective scan) live in their encoder's crate.
 
 pub mod checkpoint;
+pub mod mode;
 pub mod ops;
 pub mod registry;
 pub mod traits;
@@ -12,6 +13,7 @@ pub mod traits;
 #[cfg(any(test, feature = "testutil"))]
 pub mod testutil;
 
+pub use mode::Mode;
 pub use ops::*;
 pub use registry::{
     DescriptorHeadConfig, EncoderConfig, HomographyHeadConfig, InterestPointHeadConfig, NetContext,

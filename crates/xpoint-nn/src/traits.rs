@@ -4,12 +4,13 @@
 
 use candle_core::Tensor;
 
-use crate::Result;
+use crate::{Mode, Result};
 
 /// A backbone: `B×C_in×H×W → B×C×H/s×W/s` with `s = stride()`.
 pub trait Encoder: Send + Sync + std::fmt::Debug {
-    /// Runs the encoder; `train` selects training behaviour (batch statistics, dropout).
-    fn forward_t(&self, images: &Tensor, train: bool) -> Result<Tensor>;
+    /// Runs the encoder; `mode` selects training behaviour (batch statistics, drop path) and
+    /// gives its randomness.
+    fn forward_t(&self, images: &Tensor, mode: Mode) -> Result<Tensor>;
     /// Output channels `C`.
     fn out_channels(&self) -> usize;
     /// Output stride `s` (8 for every XPoint encoder).
@@ -30,13 +31,14 @@ pub trait Encoder: Send + Sync + std::fmt::Debug {
 /// `s·dy + dx`, then the dustbin; 65 channels at stride 8).
 pub trait InterestPointHead: Send + Sync + std::fmt::Debug {
     /// Logits from encoder features `B×C×Hc×Wc`.
-    fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor>;
+    fn forward_t(&self, features: &Tensor, mode: Mode) -> Result<Tensor>;
     /// Full-resolution probabilities `B×H×W` from logits (softmax, dustbin dropped,
     /// depth-to-space).
     fn probabilities(&self, logits: &Tensor) -> Result<Tensor>;
     /// Detector loss (a scalar) against keypoint label maps `B×H×W` (1 at keypoints) and a
     /// valid mask `B×H×W` (1 where the image is valid).
-    fn loss(&self, logits: &Tensor, labels: &Tensor, valid: &Tensor) -> Result<Tensor>;
+    /// `mode` gives the randomness of a hard label assignment.
+    fn loss(&self, logits: &Tensor, labels: &Tensor, valid: &Tensor, mode: Mode) -> Result<Tensor>;
 }
 
 /// The parts of a descriptor loss, each a scalar: `total = positive + negative`.
@@ -53,7 +55,7 @@ pub struct DescriptorLoss {
 /// The descriptor head: features → dense `B×D×Hc×Wc` descriptors (L2-normalised along D).
 pub trait DescriptorHead: Send + Sync + std::fmt::Debug {
     /// Dense descriptors from encoder features.
-    fn forward_t(&self, features: &Tensor, train: bool) -> Result<Tensor>;
+    fn forward_t(&self, features: &Tensor, mode: Mode) -> Result<Tensor>;
     /// Descriptor length `D`.
     fn dim(&self) -> usize;
     /// Hinge loss between the dense descriptors of the two images of a pair. Each image has
@@ -73,7 +75,7 @@ pub trait DescriptorHead: Send + Sync + std::fmt::Debug {
 /// The homography regression head: features of a pair → `B×8` corner offsets.
 pub trait HomographyHead: Send + Sync + std::fmt::Debug {
     /// Regresses the 4-point parameterisation from both images' features (`B×C×Hc×Wc`).
-    fn forward_t(&self, first: &Tensor, second: &Tensor, train: bool) -> Result<Tensor>;
+    fn forward_t(&self, first: &Tensor, second: &Tensor, mode: Mode) -> Result<Tensor>;
     /// Loss (a scalar) against the target corner displacements `B×8`.
     fn loss(&self, predicted: &Tensor, target: &Tensor) -> Result<Tensor>;
 }

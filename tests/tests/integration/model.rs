@@ -6,6 +6,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use xpoint_nn::Mode;
 
 use candle_core::{DType, Device, Tensor};
 use xpoint_core::{BaseDetector, BuildContext, Image};
@@ -126,12 +127,12 @@ fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
     let dev = Device::Cpu;
     let a = xpoint_nn::seeded_uniform(1, 0f32, 1.0, (2, 1, 32, 32)).unwrap();
     let b = (xpoint_nn::seeded_uniform(2, 0f32, 1.0, (2, 1, 32, 32)).unwrap() * 3.0).unwrap();
-    let pair = model.forward_pair(&a, &b, true).unwrap();
-    let alone = model.forward_t(&b, true).unwrap();
+    let pair = model.forward_pair(&a, &b, Mode::train(0)).unwrap();
+    let alone = model.forward_t(&b, Mode::train(0)).unwrap();
     // The second spectrum's outputs do not depend on the first's batch.
     assert!(max_abs(&pair.second.logits, &alone.logits) < 1e-5);
     let joint = model
-        .forward_t(&Tensor::cat(&[&a, &b], 0).unwrap(), true)
+        .forward_t(&Tensor::cat(&[&a, &b], 0).unwrap(), Mode::train(0))
         .unwrap()
         .logits
         .narrow(0, 2, 2)
@@ -142,8 +143,8 @@ fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
     );
     assert!(pair.homography.is_none());
     let bad = Tensor::zeros((1, 1, 30, 32), DType::F32, &dev).unwrap();
-    assert!(model.forward_t(&bad, false).is_err());
-    assert!(model.forward_pair(&a, &bad, false).is_err());
+    assert!(model.forward_t(&bad, Mode::Eval).is_err());
+    assert!(model.forward_pair(&a, &bad, Mode::Eval).is_err());
 }
 
 #[test]
@@ -190,16 +191,14 @@ fn superpoint_loads_through_its_key_table_and_matches() {
     );
     assert_eq!(report.loaded.len(), 24);
     let io = load(dir.join("io.safetensors"));
-    for train in [false, true] {
-        let out = model.forward_t(&io["input"], train).unwrap();
+    for mode in [Mode::Eval, Mode::train(0)] {
+        let out = model.forward_t(&io["input"], mode).unwrap();
         let want = &io["output"];
         let logits = want.narrow(1, 0, 65).unwrap();
         let d = max_abs(&out.logits, &logits);
         let raw = max_abs(&out.descriptors, &io["act.convDb"]);
         let norm = max_abs(&out.descriptors, &want.narrow(1, 65, 256).unwrap());
-        println!(
-            "superpoint (train {train}): logits |Δ| {d:e}, descriptors |Δ| {norm:e} (raw {raw:e})"
-        );
+        println!("superpoint ({mode:?}): logits |Δ| {d:e}, descriptors |Δ| {norm:e} (raw {raw:e})");
         assert!(d <= 1e-4, "logits {d}");
         assert!(norm <= 1e-4, "descriptors {norm}");
     }

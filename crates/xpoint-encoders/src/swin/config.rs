@@ -229,7 +229,7 @@ macro_rules! swin_config {
                 let spec = self.spec();
                 spec.validate()?;
                 let store = ctx.store(0);
-                let enc = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone(), ctx.seed)?;
+                let enc = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone())?;
                 if let Some(p) = &self.pretrained {
                     let report = import_pretrained(&store, "encoder", &ctx.resolve(p))?;
                     eprintln!("{} pretrained {}: {report}", $reg, p.display());

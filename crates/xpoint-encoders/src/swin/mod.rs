@@ -21,14 +21,11 @@ mod config;
 mod fused;
 mod merge;
 
-use std::sync::Mutex;
-
 use candle_core::{DType, Tensor};
-use rand::rngs::StdRng;
-use rand::SeedableRng;
+
 use xpoint_core::{Error, Result};
 use xpoint_nn::traits::Encoder;
-use xpoint_nn::{layer_norm, ParamStore, Scope};
+use xpoint_nn::{layer_norm, Mode, ParamStore, Scope};
 
 pub use config::{
     import_pretrained, SwinEncoderConfig, SwinKeyLayout, SwinSpec, SwinV2EncoderConfig,
@@ -65,13 +62,12 @@ pub struct SwinEncoder {
     norm: (Tensor, Tensor),
     spec: SwinSpec,
     store: ParamStore,
-    rng: Mutex<StdRng>,
 }
 
 impl SwinEncoder {
     /// Creates the layers under `scope` (normally `store.scope("encoder")`); `store` is kept so
-    /// that [`SwinEncoder::params`] can reach the variables; `seed` drives stochastic depth.
-    pub fn new(spec: &SwinSpec, scope: &Scope, store: ParamStore, seed: u64) -> Result<Self> {
+    /// that [`SwinEncoder::params`] can reach the variables.
+    pub fn new(spec: &SwinSpec, scope: &Scope, store: ParamStore) -> Result<Self> {
         spec.validate()?;
         let n = spec.depths.len();
         let embed = PatchEmbed::new(
@@ -134,7 +130,6 @@ impl SwinEncoder {
             norm: norm_params(&scope.pp("norm"), spec.final_dim(), 1.0)?,
             spec: spec.clone(),
             store,
-            rng: Mutex::new(StdRng::seed_from_u64(seed ^ 0x5717_2111)),
         })
     }
 
@@ -149,12 +144,10 @@ impl SwinEncoder {
     }
 
     /// Runs the stem and the stages on prepared images `B×in_chans×H×W` (sizes multiples of
-    /// the patch), returning every stage's output.
-    pub fn forward_features(&self, images: &Tensor, train: bool) -> Result<SwinFeatures> {
-        let mut rng = self
-            .rng
-            .lock()
-            .map_err(|_| Error::msg("swin encoder: random state poisoned"))?;
+    /// the patch), returning every stage's output. Drop path draws from `mode`'s generator.
+    pub fn forward_features(&self, images: &Tensor, mode: Mode) -> Result<SwinFeatures> {
+        let train = mode.is_train();
+        let mut rng = mode.rng(0);
         let mut t = self.embed.forward(images)?;
         let patch_embed = t.clone();
         let mut layers = Vec::with_capacity(self.stages.len());
@@ -191,7 +184,7 @@ impl SwinEncoder {
 }
 
 impl Encoder for SwinEncoder {
-    fn forward_t(&self, images: &Tensor, train: bool) -> Result<Tensor> {
+    fn forward_t(&self, images: &Tensor, mode: Mode) -> Result<Tensor> {
         let bad = || Error::SizeMismatch {
             what: format!(
                 "swin encoder: needs B×{{1, {}}}×H×W f32 images with H, W positive multiples of \
@@ -214,7 +207,7 @@ impl Encoder for SwinEncoder {
             return Err(bad());
         };
         let x = pad_input(&x, self.pad_multiple())?;
-        let feats = self.forward_features(&x, train)?;
+        let feats = self.forward_features(&x, mode)?;
         let d = self.spec.downsample();
         unembed(&feats.norm, h / d * UNEMBED_BLOCK, w / d * UNEMBED_BLOCK)
     }

@@ -5,11 +5,9 @@
 //! Shapes: channel-last `B×h×w×C` in and out. Keys: `norm`, `op.*` (SS2D), `norm2`,
 //! `mlp.fc1`, `mlp.fc2`.
 
-use std::sync::Mutex;
-
 use candle_core::Tensor;
-use rand::rngs::StdRng;
-use xpoint_core::{Error, Result};
+use rand_chacha::ChaCha8Rng;
+use xpoint_core::Result;
 use xpoint_nn::{drop_path, gelu, layer_norm, Linear};
 
 use super::init::Names;
@@ -54,17 +52,13 @@ impl VssBlock {
         &self,
         x: &Tensor,
         train: bool,
-        rng: &Mutex<StdRng>,
+        rng: &mut ChaCha8Rng,
     ) -> Result<(Tensor, Tensor)> {
-        // The lock is held only while drawing, so forwards on other threads do not queue.
-        let dp = |t: &Tensor| -> Result<Tensor> {
+        let mut dp = |t: &Tensor| -> Result<Tensor> {
             if !train || self.drop_path == 0.0 {
                 return Ok(t.clone());
             }
-            let mut rng = rng
-                .lock()
-                .map_err(|_| Error::msg("vmamba: drop-path generator lock poisoned"))?;
-            drop_path(t, self.drop_path, train, &mut *rng)
+            drop_path(t, self.drop_path, train, rng)
         };
         let op = self
             .op

@@ -70,10 +70,11 @@ impl Names {
             for pair in u.chunks(2) {
                 let u1 = (1.0 - pair[0] as f64).max(1e-12);
                 let u2 = pair.get(1).copied().unwrap_or(0.25) as f64;
-                let r = (-2.0 * u1.ln()).sqrt() * std;
-                let t = 2.0 * std::f64::consts::PI * u2;
-                for z in [r * t.cos(), r * t.sin()].into_iter().take(pair.len()) {
-                    out.push(z.clamp(-2.0, 2.0) as f32);
+                for z in xpoint_kernels::box_muller(u1, u2)
+                    .into_iter()
+                    .take(pair.len())
+                {
+                    out.push((z * std).clamp(-2.0, 2.0) as f32);
                 }
             }
             out

@@ -21,11 +21,9 @@ pub mod scan;
 mod ss2d;
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 use candle_core::Tensor;
-use rand::rngs::StdRng;
-use rand::SeedableRng;
+
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
@@ -33,7 +31,7 @@ use xpoint_nn::checkpoint::{import_into, read_checkpoint, ImportReport, KeyRule,
 use xpoint_nn::registry::EncoderConfig;
 use xpoint_nn::traits::Encoder;
 use xpoint_nn::NetContext;
-use xpoint_nn::{depth_to_space_dcr, ParamStore};
+use xpoint_nn::{depth_to_space_dcr, Mode, ParamStore};
 
 pub use dwconv::depthwise_conv2d;
 
@@ -173,7 +171,7 @@ impl EncoderConfig for VmambaEncoderConfig {
     fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
         self.validate(ctx)?;
         let store = ctx.store(0);
-        let mut enc = VmambaEncoder::new(self, &store, "encoder", ctx.seed)?;
+        let mut enc = VmambaEncoder::new(self, &store, "encoder")?;
         if let Some(p) = &self.pretrained {
             let report = enc.import_pretrained(&ctx.resolve(p))?;
             eprintln!("vmamba pretrained {}: {report}", p.display());
@@ -204,7 +202,6 @@ pub struct VmambaEncoder {
     stages: Vec<Stage>,
     prefix: String,
     store: ParamStore,
-    rng: Mutex<StdRng>,
     out_channels: usize,
     stride: usize,
     multiple: usize,
@@ -213,13 +210,8 @@ pub struct VmambaEncoder {
 
 impl VmambaEncoder {
     /// Creates the variables under `prefix` (normally `encoder`) in `store`, initialised as the
-    /// reference's v0 (spec §4.4); `seed` drives drop path in training.
-    pub fn new(
-        cfg: &VmambaEncoderConfig,
-        store: &ParamStore,
-        prefix: &str,
-        seed: u64,
-    ) -> Result<Self> {
+    /// reference's v0 (spec §4.4).
+    pub fn new(cfg: &VmambaEncoderConfig, store: &ParamStore, prefix: &str) -> Result<Self> {
         cfg.validate(&BuildContext::default())?;
         let names = Names::new(store.clone(), prefix);
         let patch_embed = PatchEmbed::new(&names.pp("patch_embed"), 3, cfg.embed_dim)?;
@@ -260,7 +252,6 @@ impl VmambaEncoder {
             stages,
             prefix: prefix.to_string(),
             store: store.clone(),
-            rng: Mutex::new(StdRng::seed_from_u64(seed ^ 0x5eed_d0d0)),
             out_channels: cfg.last_dim() / 16,
             stride: 1 << (n - 1),
             multiple: 1 << (n + 1),
@@ -303,7 +294,7 @@ impl VmambaEncoder {
     pub fn forward_traced(
         &self,
         images: &Tensor,
-        train: bool,
+        mode: Mode,
     ) -> Result<(Tensor, Vec<(String, Tensor)>)> {
         let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
             what: format!(
@@ -327,11 +318,12 @@ impl VmambaEncoder {
             images.clone()
         };
         let mut acts = Vec::new();
+        let mut rng = mode.rng(0);
         let mut x = self.patch_embed.forward(&x)?;
         acts.push(("patch_embed".to_string(), x.clone()));
         for (i, stage) in self.stages.iter().enumerate() {
             for (j, block) in stage.blocks.iter().enumerate() {
-                let (y, op) = block.forward_t(&x, train, &self.rng)?;
+                let (y, op) = block.forward_t(&x, mode.is_train(), &mut rng)?;
                 acts.push((format!("layers.{i}.blocks.{j}.op"), op));
                 x = y;
             }
@@ -346,8 +338,8 @@ impl VmambaEncoder {
 }
 
 impl Encoder for VmambaEncoder {
-    fn forward_t(&self, images: &Tensor, train: bool) -> Result<Tensor> {
-        Ok(self.forward_traced(images, train)?.0)
+    fn forward_t(&self, images: &Tensor, mode: Mode) -> Result<Tensor> {
+        Ok(self.forward_traced(images, mode)?.0)
     }
 
     fn out_channels(&self) -> usize {

@@ -6,6 +6,7 @@
 
 use std::collections::HashMap;
 use std::path::PathBuf;
+use xpoint_nn::Mode;
 
 use candle_core::{Device, Tensor};
 use xpoint_core::registry::BuildContext;
@@ -75,7 +76,9 @@ fn eval_forward_matches_reference() {
     let (enc, _) = encoder(&dir);
     let io = load(dir.join("xpoint_cnn").join("io.safetensors"));
     for s in ["optical", "thermal"] {
-        let out = enc.forward_t(&io[&format!("input.{s}")], false).unwrap();
+        let out = enc
+            .forward_t(&io[&format!("input.{s}")], Mode::Eval)
+            .unwrap();
         let d = max_abs(&out, &io[&format!("{s}.encoder_output")]);
         println!("{s}: encoder output max |Δ| = {d:e}");
         assert!(d <= 1e-4, "{s}: {d}");
@@ -91,8 +94,8 @@ fn train_mode_running_statistics_match_reference() {
     };
     let (enc, store) = encoder(&dir);
     let io = load(dir.join("xpoint_cnn_train").join("io.safetensors"));
-    enc.forward_t(&io["input.optical"], true).unwrap();
-    enc.forward_t(&io["input.thermal"], true).unwrap();
+    enc.forward_t(&io["input.optical"], Mode::train(0)).unwrap();
+    enc.forward_t(&io["input.thermal"], Mode::train(0)).unwrap();
     let mut checked = 0;
     for name in store.names().unwrap() {
         if !(name.ends_with("running_mean") || name.ends_with("running_var")) {
@@ -122,11 +125,14 @@ fn config_validation_and_registry() {
     let enc = cfg.build(&ctx).unwrap();
     assert_eq!((enc.out_channels(), enc.stride()), (16, 2));
     let x = Tensor::zeros((1, 1, 8, 8), candle_core::DType::F32, &Device::Cpu).unwrap();
-    assert_eq!(enc.forward_t(&x, false).unwrap().dims(), &[1, 16, 4, 4]);
+    assert_eq!(
+        enc.forward_t(&x, Mode::Eval).unwrap().dims(),
+        &[1, 16, 4, 4]
+    );
     assert!(enc
         .forward_t(
             &Tensor::zeros((1, 1, 7, 8), candle_core::DType::F32, &Device::Cpu).unwrap(),
-            false
+            Mode::Eval
         )
         .is_err());
     assert!(

@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use xpoint_nn::Mode;
 
 use candle_core::{Device, Tensor};
 use xpoint_nn::testutil::max_abs;
@@ -25,8 +26,8 @@ pub fn errors(a: &Tensor, b: &Tensor) -> (f32, f32) {
 /// the gradient of every trainable variable of `store`, as plain vectors.
 pub fn training_steps(enc: &dyn Encoder, store: &ParamStore, x: &Tensor) -> Vec<Vec<f32>> {
     let mut out = Vec::new();
-    for _ in 0..2 {
-        let y = enc.forward_t(x, true).unwrap();
+    for step in 0..2 {
+        let y = enc.forward_t(x, Mode::train(step)).unwrap();
         let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
         out.push(y.flatten_all().unwrap().to_vec1::<f32>().unwrap());
         for (_, var) in store.trainable().unwrap() {

@@ -7,6 +7,7 @@
 
 use std::collections::HashMap;
 use std::path::PathBuf;
+use xpoint_nn::Mode;
 
 use candle_core::Tensor;
 use xpoint_core::registry::BuildContext;
@@ -52,7 +53,7 @@ fn spec(v2: bool, embed: usize, depths: &[usize], heads: &[usize], window: usize
 /// Builds at the root scope (fixture names) and sets every variable from `weights`.
 fn build(spec: &SwinSpec, weights: &HashMap<String, Tensor>) -> SwinEncoder {
     let store = ParamStore::new(0);
-    let enc = SwinEncoder::new(spec, &store.scope(""), store.clone(), 0).unwrap();
+    let enc = SwinEncoder::new(spec, &store.scope(""), store.clone()).unwrap();
     store.set_from(weights, "fixture").unwrap();
     enc
 }
@@ -66,13 +67,13 @@ fn swinv2_xpoint_output() {
     let io = load(&dir.join("io.safetensors"));
     let enc = build(&spec(true, 96, &[2, 2], &[3, 6, 12, 24], 8), &w);
     assert_eq!((enc.out_channels(), enc.stride()), (12, 2));
-    let y = enc.forward_t(&io["input"], false).unwrap();
+    let y = enc.forward_t(&io["input"], Mode::Eval).unwrap();
     check("swinv2_xpoint output", &y, &io["output"]);
     // Grey input is repeated to three channels, as the reference does.
     let grey = io["input"].narrow(1, 0, 1).unwrap();
     let rgb = grey.repeat((1, 3, 1, 1)).unwrap();
-    let a = enc.forward_t(&grey, false).unwrap();
-    let b = enc.forward_t(&rgb, false).unwrap();
+    let a = enc.forward_t(&grey, Mode::Eval).unwrap();
+    let b = enc.forward_t(&rgb, Mode::Eval).unwrap();
     assert_eq!(errors(&a, &b).0, 0.0);
 }
 
@@ -86,7 +87,7 @@ fn timm_parity(name: &str, v2: bool) {
     let mut s = spec(v2, 24, &[2, 2, 2, 2], &[1, 2, 4, 8], 4);
     s.key_layout = SwinKeyLayout::Timm;
     let enc = build(&s, &w);
-    let f = enc.forward_features(&io["input"], false).unwrap();
+    let f = enc.forward_features(&io["input"], Mode::Eval).unwrap();
     check(
         &format!("{name} act.patch_embed"),
         &f.patch_embed,
@@ -124,7 +125,7 @@ fn gradients_reach_everything(v2: bool) {
     let store = ParamStore::new(3);
     let mut s = spec(v2, 16, &[2, 2], &[1, 2], 4);
     s.drop_path_rate = 0.0;
-    let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 0).unwrap();
+    let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone()).unwrap();
     // Random values everywhere (v2's res-post-norm init zeroes the block norms, which would
     // block the attention gradients).
     let entries = store.trainable_shapes().unwrap();
@@ -133,7 +134,7 @@ fn gradients_reach_everything(v2: bool) {
         store.set(name, &r).unwrap();
     }
     let x = xpoint_nn::seeded_uniform(2, 0f32, 1., (2, 1, 32, 48)).unwrap();
-    let y = enc.forward_t(&x, true).unwrap();
+    let y = enc.forward_t(&x, Mode::train(0)).unwrap();
     assert_eq!(y.dims(), &[2, 2, 16, 24]);
     let proj = xpoint_nn::seeded_uniform(3, -1f32, 1., y.dims()).unwrap();
     let grads = (y * proj).unwrap().sum_all().unwrap().backward().unwrap();
@@ -157,7 +158,7 @@ fn training_steps_repeat_bit_for_bit_from_one_seed() {
         let store = ParamStore::new(4);
         // Drop path on; grids that are window multiples, so the whole-block op runs.
         let s = spec(true, 16, &[2, 2], &[2, 4], 4);
-        let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 4).unwrap();
+        let enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone()).unwrap();
         for (i, (name, dims)) in store.trainable_shapes().unwrap().iter().enumerate() {
             let r =
                 xpoint_nn::seeded_uniform(200 + i as u64, -0.5f32, 0.5, dims.as_slice()).unwrap();
@@ -186,7 +187,7 @@ fn pretrained_import_report_and_config_build() {
     let path = dir.join("weights.safetensors");
     let s = spec(true, 96, &[2, 2], &[3, 6, 12, 24], 8);
     let store = ParamStore::new(0);
-    let _enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone(), 0).unwrap();
+    let _enc = SwinEncoder::new(&s, &store.scope("encoder"), store.clone()).unwrap();
     let report = import_pretrained(&store, "encoder", &path).unwrap();
     eprintln!("{report}");
     assert!(report.missing.is_empty(), "{report}");
@@ -209,7 +210,7 @@ fn pretrained_import_report_and_config_build() {
     let cfg: Box<dyn EncoderConfig> = serde_yaml_ng::from_str(&yaml).unwrap();
     let enc = cfg.build(&BuildContext::default()).unwrap();
     let io = load(&dir.join("io.safetensors"));
-    let y = enc.forward_t(&io["input"], false).unwrap();
+    let y = enc.forward_t(&io["input"], Mode::Eval).unwrap();
     check("swin_v2 config build output", &y, &io["output"]);
     assert!(import_pretrained(&ParamStore::new(0), "encoder", &path).is_err());
 }
@@ -229,12 +230,20 @@ fn defaults_are_swinv2_t() {
         (48, 8, 3, 32)
     );
     let x = xpoint_nn::seeded_uniform(4, 0f32, 1., (1, 1, 64, 96)).unwrap();
-    assert_eq!(enc.forward_t(&x, false).unwrap().dims(), &[1, 48, 8, 12]);
-    assert!(enc.forward_t(&x.narrow(3, 0, 80).unwrap(), false).is_err());
+    assert_eq!(
+        enc.forward_t(&x, Mode::Eval).unwrap().dims(),
+        &[1, 48, 8, 12]
+    );
+    assert!(enc
+        .forward_t(&x.narrow(3, 0, 80).unwrap(), Mode::Eval)
+        .is_err());
     let bad: serde_yaml_ng::Result<Box<dyn EncoderConfig>> =
         serde_yaml_ng::from_str("type: swin\nwindow: 7\n");
     assert!(bad.is_err());
     let v1: Box<dyn EncoderConfig> = serde_yaml_ng::from_str("type: swin\n").unwrap();
     let enc = v1.build(&BuildContext::default()).unwrap();
-    assert_eq!(enc.forward_t(&x, false).unwrap().dims(), &[1, 48, 8, 12]);
+    assert_eq!(
+        enc.forward_t(&x, Mode::Eval).unwrap().dims(),
+        &[1, 48, 8, 12]
+    );
 }

@@ -6,6 +6,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use xpoint_nn::Mode;
 
 use candle_core::{DType, Device, Tensor};
 use xpoint_core::registry::BuildContext;
@@ -33,7 +34,7 @@ fn small_config() -> VmambaEncoderConfig {
 
 fn small_encoder(weights: &Path) -> VmambaEncoder {
     let store = ParamStore::new(0);
-    let enc = VmambaEncoder::new(&small_config(), &store, "encoder", 0).unwrap();
+    let enc = VmambaEncoder::new(&small_config(), &store, "encoder").unwrap();
     store.load_prefixed(weights, "encoder").unwrap_or_else(|_| {
         // The encoder fixture has unprefixed keys: load them under `encoder.`.
         let t: HashMap<String, Tensor> = load(weights)
@@ -46,7 +47,7 @@ fn small_encoder(weights: &Path) -> VmambaEncoder {
 }
 
 fn check_acts(enc: &VmambaEncoder, io: &HashMap<String, Tensor>, input: &str, act: &str) -> Tensor {
-    let (out, acts) = enc.forward_traced(&io[input], false).unwrap();
+    let (out, acts) = enc.forward_traced(&io[input], Mode::Eval).unwrap();
     for (name, t) in &acts {
         let Some(want) = io.get(&format!("{act}{name}")) else {
             continue;
@@ -102,7 +103,7 @@ fn whole_model_matches_reference_fixture() {
         let input = format!("input.{s}");
         check_acts(&enc, &io, &input, &format!("{s}.act.encoder."));
         let x = io[&input].repeat((1, 3, 1, 1)).unwrap();
-        let out = model.forward_t(&x, false).unwrap();
+        let out = model.forward_t(&x, Mode::Eval).unwrap();
         let prob = model.probabilities(&out.logits).unwrap();
         let want_prob = &io[&format!("{s}.prob")];
         for (name, got, want, tol) in [
@@ -136,9 +137,9 @@ fn every_variable_gets_a_gradient_in_training() {
         ..small_config()
     };
     let store = ParamStore::new(3);
-    let enc = VmambaEncoder::new(&cfg, &store, "encoder", 3).unwrap();
+    let enc = VmambaEncoder::new(&cfg, &store, "encoder").unwrap();
     let x = xpoint_nn::seeded_uniform(1, 0f32, 1f32, (2, 3, 64, 32)).unwrap();
-    let y = enc.forward_t(&x, true).unwrap();
+    let y = enc.forward_t(&x, Mode::train(0)).unwrap();
     assert_eq!(y.dims(), &[2, 8, 8, 4]);
     let w = xpoint_nn::seeded_uniform(2, -1f32, 1f32, y.shape()).unwrap();
     let loss = (y.sqr().unwrap() * w).unwrap().sum_all().unwrap();
@@ -159,7 +160,7 @@ fn training_steps_repeat_bit_for_bit_from_one_seed() {
     // Drop path on, batch large enough that the kernels split their work over threads.
     assert_repeats_bit_for_bit(|| {
         let store = ParamStore::new(5);
-        let enc = VmambaEncoder::new(&small_config(), &store, "encoder", 5).unwrap();
+        let enc = VmambaEncoder::new(&small_config(), &store, "encoder").unwrap();
         let x = xpoint_nn::seeded_uniform(3, 0f32, 1f32, (4, 3, 64, 64)).unwrap();
         training_steps(&enc, &store, &x)
     });
@@ -187,7 +188,7 @@ fn pretrained_import_reports_loaded_missing_and_unused() {
     candle_core::safetensors::save(&ckpt, &path).unwrap();
 
     let store = ParamStore::new(0);
-    let mut enc = VmambaEncoder::new(&small_config(), &store, "encoder", 0).unwrap();
+    let mut enc = VmambaEncoder::new(&small_config(), &store, "encoder").unwrap();
     let report = enc.import_pretrained(&path).unwrap();
     println!("{report}");
     assert_eq!(report.loaded.len(), 163);
@@ -223,9 +224,9 @@ fn config_validation_and_registry() {
     let enc = cfg.build(&ctx).unwrap();
     assert_eq!(enc.in_channels(), 3);
     let x = Tensor::zeros((1, 3, 32, 64), DType::F32, &Device::Cpu).unwrap();
-    assert_eq!(enc.forward_t(&x, false).unwrap().dims(), &[1, 8, 4, 8]);
+    assert_eq!(enc.forward_t(&x, Mode::Eval).unwrap().dims(), &[1, 8, 4, 8]);
     let bad = Tensor::zeros((1, 3, 48, 64), DType::F32, &Device::Cpu).unwrap();
-    assert!(enc.forward_t(&bad, false).is_err());
+    assert!(enc.forward_t(&bad, Mode::Eval).is_err());
     for bad in [
         "embed_dim: 7",
         "depths: [2]",

@@ -6,6 +6,7 @@ use candle_core::{DType, Device, Tensor};
 use xpoint_core::registry::{catalog, check_example, BuildContext};
 use xpoint_heads::{CostVolumeHeadConfig, DenseDescriptorHeadConfig};
 use xpoint_nn::registry::{DescriptorHeadConfig, HomographyHeadConfig, InterestPointHeadConfig};
+use xpoint_nn::Mode;
 
 fn ctx() -> BuildContext {
     BuildContext {
@@ -68,27 +69,32 @@ fn heads_take_sizes_from_the_context() {
     assert!(c.build(&BuildContext::default()).is_err());
     let head = c.build(&ctx()).unwrap();
     let f = xpoint_nn::seeded_uniform(1, 0f32, 1., (2, 16, 3, 4)).unwrap();
-    let logits = head.forward_t(&f, false).unwrap();
+    let logits = head.forward_t(&f, Mode::Eval).unwrap();
     assert_eq!(logits.dims(), &[2, 65, 3, 4]);
     assert_eq!(head.probabilities(&logits).unwrap().dims(), &[2, 24, 32]);
     let labels = Tensor::zeros((2, 24, 32), DType::F32, &Device::Cpu).unwrap();
     assert!(head
-        .loss(&logits, &labels, &labels.ones_like().unwrap())
+        .loss(&logits, &labels, &labels.ones_like().unwrap(), Mode::Eval)
         .is_ok());
     assert!(head
-        .loss(&logits, &labels.narrow(1, 0, 16).unwrap(), &labels)
+        .loss(
+            &logits,
+            &labels.narrow(1, 0, 16).unwrap(),
+            &labels,
+            Mode::Eval
+        )
         .is_err());
 
     let d: Box<dyn DescriptorHeadConfig> =
         serde_yaml_ng::from_str("type: dense\ndim: 32\nhidden: 8\n").unwrap();
     let dh = d.build(&ctx()).unwrap();
-    assert_eq!(dh.forward_t(&f, false).unwrap().dims(), &[2, 32, 3, 4]);
+    assert_eq!(dh.forward_t(&f, Mode::Eval).unwrap().dims(), &[2, 32, 3, 4]);
 
     let h: Box<dyn HomographyHeadConfig> =
         serde_yaml_ng::from_str("type: cost_volume\ncrop: [48, 64]\n").unwrap();
     let hh = h.build(&ctx()).unwrap();
     let f = xpoint_nn::seeded_uniform(2, 0f32, 1., (2, 16, 6, 8)).unwrap();
-    assert_eq!(hh.forward_t(&f, &f, false).unwrap().dims(), &[2, 8]);
+    assert_eq!(hh.forward_t(&f, &f, Mode::Eval).unwrap().dims(), &[2, 8]);
     let wrong = xpoint_nn::seeded_uniform(3, 0f32, 1., (2, 16, 8, 8)).unwrap();
-    assert!(hh.forward_t(&wrong, &wrong, false).is_err());
+    assert!(hh.forward_t(&wrong, &wrong, Mode::Eval).is_err());
 }

@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used)] // test helpers: a failure should stop the test
 
 use crate::common;
+use xpoint_nn::Mode;
 
 use candle_core::{Tensor, Var};
 use common::{load, max_abs, max_of, networks, scalar, Model};
@@ -20,9 +21,9 @@ fn eval_outputs_match_reference() {
     for s in ["optical", "thermal"] {
         let f = m
             .encoder
-            .forward_t(&io[&format!("input.{s}")], false)
+            .forward_t(&io[&format!("input.{s}")], Mode::Eval)
             .unwrap();
-        let logits = m.detector.forward_t(&f, false).unwrap();
+        let logits = m.detector.forward_t(&f, Mode::Eval).unwrap();
         let d = max_abs(&logits, &io[&format!("{s}.logits")]);
         println!("{s}: logits max |Δ| {d:e} (tol 1e-4)");
         assert!(d <= 1e-4, "{s} logits {d}");
@@ -35,7 +36,7 @@ fn eval_outputs_match_reference() {
         let d = max_abs(&prob, &io[&format!("{s}.prob")]);
         println!("{s}: prob max |Δ| {d:e} (tol 1e-6)");
         assert!(d <= 1e-6, "{s} prob {d}");
-        let desc = m.descriptor.forward_t(&f, false).unwrap();
+        let desc = m.descriptor.forward_t(&f, Mode::Eval).unwrap();
         let d = max_abs(&desc, &io[&format!("{s}.desc")]);
         println!("{s}: desc max |Δ| {d:e} (tol 1e-5)");
         assert!(d <= 1e-5, "{s} desc {d}");
@@ -56,21 +57,22 @@ fn train_losses(
         if manual {
             common::encoder_forward(&m.store, x, thermal)
         } else {
-            m.encoder.forward_t(x, true).unwrap()
+            m.encoder.forward_t(x, Mode::train(0)).unwrap()
         }
     };
     let fo = enc(&io["input.optical"], false);
-    let lo = m.detector.forward_t(&fo, true).unwrap();
-    let dsc_o = m.descriptor.forward_t(&fo, true).unwrap();
+    let lo = m.detector.forward_t(&fo, Mode::train(0)).unwrap();
+    let dsc_o = m.descriptor.forward_t(&fo, Mode::train(0)).unwrap();
     let ft = enc(&io["input.thermal"], true);
-    let lt = m.detector.forward_t(&ft, true).unwrap();
-    let dsc_t = m.descriptor.forward_t(&ft, true).unwrap();
+    let lt = m.detector.forward_t(&ft, Mode::train(0)).unwrap();
+    let dsc_t = m.descriptor.forward_t(&ft, Mode::train(0)).unwrap();
     let det_o = m
         .detector
         .loss(
             &lo,
             &io[&format!("{cfg}.optical.keypoints")],
             &io["optical.valid_mask"],
+            Mode::train(1),
         )
         .unwrap();
     let det_t = m
@@ -79,6 +81,7 @@ fn train_losses(
             &lt,
             &io[&format!("{cfg}.thermal.keypoints")],
             &io["thermal.valid_mask"],
+            Mode::train(2),
         )
         .unwrap();
     let desc = m
@@ -220,7 +223,6 @@ fn regnet_matches_reference() {
         8,
         &store.scope("hm_regressor"),
         store.clone(),
-        0,
     )
     .unwrap();
     store.load(&dir.join("weights.safetensors")).unwrap();
@@ -229,7 +231,7 @@ fn regnet_matches_reference() {
     let d = max_abs(&head.pooled(x1, x2, false).unwrap(), &io["act.pooled"]);
     println!("regnet pooled max |Δ| {d:e} (tol 1e-5)");
     assert!(d <= 1e-5);
-    let out = head.forward_t(x1, x2, false).unwrap();
+    let out = head.forward_t(x1, x2, Mode::Eval).unwrap();
     let d = max_abs(&out, &io["output"]);
     println!("regnet output max |Δ| {d:e} (tol 1e-5)");
     assert!(d <= 1e-5);
@@ -275,11 +277,11 @@ fn every_trainable_variable_gets_a_gradient() {
         ..Default::default()
     };
     let head =
-        CostVolumeHead::new(&cfg, 16, 8, &store.scope("hm_regressor"), store.clone(), 1).unwrap();
+        CostVolumeHead::new(&cfg, 16, 8, &store.scope("hm_regressor"), store.clone()).unwrap();
     let f1 =
         Var::from_tensor(&xpoint_nn::seeded_normal(1, 0f32, 1., (2, 16, 8, 10)).unwrap()).unwrap();
     let f2 = (f1.as_tensor() * 0.5).unwrap();
-    let pred = head.forward_t(f1.as_tensor(), &f2, true).unwrap();
+    let pred = head.forward_t(f1.as_tensor(), &f2, Mode::train(0)).unwrap();
     let target = Tensor::new(
         &[
             [1f32, 2., -3., 0., 4., 1., -1., 2.],
@@ -307,16 +309,16 @@ fn train_mode_outputs_match_reference() {
     for s in ["optical", "thermal"] {
         let f = m
             .encoder
-            .forward_t(&io[&format!("input.{s}")], true)
+            .forward_t(&io[&format!("input.{s}")], Mode::train(0))
             .unwrap();
         let d = max_abs(
-            &m.detector.forward_t(&f, true).unwrap(),
+            &m.detector.forward_t(&f, Mode::train(0)).unwrap(),
             &io[&format!("train.{s}.logits")],
         );
         println!("train {s}: logits max |Δ| {d:e}");
         assert!(d <= 1e-4);
         let d = max_abs(
-            &m.descriptor.forward_t(&f, true).unwrap(),
+            &m.descriptor.forward_t(&f, Mode::train(0)).unwrap(),
             &io[&format!("train.{s}.desc")],
         );
         println!("train {s}: desc max |Δ| {d:e}");

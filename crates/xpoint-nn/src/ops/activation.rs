@@ -352,7 +352,7 @@ mod tests {
 
     #[test]
     fn drop_path_and_dropout() {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut rng = rand_chacha::ChaCha12Rng::seed_from_u64(3);
         let x = Tensor::ones((64, 2, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
         let y = drop_path(&x, 0.5, true, &mut rng).unwrap();
         let per: Vec<f32> = y.sum((1, 2)).unwrap().to_vec1().unwrap();

@@ -53,7 +53,7 @@ pub use row_grads::{
 pub use shuffle::{depth_to_space, depth_to_space_dcr, space_to_depth, space_to_depth_dcr};
 pub use util::f32_slice;
 pub use xpoint_kernels::{
-    add_rows, exp_in_place, exp_shifted_sum, gelu_backward_in_place, gelu_in_place, gelu_of,
-    layer_norm_rows, layer_norm_rows_of, linear_rows, linear_rows_into, matmul_small,
+    add_rows, box_muller, exp_in_place, exp_shifted_sum, gelu_backward_in_place, gelu_in_place,
+    gelu_of, layer_norm_rows, layer_norm_rows_of, linear_rows, linear_rows_into, matmul_small,
     matmul_small_tn, par_concat, par_copy, par_copy_map, sigmoid_in_place, softplus_in_place,
 };

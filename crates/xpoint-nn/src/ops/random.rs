@@ -3,8 +3,8 @@
 //! from the thread's generator, which nothing can seed).
 
 use candle_core::{Device, Shape, Tensor};
-use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha12Rng;
 
 use crate::{Error, Result};
 
@@ -16,7 +16,7 @@ pub fn seeded_uniform(seed: u64, lo: f32, hi: f32, shape: impl Into<Shape>) -> R
         )));
     }
     let shape = shape.into();
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = ChaCha12Rng::seed_from_u64(seed);
     let data: Vec<f32> = (0..shape.elem_count())
         .map(|_| rng.random_range(lo..hi))
         .collect();
@@ -32,15 +32,13 @@ pub fn seeded_normal(seed: u64, mean: f32, std: f32, shape: impl Into<Shape>) ->
     }
     let shape = shape.into();
     let n = shape.elem_count();
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = ChaCha12Rng::seed_from_u64(seed);
     let mut data = Vec::with_capacity(n + 1);
     while data.len() < n {
         // 1 − u is in (0, 1], so the logarithm is finite.
         let u: f64 = 1.0 - rng.random::<f64>();
         let v: f64 = rng.random();
-        let r = (-2.0 * u.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * v).sin_cos();
-        for z in [r * c, r * s] {
+        for z in xpoint_kernels::box_muller(u, v) {
             data.push((f64::from(mean) + f64::from(std) * z) as f32);
         }
     }

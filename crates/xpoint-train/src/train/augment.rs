@@ -53,7 +53,7 @@ pub fn photometric(img: &mut Image, cfg: &PhotometricConfig, rng: &mut ChaCha8Rn
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.random_range(f64::EPSILON..1.0);
     let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    xpoint_nn::box_muller(u1, u2)[0]
 }
 
 /// Darkens or lightens blurred random ellipses: `img·(1 − t·mask)`.

@@ -18,6 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use xpoint_core::{Error, Result};
 use xpoint_model::{PairOutputs, XPointModel};
+use xpoint_nn::Mode;
 use xpoint_nn::{Adam, AdamConfig, LrSchedule};
 
 use super::checkpoint::{self, RngState, TrainState};
@@ -195,10 +196,13 @@ impl<'a> Trainer<'a> {
             for _ in 0..self.cfg.accumulate {
                 let names = self.next_names(&mut state);
                 let batch = self.batch(&names, &mut rng)?;
+                // The pass's randomness (drop path, dropout, hard assignment) comes from the
+                // checkpointed generator too, so a resumed run repeats this draw.
+                let pass = Mode::train(rng.random());
                 let out =
                     self.model
-                        .forward_pair(&batch.first.images, &batch.second.images, true)?;
-                let l = self.losses(&out, &batch)?;
+                        .forward_pair(&batch.first.images, &batch.second.images, pass)?;
+                let l = self.losses(&out, &batch, pass)?;
                 let g = (l.total / self.cfg.accumulate as f64)?.backward()?;
                 grads = Some(match grads {
                     None => g,
@@ -312,10 +316,16 @@ impl<'a> Trainer<'a> {
         collate(&samples)
     }
 
-    fn losses(&self, out: &PairOutputs, b: &Batch) -> Result<Losses> {
+    fn losses(&self, out: &PairOutputs, b: &Batch, pass: Mode) -> Result<Losses> {
         let ip = self.model.interest_point();
-        let d1 = ip.loss(&out.first.logits, &b.first.keypoints, &b.first.valid)?;
-        let d2 = ip.loss(&out.second.logits, &b.second.keypoints, &b.second.valid)?;
+        let (first, second) = (pass.derive(LOSS_FIRST), pass.derive(LOSS_SECOND));
+        let d1 = ip.loss(&out.first.logits, &b.first.keypoints, &b.first.valid, first)?;
+        let d2 = ip.loss(
+            &out.second.logits,
+            &b.second.keypoints,
+            &b.second.valid,
+            second,
+        )?;
         let desc = self.model.descriptor().loss(
             &out.first.descriptors,
             &out.second.descriptors,
@@ -350,10 +360,10 @@ impl<'a> Trainer<'a> {
         let (mut sum, mut hom, mut n) = ([0f64; 6], None::<f64>, 0usize);
         for names in self.val.chunks(self.cfg.batch_size) {
             let batch = self.batch(names, &mut rng)?;
-            let out = self
-                .model
-                .forward_pair(&batch.first.images, &batch.second.images, false)?;
-            let l = self.losses(&out, &batch)?;
+            let out =
+                self.model
+                    .forward_pair(&batch.first.images, &batch.second.images, Mode::Eval)?;
+            let l = self.losses(&out, &batch, Mode::Eval)?;
             let k = names.len() as f64;
             for (s, v) in sum.iter_mut().zip(l.parts) {
                 *s += v * k;
@@ -380,6 +390,10 @@ impl<'a> Trainer<'a> {
         Ok(acc)
     }
 }
+
+/// The detector losses' sub-passes of a training pass (hard assignment per image).
+const LOSS_FIRST: u64 = 11;
+const LOSS_SECOND: u64 = 12;
 
 /// A ChaCha stream of the run's seed (0: samples, 2: split, 3: validation, 2³² + e: the
 /// order of epoch e).

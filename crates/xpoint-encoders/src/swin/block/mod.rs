@@ -13,7 +13,7 @@
 use std::sync::Mutex;
 
 use candle_core::{DType, Device, Tensor};
-use rand::rngs::StdRng;
+use rand_chacha::ChaCha8Rng;
 use xpoint_core::Result;
 use xpoint_nn::{
     add_rows, drop_path, drop_path_scales, gelu, gelu_in_place, layer_norm, layer_norm_rows,
@@ -320,7 +320,7 @@ impl SwinBlock {
 
     /// The training path as one op ([`super::block_op`]), for f32 CPU grids that need no
     /// padding; stochastic depth draws its factors as [`drop_path`] does.
-    fn forward_op(&self, x: &Tensor, rng: &mut StdRng) -> Result<Tensor> {
+    fn forward_op(&self, x: &Tensor, rng: &mut ChaCha8Rng) -> Result<Tensor> {
         let (b, h, w, c) = x.dims4()?;
         let (ws, shift) = self.window_shift(h, w);
         let geometry = Geometry {
@@ -357,7 +357,7 @@ impl SwinBlock {
 
     /// Runs the block on `x` (`B×H×W×C`): grids that need no padding take the inference path
     /// or, in training on f32 CPU tensors, the one-op path; others the composed ops.
-    pub(crate) fn forward(&self, x: &Tensor, train: bool, rng: &mut StdRng) -> Result<Tensor> {
+    pub(crate) fn forward(&self, x: &Tensor, train: bool, rng: &mut ChaCha8Rng) -> Result<Tensor> {
         let (_, h, w, _) = x.dims4()?;
         let (ws, _) = self.window_shift(h, w);
         let plain = h % ws == 0 && w % ws == 0;
@@ -371,7 +371,7 @@ impl SwinBlock {
     }
 
     /// The block composed of differentiable ops (any grid, dtype and device).
-    fn forward_composed(&self, x: &Tensor, train: bool, rng: &mut StdRng) -> Result<Tensor> {
+    fn forward_composed(&self, x: &Tensor, train: bool, rng: &mut ChaCha8Rng) -> Result<Tensor> {
         let ln = |t: &Tensor, n: &(Tensor, Tensor)| layer_norm(t, &n.0, &n.1, LN_EPS);
         let x = if self.post_norm {
             let y = ln(&self.window_attention(x)?, &self.norm1)?;

@@ -129,7 +129,7 @@ fn fused_inference_matches_the_op_path() {
         for shifted in [false, true] {
             let (_, block) = random_block(3, v2, shifted, 0.8);
             let x = seeded_uniform(2, -1f32, 1., (2, 8, 12, 12)).unwrap();
-            let mut rng = StdRng::seed_from_u64(0);
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
             let op = block.forward_composed(&x, true, &mut rng).unwrap();
             let fused = block.forward(&x, false, &mut rng).unwrap();
             let d = (op - fused).unwrap().abs().unwrap().max_all().unwrap();
@@ -183,7 +183,7 @@ fn block_op_matches_the_composed_block_and_its_gradients() {
             .unwrap();
             let r = seeded_uniform(6, -1f32, 1., (4, 8, 12, 12)).unwrap();
             let run = |op: bool| {
-                let mut rng = StdRng::seed_from_u64(11);
+                let mut rng = ChaCha8Rng::seed_from_u64(11);
                 let y = if op {
                     block.forward_op(x.as_tensor(), &mut rng)
                 } else {

@@ -107,7 +107,6 @@ impl Model {
             8,
             &store.scope("detector_head_convolutions"),
             store.clone(),
-            0,
         )
         .unwrap();
         let descriptor = DenseDescriptorHead::new(

@@ -114,9 +114,9 @@ pub fn synthetic(
     (h, src, dst, inl)
 }
 
-/// A standard normal draw (Box–Muller), to avoid a rand_distr dependency.
+/// A standard normal draw.
 pub fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     let u: f64 = rng.random::<f64>().max(1e-300);
     let v: f64 = rng.random::<f64>();
-    (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    xpoint_kernels::box_muller(u, v)[0]
 }

@@ -14,8 +14,8 @@ use std::sync::{Arc, Mutex};
 
 use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
-use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha12Rng;
 
 use super::layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
 use crate::{Error, Result};
@@ -42,7 +42,7 @@ struct Inner {
     packs: HashMap<String, Var>,
     /// Parameters that live inside a pack.
     parts: HashMap<String, Part>,
-    rng: StdRng,
+    rng: ChaCha12Rng,
 }
 
 impl Inner {
@@ -134,7 +134,7 @@ impl ParamStore {
                 vars: HashMap::new(),
                 packs: HashMap::new(),
                 parts: HashMap::new(),
-                rng: StdRng::seed_from_u64(seed),
+                rng: ChaCha12Rng::seed_from_u64(seed),
             })),
         }
     }

@@ -1,6 +1,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
+use xpoint_nn::Mode;
 
 use crate::config::TrainConfig;
 use xpoint_core::{BuildContext, Image};
@@ -21,8 +22,28 @@ heads:
   descriptor: { type: dense, hidden: 16, dim: 16 }
 ";
 
+/// A small model with every stochastic part: SwinV2 with drop path, the hard label assignment
+/// and the homography head's dropout.
+const STOCHASTIC: &str = "
+encoder:
+  type: swin_v2
+  embed_dim: 16
+  depths: [2, 2]
+  num_heads: [2, 4]
+  window_size: 4
+  drop_path_rate: 0.3
+heads:
+  interest_point: { type: cell65, hidden: 16, assignment: hard }
+  descriptor: { type: dense, hidden: 16, dim: 16 }
+  homography: { type: cost_volume, channels: [8, 8], hidden: 16, dropout: 0.5, crop: [64, 64] }
+";
+
 fn model(seed: u64) -> XPointModel {
-    let cfg: ModelConfig = serde_yaml_ng::from_str(TINY).unwrap();
+    model_of(TINY, seed)
+}
+
+fn model_of(yaml: &str, seed: u64) -> XPointModel {
+    let cfg: ModelConfig = serde_yaml_ng::from_str(yaml).unwrap();
     let ctx = BuildContext {
         seed,
         ..Default::default()
@@ -158,21 +179,64 @@ fn an_interrupt_checkpoints_and_stops_before_the_next_step() {
 
 #[test]
 fn resuming_gives_the_same_steps_as_an_uninterrupted_run() {
+    resume_matches_an_uninterrupted_run(TINY, 4, 2);
+}
+
+/// Stopped after 3 of 6 steps and resumed, a model with drop path, dropout and hard
+/// assignment ends with the uninterrupted run's weights, bit for bit.
+#[test]
+fn resuming_a_stochastic_model_is_exact() {
+    resume_matches_an_uninterrupted_run(STOCHASTIC, 6, 3);
+}
+
+/// The stochastic parts draw from the pass's seed and nothing else: one seed repeats a train
+/// pass exactly, another gives other outputs.
+#[test]
+fn a_train_pass_is_a_function_of_its_seed() {
+    let m = model_of(STOCHASTIC, 1);
+    // Random values everywhere: SwinV2's initial block norms are zero, which would hide the
+    // drop path.
+    for (i, (name, dims)) in m.store().trainable_shapes().unwrap().iter().enumerate() {
+        let r = xpoint_nn::seeded_uniform(100 + i as u64, -0.5f32, 0.5, dims.as_slice()).unwrap();
+        m.store().set(name, &r).unwrap();
+    }
+    let x = xpoint_nn::seeded_uniform(4, 0f32, 1., (2, 1, 64, 64)).unwrap();
+    let y = xpoint_nn::seeded_uniform(5, 0f32, 1., (2, 1, 64, 64)).unwrap();
+    let pass = |seed| {
+        let out = m.forward_pair(&x, &y, Mode::train(seed)).unwrap();
+        let h = out.homography.unwrap();
+        [out.first.features, out.second.logits, h]
+            .iter()
+            .map(|t| t.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+            .collect::<Vec<_>>()
+    };
+    let (a, b, c) = (pass(1), pass(1), pass(2));
+    assert_eq!(a, b);
+    for (i, (a, c)) in a.iter().zip(&c).enumerate() {
+        assert!(a != c, "output {i} does not depend on the pass's seed");
+    }
+}
+
+fn resume_matches_an_uninterrupted_run(yaml: &str, total: usize, stop: usize) {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    let whole = model(1);
-    run(&whole, &tiny_cfg(4), &a, false);
-    let first = model(1);
-    let s = run(&first, &tiny_cfg(2), &b, false);
-    assert_eq!(s.steps, 2);
+    let cfg = |steps| TrainConfig {
+        checkpoint_every: 1,
+        ..tiny_cfg(steps)
+    };
+    let whole = model_of(yaml, 1);
+    run(&whole, &cfg(total), &a, false);
+    let first = model_of(yaml, 1);
+    let s = run(&first, &cfg(stop), &b, false);
+    assert_eq!(s.steps, stop);
     // A fresh process: a differently initialised model, restored from the checkpoint.
-    let resumed = model(99);
-    let s = run(&resumed, &tiny_cfg(4), &b, true);
-    assert_eq!((s.resumed_from, s.steps), (2, 4));
+    let resumed = model_of(yaml, 99);
+    let s = run(&resumed, &cfg(total), &b, true);
+    assert_eq!((s.resumed_from, s.steps), (stop, total));
     assert_eq!(
         weights(&whole),
         weights(&resumed),
-        "weights after step 4 differ"
+        "weights at the end of the resumed run differ"
     );
     let log = |p: &Path| std::fs::read_to_string(p.join("metrics.jsonl")).unwrap();
     let strip = |t: String| -> Vec<(usize, f64)> {
@@ -197,9 +261,14 @@ fn every_trainable_parameter_gets_a_gradient() {
     let t = Trainer::new(&m, &tiny_cfg(1), &data, &labels).unwrap();
     let batch = t.batch(&names, &mut stream(0, 0)).unwrap();
     let out = m
-        .forward_pair(&batch.first.images, &batch.second.images, true)
+        .forward_pair(&batch.first.images, &batch.second.images, Mode::train(0))
         .unwrap();
-    let g = t.losses(&out, &batch).unwrap().total.backward().unwrap();
+    let g = t
+        .losses(&out, &batch, Mode::train(0))
+        .unwrap()
+        .total
+        .backward()
+        .unwrap();
     for (n, v) in t.names.iter().zip(&t.vars) {
         let grad = g
             .get(v.as_tensor())
