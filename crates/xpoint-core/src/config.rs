@@ -94,13 +94,14 @@ pub mod defaults {
 }
 
 /// Parses YAML `text` (standing for `file` in errors) into `T` after overlaying it on
-/// `defaults` with `merge`; errors name the file and the key path, and list the registered
-/// choices for an unknown component `type`.
+/// `defaults` with `merge`; errors name the file and the key path, and an unknown component
+/// `type` at one of `slots` lists the registered choices.
 pub fn parse_document<T: DeserializeOwned>(
     text: &str,
     file: &Path,
     defaults: &str,
     merge: impl FnOnce(Value, serde_yaml_ng::Mapping) -> Value,
+    slots: &[(&str, ComponentKind)],
 ) -> Result<T> {
     let cfg_err = |key: String, reason: String| Error::Config {
         file: file.to_path_buf(),
@@ -121,11 +122,11 @@ pub fn parse_document<T: DeserializeOwned>(
     let defaults: Value = serde_yaml_ng::from_str(defaults)
         .map_err(|e| cfg_err(String::new(), format!("embedded defaults: {e}")))?;
     let merged = merge(defaults, user);
+    check_component_types(&merged, file, slots)?;
     serde_path_to_error::deserialize::<_, T>(merged).map_err(|e| {
         let key = e.path().to_string();
         let key = if key == "." { String::new() } else { key };
-        let reason = explain(&key, &e.inner().to_string());
-        cfg_err(key, reason)
+        cfg_err(key, e.inner().to_string())
     })
 }
 
@@ -167,38 +168,36 @@ pub fn in_file(e: Error, file: &Path) -> Error {
     }
 }
 
-/// Which slot a key path names, for listing the valid choices of an unknown `type`.
-fn slot_of(key: &str) -> Option<ComponentKind> {
-    let last = key.rsplit('.').next().unwrap_or(key);
-    Some(match last {
-        "detector" => ComponentKind::Detector,
-        "acceptance" => ComponentKind::Acceptance,
-        "encoder" => ComponentKind::Encoder,
-        "interest_point" => ComponentKind::InterestPointHead,
-        "descriptor" => ComponentKind::DescriptorHead,
-        "homography" if key.contains("heads") => ComponentKind::HomographyHead,
-        "matcher" => ComponentKind::Matcher,
-        "rejector" => ComponentKind::Rejector,
-        _ => return None,
-    })
-}
-
-fn explain(key: &str, inner: &str) -> String {
-    let unknown_type = inner.contains("unknown variant")
-        || inner.contains("missing field `type`")
-        || inner.contains("tag");
-    match slot_of(key) {
-        Some(kind) if unknown_type => {
-            let choices = names(kind);
-            let list = if choices.is_empty() {
-                "none are linked into this build".to_string()
-            } else {
-                choices.join(", ")
-            };
-            format!("{inner}; valid {} types: {list}", kind.label())
+/// Checks the `type` of every component slot in `doc` against the registry, so that an
+/// unknown or missing type is an error of its own kind ([`Error::UnknownComponent`]) naming
+/// the key and the valid choices. `slots` are dotted key paths with their slot; absent or null
+/// slots are skipped, other shapes are left to the typed parse.
+pub fn check_component_types(
+    doc: &Value,
+    file: &Path,
+    slots: &[(&str, ComponentKind)],
+) -> Result<()> {
+    for &(key, kind) in slots {
+        let Some(Value::Mapping(slot)) = key.split('.').try_fold(doc, |v, k| v.get(k)) else {
+            continue;
+        };
+        let name = match slot.get("type") {
+            Some(Value::String(t)) => t.clone(),
+            Some(other) => format!("{other:?}"),
+            None => String::new(),
+        };
+        let choices = names(kind);
+        if name.is_empty() || !choices.contains(&name.as_str()) {
+            return Err(Error::UnknownComponent {
+                file: file.to_path_buf(),
+                key: key.to_string(),
+                kind: kind.label().to_string(),
+                name,
+                choices: choices.iter().map(|c| c.to_string()).collect(),
+            });
         }
-        _ => inner.to_string(),
     }
+    Ok(())
 }
 
 /// Overlays `user` on `default`: mappings merge key by key, anything else is replaced. A
@@ -253,7 +252,7 @@ mod tests {
 
     #[test]
     fn non_mapping_document_is_rejected() {
-        let e = parse_document::<Value>("- a\n- b\n", Path::new("list.yaml"), "", |d, _| d)
+        let e = parse_document::<Value>("- a\n- b\n", Path::new("list.yaml"), "", |d, _| d, &[])
             .unwrap_err()
             .to_string();
         assert!(e.contains("list.yaml") && e.contains("mapping"), "{e}");

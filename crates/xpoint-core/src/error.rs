@@ -93,9 +93,45 @@ pub enum Error {
         /// The component's own error.
         source: Box<dyn std::error::Error + Send + Sync>,
     },
+    /// A config names a component `type` (or none) that no linked crate registers.
+    #[error(
+        "config {}{}: {}; valid {kind} types: {}",
+        file.display(),
+        fmt_key(key),
+        fmt_unknown(kind, name),
+        fmt_choices(choices)
+    )]
+    UnknownComponent {
+        /// The config file.
+        file: PathBuf,
+        /// Dotted key path of the slot.
+        key: String,
+        /// The slot's label (`matcher`, `encoder`, …).
+        kind: String,
+        /// The name given (empty when the mapping has no `type`).
+        name: String,
+        /// The registered names for the slot.
+        choices: Vec<String>,
+    },
     /// Anything else, with a message that names what failed.
     #[error("{0}")]
     Msg(String),
+}
+
+fn fmt_unknown(kind: &str, name: &str) -> String {
+    if name.is_empty() {
+        format!("the {kind} has no `type`")
+    } else {
+        format!("unknown {kind} type `{name}`")
+    }
+}
+
+fn fmt_choices(choices: &[String]) -> String {
+    if choices.is_empty() {
+        "none are linked into this build".to_string()
+    } else {
+        choices.join(", ")
+    }
 }
 
 fn fmt_key(key: &str) -> String {

@@ -26,7 +26,7 @@ pub use homography::{image_corners, Homography};
 pub use image::Image;
 pub use pipeline::{Pipeline, Registration, Timings};
 pub use registry::{BuildContext, ComponentInfo, ComponentKind};
-pub use traits::{BaseDetector, Estimate, KeypointAcceptance, Matcher, OutlierRejector};
+pub use traits::{Acceptance, Detector, Estimate, Matcher, Rejector};
 pub use types::{Descriptors, Features, Keypoint, Match, Matches, Point};
 
 #[doc(hidden)]

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::InferConfig;
 use crate::registry::BuildContext;
-use crate::traits::{BaseDetector, Estimate, Matcher, OutlierRejector};
+use crate::traits::{Detector, Estimate, Matcher, Rejector};
 use crate::{Error, Features, Homography, Image, Matches, Result};
 
 /// Fewest inliers for an estimate to count as a registration. A model resting on its minimal
@@ -19,11 +19,11 @@ pub const DEFAULT_MIN_INLIERS: usize = 8;
 #[derive(Debug)]
 pub struct Pipeline {
     /// Keypoints and descriptors for each image.
-    pub detector: Box<dyn BaseDetector>,
+    pub detector: Box<dyn Detector>,
     /// Descriptor matching.
     pub matcher: Box<dyn Matcher>,
     /// Robust homography estimation.
-    pub rejector: Box<dyn OutlierRejector>,
+    pub rejector: Box<dyn Rejector>,
     /// Fewest inliers for a homography to be reported.
     pub min_inliers: usize,
 }
@@ -64,9 +64,9 @@ impl Registration {
 impl Pipeline {
     /// Composes a pipeline from built components (library use, no YAML).
     pub fn new(
-        detector: Box<dyn BaseDetector>,
+        detector: Box<dyn Detector>,
         matcher: Box<dyn Matcher>,
-        rejector: Box<dyn OutlierRejector>,
+        rejector: Box<dyn Rejector>,
     ) -> Self {
         Pipeline {
             detector,
@@ -86,18 +86,18 @@ impl Pipeline {
     /// `infer.detector` names, or a learned one).
     pub fn from_infer(
         infer: &InferConfig,
-        detector: Box<dyn BaseDetector>,
+        detector: Box<dyn Detector>,
         ctx: &BuildContext,
     ) -> Result<Self> {
         let pipeline = Pipeline::new(
             detector,
-            infer.matcher.build(ctx)?,
-            infer.rejector.build(ctx)?,
+            infer.matcher.checked_build(ctx)?,
+            infer.rejector.checked_build(ctx)?,
         );
         Ok(pipeline.with_min_inliers(infer.min_inliers))
     }
 
-    /// Detects keypoints in both images (through the detector's [`BaseDetector::detect_pair`]).
+    /// Detects keypoints in both images (through the detector's [`Detector::detect_pair`]).
     pub fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
         // Size-dependent state is built before the two detections race to build it twice.
         self.detector.prepare(first.width(), first.height())?;
@@ -177,7 +177,7 @@ mod tests {
 
     #[derive(Debug)]
     struct Grid;
-    impl BaseDetector for Grid {
+    impl Detector for Grid {
         fn detect(&self, _image: &Image) -> Result<Features> {
             let kps = (0..10)
                 .map(|i| Keypoint::new(i as f32 * 3.0, (i % 3) as f32 * 5.0, 1.0))
@@ -205,7 +205,7 @@ mod tests {
     /// Claims the identity with the first `n` correspondences as inliers.
     #[derive(Debug)]
     struct Claims(usize);
-    impl OutlierRejector for Claims {
+    impl Rejector for Claims {
         fn estimate(&self, src: &[Point], _dst: &[Point]) -> Result<Estimate> {
             let inliers = (0..src.len()).map(|i| i < self.0).collect();
             Ok(Estimate {

@@ -1,8 +1,8 @@
 //! The component registry: one typetag config trait per slot, and an `inventory` catalog entry
 //! per component so that `xpoint list` can describe everything that is linked in.
 //!
-//! A third-party crate adds a component by implementing the slot's config trait with
-//! `#[typetag::serde(name = "...")]` and calling [`crate::register_component!`]; nothing in
+//! A third-party crate adds a component by implementing the slot's config trait inside
+//! [`crate::component!`], which names it once for both; nothing in
 //! xpoint needs to change.
 
 use std::any::{Any, TypeId};
@@ -11,7 +11,7 @@ use std::fmt::Debug;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use crate::traits::{BaseDetector, KeypointAcceptance, Matcher, OutlierRejector};
+use crate::traits::{Acceptance, Detector, Matcher, Rejector};
 use crate::{Error, Result};
 
 /// What `validate` and `build` may consult: where relative paths resolve, and sizes that one
@@ -86,11 +86,20 @@ macro_rules! slot_config {
         pub trait $name: ::std::fmt::Debug + Send + Sync {
             /// Cheap checks of the values (no I/O, no weights).
             fn validate(&self, ctx: &$crate::registry::BuildContext) -> $crate::Result<()>;
-            /// Builds the runtime component (may load weights).
+            /// Builds the runtime component (may load weights). The framework calls
+            /// [`validate`](Self::validate) first (see `checked_build`).
             fn build(
                 &self,
                 ctx: &$crate::registry::BuildContext,
             ) -> $crate::Result<Box<dyn $runtime>>;
+            /// Validates, then builds: how the framework builds every component.
+            fn checked_build(
+                &self,
+                ctx: &$crate::registry::BuildContext,
+            ) -> $crate::Result<Box<dyn $runtime>> {
+                self.validate(ctx)?;
+                self.build(ctx)
+            }
         }
 
         impl $crate::registry::Slot for dyn $name {
@@ -103,28 +112,28 @@ macro_rules! slot_config {
 }
 
 slot_config!(
-    /// Config of a [`BaseDetector`] (`labels.detector`, `infer.detector`).
-    DetectorConfig => BaseDetector, Detector
+    /// Config of a [`Detector`] (`labels.detector`, `infer.detector`).
+    DetectorConfig => Detector, Detector
 );
 slot_config!(
-    /// Config of a [`KeypointAcceptance`] rule (`labels.acceptance`).
-    AcceptanceConfig => KeypointAcceptance, Acceptance
+    /// Config of a [`Acceptance`] rule (`labels.acceptance`).
+    AcceptanceConfig => Acceptance, Acceptance
 );
 slot_config!(
     /// Config of a [`Matcher`] (`infer.matcher`).
     MatcherConfig => Matcher, Matcher
 );
 slot_config!(
-    /// Config of an [`OutlierRejector`] (`infer.rejector`).
-    RejectorConfig => OutlierRejector, Rejector
+    /// Config of an [`Rejector`] (`infer.rejector`).
+    RejectorConfig => Rejector, Rejector
 );
 
 /// The slot a component fills.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum ComponentKind {
-    /// A [`BaseDetector`].
+    /// A [`Detector`].
     Detector,
-    /// A [`KeypointAcceptance`] rule.
+    /// A [`Acceptance`] rule.
     Acceptance,
     /// An encoder (`xpoint-nn`).
     Encoder,
@@ -136,7 +145,7 @@ pub enum ComponentKind {
     HomographyHead,
     /// A [`Matcher`].
     Matcher,
-    /// An [`OutlierRejector`].
+    /// An [`Rejector`].
     Rejector,
 }
 
@@ -184,6 +193,37 @@ pub struct ComponentInfo {
 }
 
 inventory::collect!(ComponentInfo);
+
+/// Implements a slot's config trait for a component and registers it, with its name written
+/// once: the name serves as the typetag name (the YAML `type`) and the catalog entry's name.
+///
+/// ```ignore
+/// xpoint_core::component! {
+///     name: "mnn",
+///     summary: "mutual nearest neighbours",
+///     example: "type: mnn\nmetric: l2\n",
+///     impl MatcherConfig for MnnConfig {
+///         fn validate(&self, ctx: &BuildContext) -> Result<()> { Ok(()) }
+///         fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Matcher>> { todo!() }
+///     }
+/// }
+/// ```
+#[macro_export]
+macro_rules! component {
+    (
+        name: $name:literal,
+        summary: $summary:expr,
+        example: $example:expr,
+        impl $slot:ident for $ty:ty { $($body:tt)* }
+    ) => {
+        #[typetag::serde(name = $name)]
+        impl $slot for $ty {
+            $($body)*
+        }
+
+        $crate::register_component!(dyn $slot, $name, $summary, $example);
+    };
+}
 
 /// Registers a component in the catalog, under the slot of its config trait object.
 ///
@@ -267,4 +307,48 @@ where
         )));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A matcher whose values are always invalid, and whose `build` must not run.
+    #[derive(Debug, serde::Serialize, serde::Deserialize)]
+    struct Refuses;
+
+    #[typetag::serde(name = "refuses_in_test")]
+    impl MatcherConfig for Refuses {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            Err(Error::invalid("ratio", 7, "in (0, 1]"))
+        }
+
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Matcher>> {
+            panic!("build ran before validate")
+        }
+    }
+
+    #[test]
+    fn the_framework_validates_before_it_builds() {
+        let e = Refuses.checked_build(&BuildContext::default()).unwrap_err();
+        assert!(
+            matches!(e, Error::InvalidValue { ref key, .. } if key == "ratio"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn extensions_hold_one_value_per_type() {
+        let mut ctx = BuildContext::default();
+        assert_eq!(ctx.extensions.get::<u32>(), None);
+        ctx.extensions.insert(3u32);
+        ctx.extensions.insert(4u32);
+        ctx.extensions.insert(String::from("x"));
+        let copy = ctx.clone();
+        assert_eq!(copy.extensions.get::<u32>(), Some(&4));
+        assert_eq!(
+            copy.extensions.get::<String>().map(String::as_str),
+            Some("x")
+        );
+    }
 }

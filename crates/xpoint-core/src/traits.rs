@@ -6,7 +6,7 @@
 use crate::{Features, Homography, Image, Matches, Point, Result};
 
 /// A classical keypoint detector (SURF, RIFT2, …): pseudo-label source and a pipeline on its own.
-pub trait BaseDetector: Send + Sync + std::fmt::Debug {
+pub trait Detector: Send + Sync + std::fmt::Debug {
     /// Detects keypoints (with scores, and descriptors where the detector describes).
     fn detect(&self, image: &Image) -> Result<Features>;
 
@@ -67,8 +67,8 @@ pub enum Combined {
 }
 
 /// How detections of the two spectra are accepted as pseudo labels (the ablation varies this).
-pub trait KeypointAcceptance: Send + Sync + std::fmt::Debug {
-    /// The frame in which [`KeypointAcceptance::combine`] runs.
+pub trait Acceptance: Send + Sync + std::fmt::Debug {
+    /// The frame in which [`Acceptance::combine`] runs.
     fn frame(&self) -> CombineFrame;
     /// Combines one view's maps of the two spectra.
     fn combine(&self, first: &ProbMap, second: &ProbMap) -> Result<Combined>;
@@ -113,7 +113,7 @@ impl Estimate {
 }
 
 /// Robustly estimates a homography from putative correspondences `src[i] ↔ dst[i]`.
-pub trait OutlierRejector: Send + Sync + std::fmt::Debug {
+pub trait Rejector: Send + Sync + std::fmt::Debug {
     /// Estimates `src → dst`; inputs of different lengths or non-finite points are errors.
     fn estimate(&self, src: &[Point], dst: &[Point]) -> Result<Estimate>;
 }

@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use xpoint_core::{BaseDetector, Image};
+use xpoint_core::{Detector, Image};
 use xpoint_detectors::rift2::phase_congruency::build_filter_bank;
 use xpoint_detectors::rift2::{compute_maps, Rift2Config, Rift2Detector};
 

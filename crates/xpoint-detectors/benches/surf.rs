@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use xpoint_core::{BaseDetector, Image};
+use xpoint_core::{Detector, Image};
 use xpoint_detectors::surf::{SurfConfig, SurfDetector};
 
 fn bench(c: &mut Criterion) {

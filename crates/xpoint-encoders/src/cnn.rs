@@ -50,41 +50,38 @@ impl Default for CnnEncoderConfig {
     }
 }
 
-#[typetag::serde(name = "cnn")]
-impl EncoderConfig for CnnEncoderConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        if self.channels.len() < 2 || self.channels.len() > 8 {
-            return Err(Error::invalid(
-                "channels",
-                format!("{:?}", self.channels),
-                "need between 2 and 8 entries (input channels, then one per stage)",
-            ));
+xpoint_core::component! {
+    name: "cnn",
+    summary: "MultiPoint/SuperPoint VGG encoder, stride 8 (spec §4.2)",
+    example: "type: cnn\nchannels: [1, 64, 64, 128, 128]\nreflection_pad: true\n",
+    impl EncoderConfig for CnnEncoderConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            if self.channels.len() < 2 || self.channels.len() > 8 {
+                return Err(Error::invalid(
+                    "channels",
+                    format!("{:?}", self.channels),
+                    "need between 2 and 8 entries (input channels, then one per stage)",
+                ));
+            }
+            if self.channels.contains(&0) {
+                return Err(Error::invalid(
+                    "channels",
+                    format!("{:?}", self.channels),
+                    "every entry must be positive",
+                ));
+            }
+            Ok(())
         }
-        if self.channels.contains(&0) {
-            return Err(Error::invalid(
-                "channels",
-                format!("{:?}", self.channels),
-                "every entry must be positive",
-            ));
-        }
-        Ok(())
-    }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
-        self.validate(ctx)?;
-        let store = ctx.store(0);
-        let enc = CnnEncoder::new(self, &store.scope("encoder"), store.clone())?;
-        ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
-        Ok(Box::new(enc))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
+            self.validate(ctx)?;
+            let store = ctx.store(0);
+            let enc = CnnEncoder::new(self, &store.scope("encoder"), store.clone())?;
+            ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
+            Ok(Box::new(enc))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn EncoderConfig,
-    "cnn",
-    "MultiPoint/SuperPoint VGG encoder, stride 8 (spec §4.2)",
-    "type: cnn\nchannels: [1, 64, 64, 128, 128]\nreflection_pad: true\n"
-);
 
 /// One `pad → conv → ReLU/BN` unit.
 #[derive(Debug)]

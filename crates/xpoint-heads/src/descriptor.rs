@@ -74,54 +74,51 @@ impl Default for DenseDescriptorHeadConfig {
     }
 }
 
-#[typetag::serde(name = "dense")]
-impl DescriptorHeadConfig for DenseDescriptorHeadConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        if self.dim == 0 {
-            return Err(Error::invalid("dim", self.dim, "must be positive"));
-        }
-        if self.hidden == 0 {
-            return Err(Error::invalid("hidden", self.hidden, "must be positive"));
-        }
-        for (key, v) in [
-            ("lambda_d", self.lambda_d),
-            ("positive_margin", self.positive_margin),
-            ("negative_margin", self.negative_margin),
-            ("threshold", self.threshold),
-        ] {
-            if !v.is_finite() || v < 0.0 {
-                return Err(Error::invalid(key, v, "must be finite and >= 0"));
+xpoint_core::component! {
+    name: "dense",
+    summary: "SuperPoint dense descriptor head (L2-normalised), hinge loss λ_d 250, margins 1 / 0.2 (spec §4.5, §5.2)",
+    example: "type: dense\ndim: 256\nthreshold: 4.0\n",
+    impl DescriptorHeadConfig for DenseDescriptorHeadConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            if self.dim == 0 {
+                return Err(Error::invalid("dim", self.dim, "must be positive"));
             }
+            if self.hidden == 0 {
+                return Err(Error::invalid("hidden", self.hidden, "must be positive"));
+            }
+            for (key, v) in [
+                ("lambda_d", self.lambda_d),
+                ("positive_margin", self.positive_margin),
+                ("negative_margin", self.negative_margin),
+                ("threshold", self.threshold),
+            ] {
+                if !v.is_finite() || v < 0.0 {
+                    return Err(Error::invalid(key, v, "must be finite and >= 0"));
+                }
+            }
+            Ok(())
         }
-        Ok(())
-    }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn DescriptorHead>> {
-        self.validate(ctx)?;
-        let (c, s) = crate::encoder_dims(ctx, "dense")?;
-        let store = ctx.store(2);
-        let head = DenseDescriptorHead::new(
-            self,
-            c,
-            s,
-            &store.scope("descriptor_head_convolutions"),
-            store.clone(),
-        )?;
-        ctx.load_component_weights(
-            &store,
-            "descriptor_head_convolutions",
-            self.weights.as_deref(),
-        )?;
-        Ok(Box::new(head))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn DescriptorHead>> {
+            self.validate(ctx)?;
+            let (c, s) = crate::encoder_dims(ctx, "dense")?;
+            let store = ctx.store(2);
+            let head = DenseDescriptorHead::new(
+                self,
+                c,
+                s,
+                &store.scope("descriptor_head_convolutions"),
+                store.clone(),
+            )?;
+            ctx.load_component_weights(
+                &store,
+                "descriptor_head_convolutions",
+                self.weights.as_deref(),
+            )?;
+            Ok(Box::new(head))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn DescriptorHeadConfig,
-    "dense",
-    "SuperPoint dense descriptor head (L2-normalised), hinge loss λ_d 250, margins 1 / 0.2 (spec §4.5, §5.2)",
-    "type: dense\ndim: 256\nthreshold: 4.0\n"
-);
 
 /// The dense descriptor head (see the module docs).
 #[derive(Debug)]

@@ -70,46 +70,43 @@ impl CostVolumeHeadConfig {
     }
 }
 
-#[typetag::serde(name = "cost_volume")]
-impl HomographyHeadConfig for CostVolumeHeadConfig {
-    fn validate(&self, ctx: &BuildContext) -> Result<()> {
-        if self.channels.contains(&0) {
-            return Err(Error::invalid(
-                "channels",
-                format!("{:?}", self.channels),
-                "must be positive",
-            ));
+xpoint_core::component! {
+    name: "cost_volume",
+    summary: "RegNet homography regression: shared convs, cosine cost volume, 2 FC layers (spec §4.6, §5.4)",
+    example: "type: cost_volume\ncrop: [256, 256]\n",
+    impl HomographyHeadConfig for CostVolumeHeadConfig {
+        fn validate(&self, ctx: &BuildContext) -> Result<()> {
+            if self.channels.contains(&0) {
+                return Err(Error::invalid(
+                    "channels",
+                    format!("{:?}", self.channels),
+                    "must be positive",
+                ));
+            }
+            if self.hidden == 0 {
+                return Err(Error::invalid("hidden", self.hidden, "must be positive"));
+            }
+            if !(0.0..1.0).contains(&self.dropout) {
+                return Err(Error::invalid(
+                    "dropout",
+                    self.dropout,
+                    "must lie in [0, 1)",
+                ));
+            }
+            self.pooled_len(ctx.encoder_stride.unwrap_or(8))?;
+            Ok(())
         }
-        if self.hidden == 0 {
-            return Err(Error::invalid("hidden", self.hidden, "must be positive"));
-        }
-        if !(0.0..1.0).contains(&self.dropout) {
-            return Err(Error::invalid(
-                "dropout",
-                self.dropout,
-                "must lie in [0, 1)",
-            ));
-        }
-        self.pooled_len(ctx.encoder_stride.unwrap_or(8))?;
-        Ok(())
-    }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn HomographyHead>> {
-        self.validate(ctx)?;
-        let (c, s) = crate::encoder_dims(ctx, "cost_volume")?;
-        let store = ctx.store(3);
-        let head = CostVolumeHead::new(self, c, s, &store.scope("hm_regressor"), store.clone())?;
-        ctx.load_component_weights(&store, "hm_regressor", self.weights.as_deref())?;
-        Ok(Box::new(head))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn HomographyHead>> {
+            self.validate(ctx)?;
+            let (c, s) = crate::encoder_dims(ctx, "cost_volume")?;
+            let store = ctx.store(3);
+            let head = CostVolumeHead::new(self, c, s, &store.scope("hm_regressor"), store.clone())?;
+            ctx.load_component_weights(&store, "hm_regressor", self.weights.as_deref())?;
+            Ok(Box::new(head))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn HomographyHeadConfig,
-    "cost_volume",
-    "RegNet homography regression: shared convs, cosine cost volume, 2 FC layers (spec §4.6, §5.4)",
-    "type: cost_volume\ncrop: [256, 256]\n"
-);
 
 /// The cost-volume homography head (see the module docs).
 #[derive(Debug)]

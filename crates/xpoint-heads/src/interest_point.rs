@@ -68,48 +68,45 @@ impl Default for Cell65HeadConfig {
     }
 }
 
-#[typetag::serde(name = "cell65")]
-impl InterestPointHeadConfig for Cell65HeadConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        if self.hidden == 0 {
-            return Err(Error::invalid("hidden", self.hidden, "must be positive"));
+xpoint_core::component! {
+    name: "cell65",
+    summary: "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard cross-entropy (spec §4.5, §5.1)",
+    example: "type: cell65\ndustbin_weight: 0.025\nassignment: soft\n",
+    impl InterestPointHeadConfig for Cell65HeadConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            if self.hidden == 0 {
+                return Err(Error::invalid("hidden", self.hidden, "must be positive"));
+            }
+            if !(self.dustbin_weight.is_finite() && self.dustbin_weight >= 0.0) {
+                return Err(Error::invalid(
+                    "dustbin_weight",
+                    self.dustbin_weight,
+                    "must be finite and >= 0",
+                ));
+            }
+            Ok(())
         }
-        if !(self.dustbin_weight.is_finite() && self.dustbin_weight >= 0.0) {
-            return Err(Error::invalid(
-                "dustbin_weight",
-                self.dustbin_weight,
-                "must be finite and >= 0",
-            ));
-        }
-        Ok(())
-    }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn InterestPointHead>> {
-        self.validate(ctx)?;
-        let (c, s) = crate::encoder_dims(ctx, "cell65")?;
-        let store = ctx.store(1);
-        let head = Cell65Head::new(
-            self,
-            c,
-            s,
-            &store.scope("detector_head_convolutions"),
-            store.clone(),
-        )?;
-        ctx.load_component_weights(
-            &store,
-            "detector_head_convolutions",
-            self.weights.as_deref(),
-        )?;
-        Ok(Box::new(head))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn InterestPointHead>> {
+            self.validate(ctx)?;
+            let (c, s) = crate::encoder_dims(ctx, "cell65")?;
+            let store = ctx.store(1);
+            let head = Cell65Head::new(
+                self,
+                c,
+                s,
+                &store.scope("detector_head_convolutions"),
+                store.clone(),
+            )?;
+            ctx.load_component_weights(
+                &store,
+                "detector_head_convolutions",
+                self.weights.as_deref(),
+            )?;
+            Ok(Box::new(head))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn InterestPointHeadConfig,
-    "cell65",
-    "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard cross-entropy (spec §4.5, §5.1)",
-    "type: cell65\ndustbin_weight: 0.025\nassignment: soft\n"
-);
 
 /// The interest-point head (see the module docs).
 #[derive(Debug)]

@@ -11,7 +11,7 @@ use std::path::Path;
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use xpoint_core::{Descriptors, Features, Keypoint, Matcher, OutlierRejector, Point};
+use xpoint_core::{Descriptors, Features, Keypoint, Matcher, Point, Rejector};
 use xpoint_matchers::mnn::{MnnConfig, MnnMatcher};
 use xpoint_matchers::ransac::{MagsacConfig, MagsacRejector, RansacConfig, RansacRejector};
 

@@ -11,13 +11,6 @@ use xpoint_core::registry::{BuildContext, MatcherConfig};
 use xpoint_core::{Descriptors, Error, Features, Match, Matcher, Matches, Result};
 use xpoint_kernels::linear_rows_into;
 
-xpoint_core::register_component!(
-    dyn MatcherConfig,
-    "mnn",
-    "brute-force nearest neighbours with mutual (cross) check, L2 or cosine",
-    "type: mnn\nmetric: l2\n"
-);
-
 /// The descriptor distance.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -75,14 +68,18 @@ impl MnnConfig {
     }
 }
 
-#[typetag::serde(name = "mnn")]
-impl MatcherConfig for MnnConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        self.check()
-    }
+xpoint_core::component! {
+    name: "mnn",
+    summary: "brute-force nearest neighbours with mutual (cross) check, L2 or cosine",
+    example: "type: mnn\nmetric: l2\n",
+    impl MatcherConfig for MnnConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            self.check()
+        }
 
-    fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Matcher>> {
-        Ok(Box::new(MnnMatcher::new(self.clone())?))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Matcher>> {
+            Ok(Box::new(MnnMatcher::new(self.clone())?))
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! The learned pipeline's detector (XPoint, arXiv 2411.07430, spec §7.1–§7.2): the network in
 //! eval mode on one grey image, keypoints from its probability map, descriptors sampled from
-//! its dense map. It is a [`BaseDetector`] like the classical ones, so matching, outlier
+//! its dense map. It is a [`Detector`] like the classical ones, so matching, outlier
 //! rejection, `register` and evaluation need nothing else.
 //!
 //! Shapes: image `H×W` → padded input `1×C×H'×W'` (`H'`, `W'` the next multiples of the
@@ -14,7 +14,7 @@ use candle_core::{Device, Tensor};
 
 use super::{extract_keypoints, sample_descriptors, ExtractConfig, ModelConfig, XPointModel};
 use xpoint_core::registry::BuildContext;
-use xpoint_core::traits::BaseDetector;
+use xpoint_core::traits::Detector;
 use xpoint_core::{Descriptors, Error, Features, Image, InferConfig, Result};
 use xpoint_nn::{reflection_pad2d, Mode};
 
@@ -102,7 +102,7 @@ impl LearnedDetector {
     }
 }
 
-impl BaseDetector for LearnedDetector {
+impl Detector for LearnedDetector {
     fn detect(&self, image: &Image) -> Result<Features> {
         if !image.is_finite() {
             return Err(Error::NonFinite(

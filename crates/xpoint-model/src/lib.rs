@@ -71,13 +71,13 @@ impl XPointModel {
         let store = ctx.params().unwrap_or_else(|| ParamStore::new(ctx.seed));
         let mut ctx = ctx.clone();
         ctx.set_params(store.clone());
-        let encoder = cfg.encoder.build(&ctx)?;
+        let encoder = cfg.encoder.checked_build(&ctx)?;
         ctx.encoder_channels = Some(encoder.out_channels());
         ctx.encoder_stride = Some(encoder.stride());
-        let interest_point = cfg.heads.interest_point.build(&ctx)?;
-        let descriptor = cfg.heads.descriptor.build(&ctx)?;
+        let interest_point = cfg.heads.interest_point.checked_build(&ctx)?;
+        let descriptor = cfg.heads.descriptor.checked_build(&ctx)?;
         let homography = match &cfg.heads.homography {
-            Some(h) => Some(h.build(&ctx)?),
+            Some(h) => Some(h.checked_build(&ctx)?),
             None => None,
         };
         Ok(XPointModel {

@@ -3,7 +3,7 @@
 //!
 //! Stage A (pseudo labels, spec §2) lives in [`labels`]: a base detector is run on an aligned
 //! pair under random homographies, the two spectra's detections are combined by a
-//! [`xpoint_core::KeypointAcceptance`] rule, and the result is written to a resumable
+//! [`xpoint_core::Acceptance`] rule, and the result is written to a resumable
 //! [`labels::LabelSet`] file. Pairs come from [`data`]. Evaluation on persisted test sets
 //! (spec §7.5–§7.6) lives in [`eval`], and [`ablation`] runs all three stages for every row of an ablation table.
 

@@ -24,27 +24,24 @@ impl Default for L1RatioConfig {
     }
 }
 
-#[typetag::serde(name = "l1_ratio")]
-impl MatcherConfig for L1RatioConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        if !(self.ratio > 0.0 && self.ratio <= 1.0) {
-            return Err(Error::invalid("ratio", self.ratio, "must be in (0, 1]"));
+xpoint_core::component! {
+    name: "l1_ratio",
+    summary: "nearest neighbours under L1 distance with Lowe's ratio test (plugin example)",
+    example: "type: l1_ratio\nratio: 0.9\n",
+    impl MatcherConfig for L1RatioConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            if !(self.ratio > 0.0 && self.ratio <= 1.0) {
+                return Err(Error::invalid("ratio", self.ratio, "must be in (0, 1]"));
+            }
+            Ok(())
         }
-        Ok(())
-    }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Matcher>> {
-        self.validate(ctx)?;
-        Ok(Box::new(L1RatioMatcher { ratio: self.ratio }))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Matcher>> {
+            self.validate(ctx)?;
+            Ok(Box::new(L1RatioMatcher { ratio: self.ratio }))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn MatcherConfig,
-    "l1_ratio",
-    "nearest neighbours under L1 distance with Lowe's ratio test (plugin example)",
-    "type: l1_ratio\nratio: 0.9\n"
-);
 
 /// The runtime matcher.
 #[derive(Debug)]

@@ -125,6 +125,38 @@ fn unknown_type_lists_the_choices() {
     );
 }
 
+/// An unknown `type` is recognised by the error's kind, at any slot.
+#[test]
+fn unknown_types_are_an_error_kind_of_their_own() {
+    for (yaml, key, name) in [
+        ("infer:\n  matcher: { type: flann }\n", "infer.matcher", "flann"),
+        ("infer:\n  rejector: { threshold: 2.0, type: lmeds }\n", "infer.rejector", "lmeds"),
+        (
+            "model:\n  encoder: { type: resnet }\n  heads:\n    interest_point: { type: cell65 }\n    descriptor: { type: dense }\n",
+            "model.encoder",
+            "resnet",
+        ),
+        (
+            "labels:\n  detector: { type: orb }\n  acceptance: { type: gaussian_product }\n",
+            "labels.detector",
+            "orb",
+        ),
+    ] {
+        match ExperimentConfig::from_yaml_str(yaml, "exp.yaml") {
+            Err(xpoint_core::Error::UnknownComponent {
+                key: k,
+                name: n,
+                choices,
+                ..
+            }) => {
+                assert_eq!((k.as_str(), n.as_str()), (key, name));
+                assert!(!choices.is_empty(), "{key}: no choices listed");
+            }
+            other => panic!("{key}: expected an unknown component, got {other:?}"),
+        }
+    }
+}
+
 #[test]
 fn wrong_value_type_names_the_key() {
     let e = err_of("infer:\n  threshold: high\n");

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use xpoint_nn::Mode;
 
 use candle_core::{DType, Device, Tensor};
-use xpoint_core::{BaseDetector, BuildContext, Image};
+use xpoint_core::{BuildContext, Detector, Image};
 use xpoint_model::{LearnedDetector, XPointModel};
 use xpoint_tests as _;
 use xpoint_train::config::ExperimentConfig;

@@ -15,7 +15,23 @@ use xpoint_geometry::warp::{warp_perspective, Border, Interpolation};
 fn version_and_help_on_every_command() {
     let v = xpoint(&["--version"]);
     assert!(v.status.success() && text(&v).contains(env!("CARGO_PKG_VERSION")));
-    for cmd in ["list", "validate-config", "detect", "register"] {
+    // Every command the top-level help lists, so a new command is covered by itself.
+    let top = xpoint(&["--help"]);
+    let top = text(&top);
+    let commands: Vec<&str> = top
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|c| *c != "help")
+        .collect();
+    for cmd in [
+        "register", "detect", "label", "train", "eval", "ablate", "convert",
+    ] {
+        assert!(commands.contains(&cmd), "{cmd} missing from --help:\n{top}");
+    }
+    for cmd in commands {
         let o = xpoint(&[cmd, "--help"]);
         assert!(o.status.success(), "{cmd} --help failed: {}", text(&o));
         assert!(text(&o).contains("Usage"), "{cmd}: {}", text(&o));
@@ -152,10 +168,37 @@ fn register_the_infrared_optical_pair() {
     assert!(v["inliers"].as_u64().unwrap() >= 50, "{v}");
 }
 
+/// The default pipeline registers the thermal image onto its co-registered visible image
+/// (aligned within about 1 px), and the estimate is bounded against that truth by the
+/// benchmarks' success line, 10 px (it measures about 6.6 px: RIFT2 across this gap is
+/// coarse, as the paper's RIFT2 row says).
 #[test]
-fn register_runs_across_the_thermal_visible_gap() {
-    // The classical pipeline's accuracy across this spectral gap is limited (the paper's RIFT2
-    // row); what must hold is a complete, consistent report.
+fn register_crosses_the_thermal_visible_gap_within_bounds() {
+    let data = root().join("data/thermal-optical");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = xpoint(&[
+        "register",
+        s(&data.join("thermal.png")),
+        s(&data.join("visible.png")),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let h = h_from_json(&out.join("homography.json")).expect("a homography");
+    let err = h.image_corner_error(&Homography::identity(), 640, 512);
+    eprintln!("thermal -> visible: mean corner error {err:.2} px");
+    assert!(
+        err < 10.0,
+        "mean corner error {err:.2} px against the aligned truth"
+    );
+}
+
+/// On the warped pair the classical pipeline finds no model (the paper's RIFT2 row): the
+/// report must still be complete and consistent, and any estimate is checked against the
+/// true homography.
+#[test]
+fn register_reports_consistently_on_the_warped_thermal_visible_pair() {
     let data = root().join("data/thermal-optical");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
@@ -177,9 +220,10 @@ fn register_runs_across_the_thermal_visible_gap() {
     assert_eq!(o.status.success(), !v["H"].is_null(), "{v}");
     if let Some(h) = h_from_json(&out.join("homography.json")) {
         let truth = read_h(&data.join("H_thermal_to_visible_warped.txt"));
-        eprintln!(
-            "thermal -> visible_warped: mean corner error {:.2} px",
-            h.image_corner_error(&truth, 640, 512)
+        let err = h.image_corner_error(&truth, 640, 512);
+        assert!(
+            err < 10.0,
+            "thermal -> visible_warped: mean corner error {err:.2} px"
         );
     }
 }

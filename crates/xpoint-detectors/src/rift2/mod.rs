@@ -32,7 +32,7 @@ pub mod phase_congruency;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DetectorConfig};
-use xpoint_core::{BaseDetector, Descriptors, Error, Features, Image, Keypoint, Result};
+use xpoint_core::{Descriptors, Detector, Error, Features, Image, Keypoint, Result};
 
 use descriptor::{DescParams, Describer, IndexMap, Scratch};
 use fast::FastCorner;
@@ -192,23 +192,20 @@ impl Rift2Config {
     }
 }
 
-#[typetag::serde(name = "rift2")]
-impl DetectorConfig for Rift2Config {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        self.check()
-    }
+xpoint_core::component! {
+    name: "rift2",
+    summary: "RIFT2: phase-congruency FAST keypoints with rotation-invariant MIM descriptors (216-D)",
+    example: "type: rift2\nnpt: 1000\n",
+    impl DetectorConfig for Rift2Config {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            self.check()
+        }
 
-    fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn BaseDetector>> {
-        Ok(Box::new(Rift2Detector::new(self.clone())?))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Detector>> {
+            Ok(Box::new(Rift2Detector::new(self.clone())?))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn DetectorConfig,
-    "rift2",
-    "RIFT2: phase-congruency FAST keypoints with rotation-invariant MIM descriptors (216-D)",
-    "type: rift2\nnpt: 1000\n"
-);
 
 /// Intermediate maps of one image, exposed for tests and visualisation.
 #[derive(Clone, Debug)]
@@ -379,7 +376,7 @@ impl Rift2Detector {
     }
 }
 
-impl BaseDetector for Rift2Detector {
+impl Detector for Rift2Detector {
     fn prepare(&self, width: usize, height: usize) -> Result<()> {
         phase_congruency::prepare(width, height, &self.cfg.pc_params());
         Ok(())
@@ -388,7 +385,7 @@ impl BaseDetector for Rift2Detector {
     /// Phase congruency of one image after the other, each on every thread, so that the
     /// second reuses the first's buffers (a third less memory than both at once, and fewer
     /// fresh pages to fault in); then both descriptions at the same time. The same features as
-    /// two [`detect`](BaseDetector::detect) calls.
+    /// two [`detect`](Detector::detect) calls.
     fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
         for image in [first, second] {
             check_finite(image)?;

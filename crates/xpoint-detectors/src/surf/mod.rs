@@ -21,7 +21,7 @@ mod prob;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DetectorConfig};
-use xpoint_core::{BaseDetector, Descriptors, Error, Features, Image, Keypoint, Result};
+use xpoint_core::{Descriptors, Detector, Error, Features, Image, Keypoint, Result};
 
 use descriptor::{Describer, GrayView};
 use integral::{round_i, Integral};
@@ -144,23 +144,20 @@ impl SurfConfig {
     }
 }
 
-#[typetag::serde(name = "surf")]
-impl DetectorConfig for SurfConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        self.check()
-    }
+xpoint_core::component! {
+    name: "surf",
+    summary: "SURF (Bay et al. 2008): Hessian box filters, Haar orientation, 64/128-D descriptors, OpenCV-compatible",
+    example: "type: surf\nhessian_threshold: 100.0\n",
+    impl DetectorConfig for SurfConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            self.check()
+        }
 
-    fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn BaseDetector>> {
-        Ok(Box::new(SurfDetector::new(self.clone())?))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Detector>> {
+            Ok(Box::new(SurfDetector::new(self.clone())?))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn DetectorConfig,
-    "surf",
-    "SURF (Bay et al. 2008): Hessian box filters, Haar orientation, 64/128-D descriptors, OpenCV-compatible",
-    "type: surf\nhessian_threshold: 100.0\n"
-);
 
 /// A SURF keypoint with everything OpenCV reports about it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -324,7 +321,7 @@ pub fn image_to_u8(image: &Image) -> Vec<u8> {
         .collect()
 }
 
-impl BaseDetector for SurfDetector {
+impl Detector for SurfDetector {
     fn detect(&self, image: &Image) -> Result<Features> {
         if !image.is_finite() {
             return Err(Error::NonFinite("SURF input image".into()));

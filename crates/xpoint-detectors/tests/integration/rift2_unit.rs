@@ -6,7 +6,7 @@
 
 use xpoint_core::registry::{catalog, check_example, BuildContext, DetectorConfig};
 use xpoint_core::testutil::shared_dir;
-use xpoint_core::{BaseDetector, Image};
+use xpoint_core::{Detector, Image};
 use xpoint_detectors::rift2::fast::{fast_9_16, CIRCLE};
 use xpoint_detectors::rift2::{Rift2Config, Rift2Detector};
 

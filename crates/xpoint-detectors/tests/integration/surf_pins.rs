@@ -5,7 +5,7 @@
 use crate::surf_common;
 
 use xpoint_core::registry::{catalog, check_example, BuildContext, ComponentKind, DetectorConfig};
-use xpoint_core::{BaseDetector, Image};
+use xpoint_core::{Detector, Image};
 use xpoint_detectors::surf::{detections_to_prob_map, SurfConfig, SurfDetector};
 
 use surf_common::{fixture_configs, fixture_dir, load_input};

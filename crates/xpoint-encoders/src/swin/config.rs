@@ -219,35 +219,32 @@ macro_rules! swin_config {
             }
         }
 
-        #[typetag::serde(name = $reg)]
-        impl EncoderConfig for $name {
-            fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-                self.spec().validate()
-            }
-
-            fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
-                let spec = self.spec();
-                spec.validate()?;
-                let store = ctx.store(0);
-                let enc = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone())?;
-                if let Some(p) = &self.pretrained {
-                    let report = import_pretrained(&store, "encoder", &ctx.resolve(p))?;
-                    eprintln!("{} pretrained {}: {report}", $reg, p.display());
-                }
-                ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
-                Ok(Box::new(enc))
-            }
-        }
-
-        xpoint_core::register_component!(
-            dyn EncoderConfig,
-            $reg,
-            $summary,
-            concat!(
+        xpoint_core::component! {
+            name: $reg,
+            summary: $summary,
+            example: concat!(
                 "type: ", $reg, "\nembed_dim: 96\ndepths: [2, 2, 6, 2]\n",
                 "num_heads: [3, 6, 12, 24]\nwindow_size: ", stringify!($window), "\n"
-            )
-        );
+            ),
+            impl EncoderConfig for $name {
+                fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+                    self.spec().validate()
+                }
+
+                fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
+                    let spec = self.spec();
+                    spec.validate()?;
+                    let store = ctx.store(0);
+                    let enc = SwinEncoder::new(&spec, &store.scope("encoder"), store.clone())?;
+                    if let Some(p) = &self.pretrained {
+                        let report = import_pretrained(&store, "encoder", &ctx.resolve(p))?;
+                        eprintln!("{} pretrained {}: {report}", $reg, p.display());
+                    }
+                    ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
+                    Ok(Box::new(enc))
+                }
+            }
+        }
     };
 }
 

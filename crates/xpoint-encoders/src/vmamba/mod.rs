@@ -115,78 +115,75 @@ impl VmambaEncoderConfig {
     }
 }
 
-#[typetag::serde(name = "vmamba")]
-impl EncoderConfig for VmambaEncoderConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        let depths = format!("{:?}", self.depths);
-        if self.depths.len() < 2 || self.depths.len() > 6 {
-            return Err(Error::invalid(
-                "depths",
-                depths,
-                "need between 2 and 6 stages",
-            ));
+xpoint_core::component! {
+    name: "vmamba",
+    summary: "VMamba-T (SS2D v05_noz), stride 8, 3-channel input, sizes multiple of 32 (spec §4.4)",
+    example: "type: vmamba\ndepths: [2, 2, 2, 2]\nembed_dim: 96\ndt_rank: auto\n",
+    impl EncoderConfig for VmambaEncoderConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            let depths = format!("{:?}", self.depths);
+            if self.depths.len() < 2 || self.depths.len() > 6 {
+                return Err(Error::invalid(
+                    "depths",
+                    depths,
+                    "need between 2 and 6 stages",
+                ));
+            }
+            if self.embed_dim < 2
+                || !self.embed_dim.is_multiple_of(2)
+                || !self.last_dim().is_multiple_of(16)
+            {
+                return Err(Error::invalid(
+                    "embed_dim",
+                    self.embed_dim,
+                    "must be even, and the last stage's width a multiple of 16 (depth-to-space 4)",
+                ));
+            }
+            if self.d_state == 0 {
+                return Err(Error::invalid("d_state", self.d_state, "must be positive"));
+            }
+            if !(self.ssm_ratio > 0.0 && self.ssm_ratio.is_finite())
+                || (self.embed_dim as f64 * self.ssm_ratio) < 1.0
+            {
+                return Err(Error::invalid(
+                    "ssm_ratio",
+                    self.ssm_ratio,
+                    "must be positive",
+                ));
+            }
+            if self.dt_rank == DtRank::Fixed(0) {
+                return Err(Error::invalid("dt_rank", 0, "must be positive or `auto`"));
+            }
+            if !(self.mlp_ratio > 0.0 && self.mlp_ratio.is_finite()) {
+                return Err(Error::invalid(
+                    "mlp_ratio",
+                    self.mlp_ratio,
+                    "must be positive",
+                ));
+            }
+            if !(0.0..1.0).contains(&self.drop_path_rate) {
+                return Err(Error::invalid(
+                    "drop_path_rate",
+                    self.drop_path_rate,
+                    "must lie in [0, 1)",
+                ));
+            }
+            Ok(())
         }
-        if self.embed_dim < 2
-            || !self.embed_dim.is_multiple_of(2)
-            || !self.last_dim().is_multiple_of(16)
-        {
-            return Err(Error::invalid(
-                "embed_dim",
-                self.embed_dim,
-                "must be even, and the last stage's width a multiple of 16 (depth-to-space 4)",
-            ));
-        }
-        if self.d_state == 0 {
-            return Err(Error::invalid("d_state", self.d_state, "must be positive"));
-        }
-        if !(self.ssm_ratio > 0.0 && self.ssm_ratio.is_finite())
-            || (self.embed_dim as f64 * self.ssm_ratio) < 1.0
-        {
-            return Err(Error::invalid(
-                "ssm_ratio",
-                self.ssm_ratio,
-                "must be positive",
-            ));
-        }
-        if self.dt_rank == DtRank::Fixed(0) {
-            return Err(Error::invalid("dt_rank", 0, "must be positive or `auto`"));
-        }
-        if !(self.mlp_ratio > 0.0 && self.mlp_ratio.is_finite()) {
-            return Err(Error::invalid(
-                "mlp_ratio",
-                self.mlp_ratio,
-                "must be positive",
-            ));
-        }
-        if !(0.0..1.0).contains(&self.drop_path_rate) {
-            return Err(Error::invalid(
-                "drop_path_rate",
-                self.drop_path_rate,
-                "must lie in [0, 1)",
-            ));
-        }
-        Ok(())
-    }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
-        self.validate(ctx)?;
-        let store = ctx.store(0);
-        let mut enc = VmambaEncoder::new(self, &store, "encoder")?;
-        if let Some(p) = &self.pretrained {
-            let report = enc.import_pretrained(&ctx.resolve(p))?;
-            eprintln!("vmamba pretrained {}: {report}", p.display());
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Encoder>> {
+            self.validate(ctx)?;
+            let store = ctx.store(0);
+            let mut enc = VmambaEncoder::new(self, &store, "encoder")?;
+            if let Some(p) = &self.pretrained {
+                let report = enc.import_pretrained(&ctx.resolve(p))?;
+                eprintln!("vmamba pretrained {}: {report}", p.display());
+            }
+            ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
+            Ok(Box::new(enc))
         }
-        ctx.load_component_weights(&store, "encoder", self.weights.as_deref())?;
-        Ok(Box::new(enc))
     }
 }
-
-xpoint_core::register_component!(
-    dyn EncoderConfig,
-    "vmamba",
-    "VMamba-T (SS2D v05_noz), stride 8, 3-channel input, sizes multiple of 32 (spec §4.4)",
-    "type: vmamba\ndepths: [2, 2, 2, 2]\nembed_dim: 96\ndt_rank: auto\n"
-);
 
 /// One stage: its blocks and the downsample after them (all but the last stage).
 #[derive(Debug)]

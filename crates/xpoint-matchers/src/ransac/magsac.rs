@@ -8,20 +8,13 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, RejectorConfig};
-use xpoint_core::{Error, Estimate, Homography, OutlierRejector, Point, Result};
+use xpoint_core::{Error, Estimate, Homography, Point, Rejector, Result};
 use xpoint_geometry::dlt_weighted;
 
 use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq, MagsacLoss, RESIDUAL_DOF};
 use super::{adaptive_iterations, check_input, check_settings, REASON_DEGENERATE};
-
-xpoint_core::register_component!(
-    dyn RejectorConfig,
-    "magsac",
-    "MAGSAC++ homography: sigma-consensus++ scoring and IRLS polishing, adaptive iterations",
-    "type: magsac\nthreshold: 3.0\nconfidence: 0.9999\nmax_iterations: 10000\nseed: 0\nirls_iterations: 10\n"
-);
 
 /// Config of [`MagsacRejector`] (`type: magsac`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -87,14 +80,18 @@ impl MagsacConfig {
     }
 }
 
-#[typetag::serde(name = "magsac")]
-impl RejectorConfig for MagsacConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        self.check()
-    }
+xpoint_core::component! {
+    name: "magsac",
+    summary: "MAGSAC++ homography: sigma-consensus++ scoring and IRLS polishing, adaptive iterations",
+    example: "type: magsac\nthreshold: 3.0\nconfidence: 0.9999\nmax_iterations: 10000\nseed: 0\nirls_iterations: 10\n",
+    impl RejectorConfig for MagsacConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            self.check()
+        }
 
-    fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn OutlierRejector>> {
-        Ok(Box::new(MagsacRejector::new(self.clone())?))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Rejector>> {
+            Ok(Box::new(MagsacRejector::new(self.clone())?))
+        }
     }
 }
 
@@ -248,7 +245,7 @@ impl Buffers {
     }
 }
 
-impl OutlierRejector for MagsacRejector {
+impl Rejector for MagsacRejector {
     fn estimate(&self, src: &[Point], dst: &[Point]) -> Result<Estimate> {
         if let Some(none) = check_input(src, dst)? {
             return Ok(none);

@@ -3,20 +3,13 @@
 
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, RejectorConfig};
-use xpoint_core::{Estimate, Homography, OutlierRejector, Point, Result};
+use xpoint_core::{Estimate, Homography, Point, Rejector, Result};
 use xpoint_geometry::{dlt, refine_lm};
 
 use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq};
 use super::{adaptive_iterations, check_input, check_settings, gather, REASON_DEGENERATE};
-
-xpoint_core::register_component!(
-    dyn RejectorConfig,
-    "ransac",
-    "RANSAC homography: inlier counting, adaptive iterations, DLT + LM refit on the inliers",
-    "type: ransac\nthreshold: 3.0\nconfidence: 0.9999\nmax_iterations: 10000\nseed: 0\nrefine: true\n"
-);
 
 /// Config of [`RansacRejector`] (`type: ransac`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,14 +39,18 @@ impl Default for RansacConfig {
     }
 }
 
-#[typetag::serde(name = "ransac")]
-impl RejectorConfig for RansacConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        check_settings(self.threshold, self.confidence, self.max_iterations)
-    }
+xpoint_core::component! {
+    name: "ransac",
+    summary: "RANSAC homography: inlier counting, adaptive iterations, DLT + LM refit on the inliers",
+    example: "type: ransac\nthreshold: 3.0\nconfidence: 0.9999\nmax_iterations: 10000\nseed: 0\nrefine: true\n",
+    impl RejectorConfig for RansacConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            check_settings(self.threshold, self.confidence, self.max_iterations)
+        }
 
-    fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn OutlierRejector>> {
-        Ok(Box::new(RansacRejector::new(self.clone())?))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Rejector>> {
+            Ok(Box::new(RansacRejector::new(self.clone())?))
+        }
     }
 }
 
@@ -151,7 +148,7 @@ impl RansacRejector {
     }
 }
 
-impl OutlierRejector for RansacRejector {
+impl Rejector for RansacRejector {
     fn estimate(&self, src: &[Point], dst: &[Point]) -> Result<Estimate> {
         if let Some(none) = check_input(src, dst)? {
             return Ok(none);

@@ -5,7 +5,7 @@
 use crate::common;
 
 use common::{fixture_set, precision};
-use xpoint_core::OutlierRejector;
+use xpoint_core::Rejector;
 use xpoint_matchers::ransac::{MagsacConfig, MagsacRejector, RansacConfig, RansacRejector};
 
 /// Set name, σ, and OpenCV USAC_MAGSAC's corner error (README table).

@@ -4,12 +4,12 @@
 use crate::common;
 
 use common::synthetic;
-use xpoint_core::{Error, OutlierRejector, Point};
+use xpoint_core::{Error, Point, Rejector};
 use xpoint_matchers::ransac::{
     MagsacConfig, MagsacRejector, RansacConfig, RansacRejector, REASON_TOO_FEW,
 };
 
-fn rejectors() -> Vec<(&'static str, Box<dyn OutlierRejector>)> {
+fn rejectors() -> Vec<(&'static str, Box<dyn Rejector>)> {
     vec![
         (
             "ransac",

@@ -14,10 +14,26 @@ use serde_yaml_ng::{Mapping, Value};
 
 pub use train::{LrScheduleConfig, PhotometricConfig, TrainConfig};
 use xpoint_core::config::{in_file, keyed, overlay, parse_document, InferConfig};
-use xpoint_core::registry::{AcceptanceConfig, BuildContext, DetectorConfig};
-use xpoint_core::{BaseDetector, Error, Pipeline, Result};
+use xpoint_core::registry::{AcceptanceConfig, BuildContext, ComponentKind, DetectorConfig};
+use xpoint_core::{Detector, Error, Pipeline, Result};
 use xpoint_geometry::HomographyParams;
 use xpoint_model::{LearnedDetector, ModelConfig};
+
+/// Where the document's components sit, with their slots.
+const SLOTS: &[(&str, ComponentKind)] = &[
+    ("labels.detector", ComponentKind::Detector),
+    ("labels.acceptance", ComponentKind::Acceptance),
+    ("model.encoder", ComponentKind::Encoder),
+    (
+        "model.heads.interest_point",
+        ComponentKind::InterestPointHead,
+    ),
+    ("model.heads.descriptor", ComponentKind::DescriptorHead),
+    ("model.heads.homography", ComponentKind::HomographyHead),
+    ("infer.detector", ComponentKind::Detector),
+    ("infer.matcher", ComponentKind::Matcher),
+    ("infer.rejector", ComponentKind::Rejector),
+];
 
 /// The embedded defaults: the classical pipeline that `xpoint register` runs with no config.
 /// This is the one place where the default components are named.
@@ -198,7 +214,7 @@ impl ExperimentConfig {
     }
 
     fn parse(text: &str, file: &Path) -> Result<Self> {
-        parse_document(text, file, DEFAULTS_YAML, overlay_sections)
+        parse_document(text, file, DEFAULTS_YAML, overlay_sections, SLOTS)
     }
 
     /// Validates every component; errors carry the key path of the component at fault.
@@ -273,9 +289,9 @@ impl ExperimentConfig {
         &self,
         ctx: &BuildContext,
         weights: Option<&Path>,
-    ) -> Result<Box<dyn BaseDetector>> {
+    ) -> Result<Box<dyn Detector>> {
         Ok(match &self.infer.detector {
-            Some(d) => d.build(ctx)?,
+            Some(d) => d.checked_build(ctx)?,
             None => Box::new(LearnedDetector::from_config(
                 self.model.as_ref(),
                 &self.infer,
@@ -327,6 +343,9 @@ pub(crate) fn overlay_sections(defaults: Value, user: Mapping) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    // The embedded defaults name these components.
+    use xpoint_detectors as _;
+    use xpoint_matchers as _;
 
     fn yaml(s: &str) -> Value {
         serde_yaml_ng::from_str(s).unwrap()

@@ -42,16 +42,23 @@ pub struct TrainConfig {
     pub border_reflect: bool,
     /// Valid-mask erosion is twice this (0).
     pub valid_border_margin: usize,
-    /// Photometric augmentation (off, as shipped).
-    pub photometric: PhotometricConfig,
+    /// Photometric augmentation; absent = off, as shipped (`photometric: {}` turns it on
+    /// with the reference's ranges).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub photometric: Option<PhotometricConfig>,
     /// Descriptor-loss weight λ (1).
     pub lambda: f64,
     /// Homography-loss weight γ (1).
     pub gamma: f64,
-    /// Reproduce the reference's sample bugs: unwarped labels on the warped image (spec §9
-    /// item 1), label sets not following swapped images (item 19), and the raw, direction-
-    /// dependent homography target (item 3). False = the correct behaviour.
-    pub reference_compat: bool,
+    /// The reference's quirk of giving the warped image its unwarped labels (spec §9 item 1);
+    /// false moves them with the image.
+    pub unwarped_labels: bool,
+    /// The reference's quirk of keeping label sets in their slots when `random_pairs` swaps
+    /// the images (spec §9 item 19); false lets the labels follow their image.
+    pub labels_stay_in_slot: bool,
+    /// The reference's raw, direction-dependent homography target (spec §9 item 3); false
+    /// uses `H_gt` with perspective division, normalised.
+    pub raw_homography_target: bool,
     /// Fraction of pairs held out for a validation loss (0 = none).
     pub validation_fraction: f64,
     /// Validation-loss interval in steps (0 = only at the end).
@@ -84,10 +91,12 @@ impl Default for TrainConfig {
             homographies: train_homographies(),
             border_reflect: true,
             valid_border_margin: 0,
-            photometric: PhotometricConfig::default(),
+            photometric: None,
             lambda: 1.0,
             gamma: 1.0,
-            reference_compat: false,
+            unwarped_labels: false,
+            labels_stay_in_slot: false,
+            raw_homography_target: false,
             validation_fraction: 0.0,
             validate_every: 0,
             checkpoint_every: 500,
@@ -159,9 +168,6 @@ pub enum LrScheduleConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PhotometricConfig {
-    /// Apply it at all (false: the reference's comment says it does not suit phase-congruency
-    /// labels).
-    pub enabled: bool,
     /// Brightness shift δ ~ U(−b, b) (0.15).
     pub brightness: f64,
     /// Contrast factor about the mean ~ U(lo, hi) ([0.3, 1.8]).
@@ -183,7 +189,6 @@ pub struct PhotometricConfig {
 impl Default for PhotometricConfig {
     fn default() -> Self {
         PhotometricConfig {
-            enabled: false,
             brightness: 0.15,
             contrast: [0.3, 1.8],
             speckle: 0.0035,

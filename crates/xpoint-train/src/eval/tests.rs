@@ -4,7 +4,7 @@ use std::cell::Cell;
 
 use rand::{Rng, SeedableRng};
 use xpoint_core::pipeline::Pipeline;
-use xpoint_core::traits::{BaseDetector, Estimate, Matcher, OutlierRejector};
+use xpoint_core::traits::{Detector, Estimate, Matcher, Rejector};
 use xpoint_core::{
     Descriptors, Features, Homography, Image, Keypoint, Match, Matches, Point, Result,
 };
@@ -246,7 +246,7 @@ fn bad_files_give_clear_errors() {
 /// A 6×5 grid of keypoints with descriptors naming their grid index.
 #[derive(Debug)]
 struct Grid;
-impl BaseDetector for Grid {
+impl Detector for Grid {
     fn detect(&self, _: &Image) -> Result<Features> {
         let mut kps = Vec::new();
         let mut d = Descriptors::empty(1);
@@ -289,7 +289,7 @@ impl Matcher for SameId {
 /// Claims the identity with every match an inlier.
 #[derive(Debug)]
 struct Ident;
-impl OutlierRejector for Ident {
+impl Rejector for Ident {
     fn estimate(&self, src: &[Point], _: &[Point]) -> Result<Estimate> {
         Ok(Estimate {
             homography: Some(Homography::identity()),

@@ -1,5 +1,5 @@
 //! The three keypoint-acceptance rules of the ablation (spec §2.3 step 6–7, §2.4), each a
-//! registered [`KeypointAcceptance`] component:
+//! registered [`Acceptance`] component:
 //!
 //! * `gaussian_product`: MultiPoint's `prod` aggregation of Gaussian-smoothed maps; one label
 //!   set shared by both spectra; finished with `sqrt(acc / count)`.
@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{AcceptanceConfig, BuildContext};
-use xpoint_core::traits::{CombineFrame, Combined, KeypointAcceptance, ProbMap};
+use xpoint_core::traits::{Acceptance, CombineFrame, Combined, ProbMap};
 use xpoint_core::{Error, Result};
 
 use super::prob::{gaussian_smooth, window_sum, SmoothingPadding};
@@ -84,24 +84,21 @@ impl Default for GaussianProductConfig {
     }
 }
 
-#[typetag::serde(name = "gaussian_product")]
-impl AcceptanceConfig for GaussianProductConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        check_odd("kernel_size", self.kernel_size, true)
-    }
+xpoint_core::component! {
+    name: "gaussian_product",
+    summary: "product of Gaussian-smoothed maps in the warped frame (MultiPoint), one shared label set",
+    example: "type: gaussian_product\nkernel_size: 3\npadding: reflect\n",
+    impl AcceptanceConfig for GaussianProductConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            check_odd("kernel_size", self.kernel_size, true)
+        }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn KeypointAcceptance>> {
-        self.validate(ctx)?;
-        Ok(Box::new(GaussianProduct { cfg: self.clone() }))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
+            self.validate(ctx)?;
+            Ok(Box::new(GaussianProduct { cfg: self.clone() }))
+        }
     }
 }
-
-xpoint_core::register_component!(
-    dyn AcceptanceConfig,
-    "gaussian_product",
-    "product of Gaussian-smoothed maps in the warped frame (MultiPoint), one shared label set",
-    "type: gaussian_product\nkernel_size: 3\npadding: reflect\n"
-);
 
 /// MultiPoint's product rule (see [`GaussianProductConfig`]).
 #[derive(Debug)]
@@ -109,7 +106,7 @@ pub struct GaussianProduct {
     cfg: GaussianProductConfig,
 }
 
-impl KeypointAcceptance for GaussianProduct {
+impl Acceptance for GaussianProduct {
     fn frame(&self) -> CombineFrame {
         CombineFrame::Warped
     }
@@ -167,49 +164,43 @@ impl Default for ProposedWindowConfig {
     }
 }
 
-#[typetag::serde(name = "window")]
-impl AcceptanceConfig for WindowConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        check_odd("window_size", self.window_size, false)
-    }
+xpoint_core::component! {
+    name: "window",
+    summary: "binary windowing: a detection counts when the other spectrum detects within the window",
+    example: "type: window\nwindow_size: 5\n",
+    impl AcceptanceConfig for WindowConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            check_odd("window_size", self.window_size, false)
+        }
 
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn KeypointAcceptance>> {
-        self.validate(ctx)?;
-        Ok(Box::new(Window {
-            size: self.window_size,
-            weighted: false,
-        }))
-    }
-}
-
-#[typetag::serde(name = "proposed_window")]
-impl AcceptanceConfig for ProposedWindowConfig {
-    fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-        check_odd("window_size", self.window_size, false)
-    }
-
-    fn build(&self, ctx: &BuildContext) -> Result<Box<dyn KeypointAcceptance>> {
-        self.validate(ctx)?;
-        Ok(Box::new(Window {
-            size: self.window_size,
-            weighted: true,
-        }))
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
+            self.validate(ctx)?;
+            Ok(Box::new(Window {
+                size: self.window_size,
+                weighted: false,
+            }))
+        }
     }
 }
 
-xpoint_core::register_component!(
-    dyn AcceptanceConfig,
-    "window",
-    "binary windowing: a detection counts when the other spectrum detects within the window",
-    "type: window\nwindow_size: 5\n"
-);
+xpoint_core::component! {
+    name: "proposed_window",
+    summary: "XPoint's probabilistic windowing: detections weighted by the other spectrum's support",
+    example: "type: proposed_window\nwindow_size: 5\n",
+    impl AcceptanceConfig for ProposedWindowConfig {
+        fn validate(&self, _ctx: &BuildContext) -> Result<()> {
+            check_odd("window_size", self.window_size, false)
+        }
 
-xpoint_core::register_component!(
-    dyn AcceptanceConfig,
-    "proposed_window",
-    "XPoint's probabilistic windowing: detections weighted by the other spectrum's support",
-    "type: proposed_window\nwindow_size: 5\n"
-);
+        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
+            self.validate(ctx)?;
+            Ok(Box::new(Window {
+                size: self.window_size,
+                weighted: true,
+            }))
+        }
+    }
+}
 
 /// The window rules (`search_window`, spec §2.4): `out_A = A · S_B`, `out_B = B · S_A` with
 /// `S` the window sum; binary (`weighted = false`) turns every positive value into 1.
@@ -248,7 +239,7 @@ impl Window {
     }
 }
 
-impl KeypointAcceptance for Window {
+impl Acceptance for Window {
     fn frame(&self) -> CombineFrame {
         CombineFrame::Original
     }

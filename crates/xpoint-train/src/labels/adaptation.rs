@@ -7,8 +7,8 @@ use crate::config::LabelsConfig;
 use rand::Rng;
 use rayon::prelude::*;
 use xpoint_core::registry::BuildContext;
-use xpoint_core::traits::{CombineFrame, Combined, KeypointAcceptance, ProbMap};
-use xpoint_core::{BaseDetector, Error, Homography, Image, Result};
+use xpoint_core::traits::{Acceptance, CombineFrame, Combined, ProbMap};
+use xpoint_core::{Detector, Error, Homography, Image, Result};
 use xpoint_geometry::warp::{
     valid_mask, warp_perspective, warp_perspective_reference_compat, Border, Interpolation, Padding,
 };
@@ -64,14 +64,14 @@ impl AdaptationSettings {
 /// Accumulates views for one acceptance rule: `acc += combine(view) · valid`, `count += valid`.
 #[derive(Debug)]
 pub struct Accumulator<'a> {
-    rule: &'a dyn KeypointAcceptance,
+    rule: &'a dyn Acceptance,
     acc: Option<Combined>,
     count: ProbMap,
 }
 
 impl<'a> Accumulator<'a> {
     /// An empty accumulator for `width × height` maps.
-    pub fn new(rule: &'a dyn KeypointAcceptance, width: usize, height: usize) -> Self {
+    pub fn new(rule: &'a dyn Acceptance, width: usize, height: usize) -> Self {
         Accumulator {
             rule,
             acc: None,
@@ -158,7 +158,7 @@ impl<'a> Accumulator<'a> {
 }
 
 fn combine_view(
-    rule: &dyn KeypointAcceptance,
+    rule: &dyn Acceptance,
     first: &ProbMap,
     second: &ProbMap,
     unwarp: impl Fn(&ProbMap) -> Result<ProbMap>,
@@ -200,16 +200,16 @@ fn add_into(a: &mut ProbMap, b: &ProbMap) {
 /// The adaptation engine: a base detector, an acceptance rule and the settings.
 #[derive(Debug)]
 pub struct HomographicAdaptation {
-    detector: Box<dyn BaseDetector>,
-    rule: Box<dyn KeypointAcceptance>,
+    detector: Box<dyn Detector>,
+    rule: Box<dyn Acceptance>,
     settings: AdaptationSettings,
 }
 
 impl HomographicAdaptation {
     /// Checks the settings and assembles the engine.
     pub fn new(
-        detector: Box<dyn BaseDetector>,
-        rule: Box<dyn KeypointAcceptance>,
+        detector: Box<dyn Detector>,
+        rule: Box<dyn Acceptance>,
         settings: AdaptationSettings,
     ) -> Result<Self> {
         if settings.num_homographies == 0 {
@@ -236,8 +236,8 @@ impl HomographicAdaptation {
 
     /// Builds the detector and rule of a `labels` config section.
     pub fn from_config(cfg: &LabelsConfig, ctx: &BuildContext) -> Result<Self> {
-        let detector = cfg.detector.build(ctx)?;
-        let rule = cfg.acceptance.build(ctx)?;
+        let detector = cfg.detector.checked_build(ctx)?;
+        let rule = cfg.acceptance.checked_build(ctx)?;
         Self::new(detector, rule, AdaptationSettings::from_config(cfg))
     }
 

@@ -2,7 +2,7 @@
 //! pairing, photometric augmentation, homographic augmentation of one random slot with its
 //! valid mask, label maps, and the homography-regression target (§5.4); then batching.
 //!
-//! The default is the correct behaviour; `reference_compat` reproduces the reference's bugs
+//! The default is the correct behaviour; one flag per quirk reproduces the reference's bugs
 //! (spec §9 items 1, 3 and 19).
 
 use crate::config::TrainConfig;
@@ -117,14 +117,14 @@ impl SampleBuilder {
         }
         let mut images = src.map(|s| crops[s].clone());
         // The reference keeps slot 0's labels on slot 0 whatever image it holds (§9 item 19).
-        let mut points = if self.cfg.reference_compat {
+        let mut points = if self.cfg.labels_stay_in_slot {
             pts.clone()
         } else {
             src.map(|s| pts[s].clone())
         };
-        if self.cfg.photometric.enabled {
+        if let Some(photo) = &self.cfg.photometric {
             for img in images.iter_mut() {
-                photometric(img, &self.cfg.photometric, rng)?;
+                photometric(img, photo, rng)?;
             }
         }
         let mut homographies = [Homography::identity(), Homography::identity()];
@@ -145,13 +145,18 @@ impl SampleBuilder {
             } else {
                 and_warped(&warped, &inside, &hm)?
             };
-            if !self.cfg.reference_compat {
+            if !self.cfg.unwarped_labels {
                 points[slot] = warp_labels(&hm, &points[slot], w, h);
             }
             homographies[slot] = hm;
         }
         let hom_target = if self.hom_target {
-            Some(hom_target(&homographies, w, h, self.cfg.reference_compat)?)
+            Some(hom_target(
+                &homographies,
+                w,
+                h,
+                self.cfg.raw_homography_target,
+            )?)
         } else {
             None
         };

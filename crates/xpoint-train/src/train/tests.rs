@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use crate::config::TrainConfig;
+use crate::config::{PhotometricConfig, TrainConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use xpoint_core::{Image, Point};
@@ -81,13 +81,13 @@ fn warped_labels_land_where_h_maps_them() {
 }
 
 #[test]
-fn reference_compat_gives_both_slots_unwarped_labels() {
+fn the_unwarped_labels_quirk_gives_both_slots_unwarped_labels() {
     let (mut p, mut l) = pair(100, 90);
     l.second = l.first.clone();
     p.second = p.first.clone();
     let cfg = TrainConfig {
         crop: [64, 64],
-        reference_compat: true,
+        unwarped_labels: true,
         ..Default::default()
     };
     let b = SampleBuilder::new(&cfg, 8, true).unwrap();
@@ -96,7 +96,7 @@ fn reference_compat_gives_both_slots_unwarped_labels() {
     assert_eq!(s.keypoints[0], s.keypoints[1]);
     let correct = SampleBuilder::new(
         &TrainConfig {
-            reference_compat: false,
+            unwarped_labels: false,
             ..cfg
         },
         8,
@@ -120,7 +120,7 @@ fn samples_are_deterministic_for_a_seed_and_batch() {
         random_pairs: true,
         ..Default::default()
     };
-    cfg.photometric.enabled = true;
+    cfg.photometric = Some(PhotometricConfig::default());
     let b = SampleBuilder::new(&cfg, 8, true).unwrap();
     let run = |seed| {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use xpoint_core::registry::{self, AcceptanceConfig, BuildContext, ComponentKind};
-use xpoint_core::traits::{Combined, KeypointAcceptance, ProbMap};
+use xpoint_core::traits::{Acceptance, Combined, ProbMap};
 use xpoint_train::labels::nms::box_nms;
 use xpoint_train::labels::{
     Accumulator, GaussianProductConfig, ProposedWindowConfig, WindowConfig,
@@ -14,7 +14,7 @@ use xpoint_train::labels::{
 const W: usize = 32;
 const H: usize = 24;
 
-fn rules() -> Vec<(&'static str, Box<dyn KeypointAcceptance>)> {
+fn rules() -> Vec<(&'static str, Box<dyn Acceptance>)> {
     let ctx = BuildContext::default();
     vec![
         (
@@ -47,7 +47,7 @@ fn ones() -> ProbMap {
 
 /// Aggregates views (identity first; the others already in the original frame, with masks).
 fn aggregate(
-    rule: &dyn KeypointAcceptance,
+    rule: &dyn Acceptance,
     views: &[(ProbMap, ProbMap, ProbMap)],
     min_count: usize,
 ) -> (Combined, ProbMap) {

@@ -7,7 +7,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use xpoint_core::registry::{AcceptanceConfig, BuildContext};
-use xpoint_core::{BaseDetector, Features, Image, Keypoint, Result};
+use xpoint_core::{Detector, Features, Image, Keypoint, Result};
 use xpoint_train::labels::{
     AdaptationSettings, GaussianProductConfig, HomographicAdaptation, ProposedWindowConfig,
     WindowConfig,
@@ -17,7 +17,7 @@ use xpoint_train::labels::{
 #[derive(Debug)]
 struct BlobDetector;
 
-impl BaseDetector for BlobDetector {
+impl Detector for BlobDetector {
     fn detect(&self, img: &Image) -> Result<Features> {
         let (w, h) = (img.width(), img.height());
         let v = |x: usize, y: usize| img.get(x, y, 0);

@@ -14,7 +14,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 
 use xpoint_core::registry::{BuildContext, DetectorConfig};
-use xpoint_core::{BaseDetector, Features, Image, Result};
+use xpoint_core::{Detector, Features, Image, Result};
 use xpoint_detectors as _;
 use xpoint_train::config::LabelsConfig;
 use xpoint_train::labels::{pair_rng, AdaptationSettings, HomographicAdaptation};
@@ -22,11 +22,11 @@ use xpoint_train::labels::{pair_rng, AdaptationSettings, HomographicAdaptation};
 /// Runs the inner detector once per distinct image: the three rules see the same views.
 #[derive(Debug)]
 struct Cached {
-    inner: Box<dyn BaseDetector>,
+    inner: Box<dyn Detector>,
     seen: Mutex<HashMap<(usize, usize, u64), Features>>,
 }
 
-impl BaseDetector for Cached {
+impl Detector for Cached {
     fn detect(&self, image: &Image) -> Result<Features> {
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
         for v in image.data() {
@@ -92,7 +92,7 @@ fn label_counts_per_rule_on_the_thermal_optical_sample() {
 #[derive(Debug)]
 struct Shared(std::sync::Arc<Cached>);
 
-impl BaseDetector for Shared {
+impl Detector for Shared {
     fn detect(&self, image: &Image) -> Result<Features> {
         self.0.detect(image)
     }

@@ -317,12 +317,13 @@ fn the_homography_head_trains_in_both_target_modes() {
     let yaml = format!(
         "{TINY}  homography: {{ type: cost_volume, channels: [8, 8], hidden: 16, crop: [64, 64] }}\n"
     );
+    let mut losses = Vec::new();
     for compat in [false, true] {
         let cfg: ModelConfig = serde_yaml_ng::from_str(&yaml).unwrap();
         let m = XPointModel::build(&cfg, &BuildContext::default()).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let tc = TrainConfig {
-            reference_compat: compat,
+            raw_homography_target: compat,
             ..tiny_cfg(2)
         };
         run(&m, &tc, dir.path(), false);
@@ -330,7 +331,14 @@ fn the_homography_head_trains_in_both_target_modes() {
         for l in text.lines() {
             let r: MetricsRecord = serde_json::from_str(l).unwrap();
             assert!(r.homography.is_some_and(f64::is_finite) && r.loss.is_finite());
+            losses.push(r.homography);
         }
+    }
+    // Same model, same draws: only the target differs, and with it every step's loss.
+    let (normalised, raw) = losses.split_at(losses.len() / 2);
+    assert_eq!(normalised.len(), raw.len());
+    for (a, b) in normalised.iter().zip(raw) {
+        assert_ne!(a, b, "the two target modes gave the same homography loss");
     }
 }
 
