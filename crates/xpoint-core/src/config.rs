@@ -8,6 +8,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_yaml_ng::Value;
 
+use crate::error::UnknownComponent;
 use crate::registry::{
     names, BuildContext, ComponentKind, DetectorConfig, MatcherConfig, RejectorConfig,
 };
@@ -188,13 +189,13 @@ pub fn check_component_types(
         };
         let choices = names(kind);
         if name.is_empty() || !choices.contains(&name.as_str()) {
-            return Err(Error::UnknownComponent {
+            return Err(Error::UnknownComponent(Box::new(UnknownComponent {
                 file: file.to_path_buf(),
                 key: key.to_string(),
                 kind: kind.label().to_string(),
                 name,
                 choices: choices.iter().map(|c| c.to_string()).collect(),
-            });
+            })));
         }
     }
     Ok(())

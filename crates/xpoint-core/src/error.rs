@@ -94,28 +94,41 @@ pub enum Error {
         source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A config names a component `type` (or none) that no linked crate registers.
-    #[error(
-        "config {}{}: {}; valid {kind} types: {}",
-        file.display(),
-        fmt_key(key),
-        fmt_unknown(kind, name),
-        fmt_choices(choices)
-    )]
-    UnknownComponent {
-        /// The config file.
-        file: PathBuf,
-        /// Dotted key path of the slot.
-        key: String,
-        /// The slot's label (`matcher`, `encoder`, …).
-        kind: String,
-        /// The name given (empty when the mapping has no `type`).
-        name: String,
-        /// The registered names for the slot.
-        choices: Vec<String>,
-    },
+    #[error("{0}")]
+    UnknownComponent(Box<UnknownComponent>),
     /// Anything else, with a message that names what failed.
     #[error("{0}")]
     Msg(String),
+}
+
+/// What [`Error::UnknownComponent`] knows: where the slot is, what it was given, and the
+/// valid choices.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnknownComponent {
+    /// The config file.
+    pub file: PathBuf,
+    /// Dotted key path of the slot.
+    pub key: String,
+    /// The slot's label (`matcher`, `encoder`, …).
+    pub kind: String,
+    /// The name given (empty when the mapping has no `type`).
+    pub name: String,
+    /// The registered names for the slot.
+    pub choices: Vec<String>,
+}
+
+impl std::fmt::Display for UnknownComponent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "config {}{}: {}; valid {} types: {}",
+            self.file.display(),
+            fmt_key(&self.key),
+            fmt_unknown(&self.kind, &self.name),
+            self.kind,
+            fmt_choices(&self.choices)
+        )
+    }
 }
 
 fn fmt_unknown(kind: &str, name: &str) -> String {

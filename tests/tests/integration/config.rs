@@ -143,14 +143,9 @@ fn unknown_types_are_an_error_kind_of_their_own() {
         ),
     ] {
         match ExperimentConfig::from_yaml_str(yaml, "exp.yaml") {
-            Err(xpoint_core::Error::UnknownComponent {
-                key: k,
-                name: n,
-                choices,
-                ..
-            }) => {
-                assert_eq!((k.as_str(), n.as_str()), (key, name));
-                assert!(!choices.is_empty(), "{key}: no choices listed");
+            Err(xpoint_core::Error::UnknownComponent(u)) => {
+                assert_eq!((u.key.as_str(), u.name.as_str()), (key, name));
+                assert!(!u.choices.is_empty(), "{key}: no choices listed");
             }
             other => panic!("{key}: expected an unknown component, got {other:?}"),
         }
