@@ -201,6 +201,25 @@ pub fn check_component_types(
     Ok(())
 }
 
+/// Deserialises a `T` from the user's mapping overlaid on `base` with [`overlay`], so that a
+/// partial mapping keeps the base's other values (for `deserialize_with` on sections whose
+/// defaults differ from their type's `Default`).
+pub fn overlay_on<'de, D, T>(d: D, base: T) -> std::result::Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Serialize + DeserializeOwned,
+{
+    use serde::de::Error as _;
+    let user = Value::deserialize(d)?;
+    let base = serde_yaml_ng::to_value(base).map_err(D::Error::custom)?;
+    let merged = match user {
+        Value::Null => base,
+        Value::Mapping(_) => overlay(base, user),
+        _ => return Err(D::Error::custom("expected a mapping")),
+    };
+    serde_yaml_ng::from_value(merged).map_err(D::Error::custom)
+}
+
 /// Overlays `user` on `default`: mappings merge key by key, anything else is replaced. A
 /// component mapping whose `type` differs from the default's replaces it whole.
 pub fn overlay(default: Value, user: Value) -> Value {

@@ -157,24 +157,11 @@ mod defaults {
             ..Default::default()
         }
     }
-    /// Overlays the keys a user wrote on [`label_homographies`], so that a partial mapping
-    /// does not fall back to the sampler's own defaults.
+    /// The keys a user wrote, on [`label_homographies`].
     pub fn over_label_homographies<'de, D: serde::Deserializer<'de>>(
         d: D,
     ) -> Result<xpoint_geometry::HomographyParams, D::Error> {
-        use serde::de::Error as _;
-        let user = <serde_yaml_ng::Value as serde::Deserialize>::deserialize(d)?;
-        let mut base = serde_yaml_ng::to_value(label_homographies()).map_err(D::Error::custom)?;
-        if let (serde_yaml_ng::Value::Mapping(b), serde_yaml_ng::Value::Mapping(u)) =
-            (&mut base, &user)
-        {
-            for (k, v) in u {
-                b.insert(k.clone(), v.clone());
-            }
-        } else if !user.is_null() {
-            return Err(D::Error::custom("`homographies` must be a mapping"));
-        }
-        serde_yaml_ng::from_value(base).map_err(D::Error::custom)
+        xpoint_core::config::overlay_on(d, label_homographies())
     }
 }
 

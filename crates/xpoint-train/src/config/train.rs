@@ -215,22 +215,9 @@ pub fn train_homographies() -> HomographyParams {
     }
 }
 
-/// Overlays the keys a user wrote on [`train_homographies`], so that a partial mapping does
-/// not fall back to the sampler's own defaults.
+/// The keys a user wrote, on [`train_homographies`].
 fn over_train_homographies<'de, D: serde::Deserializer<'de>>(
     d: D,
 ) -> std::result::Result<HomographyParams, D::Error> {
-    use serde::de::Error as _;
-    let user = <serde_yaml_ng::Value as Deserialize>::deserialize(d)?;
-    let mut base = serde_yaml_ng::to_value(train_homographies()).map_err(D::Error::custom)?;
-    match (&mut base, &user) {
-        (serde_yaml_ng::Value::Mapping(b), serde_yaml_ng::Value::Mapping(u)) => {
-            for (k, v) in u {
-                b.insert(k.clone(), v.clone());
-            }
-        }
-        _ if user.is_null() => {}
-        _ => return Err(D::Error::custom("`homographies` must be a mapping")),
-    }
-    serde_yaml_ng::from_value(base).map_err(D::Error::custom)
+    xpoint_core::config::overlay_on(d, train_homographies())
 }

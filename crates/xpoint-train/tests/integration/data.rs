@@ -4,7 +4,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use xpoint_core::Image;
-use xpoint_train::data::{open_pairs, FolderPairs, Hdf5Pairs, ImagePair, PairDataset};
+use xpoint_train::data::{open_pairs, FolderPairs, PairDataset};
+#[cfg(feature = "hdf5")]
+use xpoint_train::data::{Hdf5Pairs, ImagePair};
 
 fn save(dir: &std::path::Path, rel: &str, w: usize, h: usize, v: f32) {
     let p = dir.join(rel);
@@ -59,6 +61,18 @@ fn missing_partner_and_size_mismatch_name_both_files() {
         .contains("no modality folders"));
 }
 
+/// Without the `hdf5` feature, an HDF5 dataset is a clear error naming the file and the fix.
+#[cfg(not(feature = "hdf5"))]
+#[test]
+fn hdf5_without_the_feature_says_how_to_rebuild() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("pairs.h5");
+    std::fs::write(&p, b"not read").unwrap();
+    let e = open_pairs(&p, None).unwrap_err().to_string();
+    assert!(e.contains("pairs.h5") && e.contains("hdf5"), "{e}");
+}
+
+#[cfg(feature = "hdf5")]
 #[test]
 fn hdf5_round_trip_and_checks() {
     let dir = tempfile::tempdir().unwrap();
