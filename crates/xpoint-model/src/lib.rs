@@ -19,7 +19,7 @@ pub use xpoint_heads::extract::{box_nms, extract_keypoints, sample_descriptors, 
 
 use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
-use xpoint_nn::checkpoint::{import_into, read_checkpoint, ImportReport, KeyTable};
+use xpoint_nn::checkpoint::{import_into, read_checkpoint, ImportReport, KeyRule, KeyTable};
 use xpoint_nn::traits::{DescriptorHead, Encoder, HomographyHead, InterestPointHead};
 use xpoint_nn::{Mode, NetContext, ParamStore};
 
@@ -30,6 +30,29 @@ const STREAM_ENCODER: u64 = 3;
 const STREAM_INTEREST_POINT: u64 = 4;
 const STREAM_DESCRIPTOR: u64 = 5;
 const STREAM_HOMOGRAPHY: u64 = 6;
+
+// MagicLeap's names onto the `cnn` encoder and `cell65` / `dense` heads built without batch
+// norms and with zero padding (encoder modules: pad, conv, ReLU per unit, a pool after each
+// stage but the last).
+xpoint_nn::register_key_table!(
+    "superpoint",
+    "MagicLeap's SuperPoint (`conv1a` … `convDb`) as the no-batch-norm CNN model",
+    [
+        KeyRule::strip("module."),
+        KeyRule::rename("conv1a.", "encoder.1."),
+        KeyRule::rename("conv1b.", "encoder.4."),
+        KeyRule::rename("conv2a.", "encoder.8."),
+        KeyRule::rename("conv2b.", "encoder.11."),
+        KeyRule::rename("conv3a.", "encoder.15."),
+        KeyRule::rename("conv3b.", "encoder.18."),
+        KeyRule::rename("conv4a.", "encoder.22."),
+        KeyRule::rename("conv4b.", "encoder.25."),
+        KeyRule::rename("convPa.", "detector_head_convolutions.1."),
+        KeyRule::rename("convPb.", "detector_head_convolutions.4."),
+        KeyRule::rename("convDa.", "descriptor_head_convolutions.1."),
+        KeyRule::rename("convDb.", "descriptor_head_convolutions.4."),
+    ]
+);
 
 /// What the network computes for one batch of images of one spectrum.
 #[derive(Debug)]
@@ -220,5 +243,26 @@ impl XPointModel {
     /// Full-resolution keypoint probabilities `B×H×W` of a batch (eval mode).
     pub fn probabilities(&self, logits: &Tensor) -> Result<Tensor> {
         self.interest_point.probabilities(logits)
+    }
+}
+
+#[cfg(test)]
+mod key_table_tests {
+    #![allow(clippy::unwrap_used)]
+    use xpoint_nn::checkpoint::KeyTable;
+
+    #[test]
+    fn superpoint_names_map_onto_the_cnn_model() {
+        let t = KeyTable::preset("superpoint").unwrap();
+        assert_eq!(t.map("conv1a.weight").unwrap(), "encoder.1.weight");
+        assert_eq!(t.map("conv4b.bias").unwrap(), "encoder.25.bias");
+        assert_eq!(
+            t.map("module.convDb.weight").unwrap(),
+            "descriptor_head_convolutions.4.weight"
+        );
+        assert_eq!(
+            t.map("convPa.bias").unwrap(),
+            "detector_head_convolutions.1.bias"
+        );
     }
 }

@@ -20,3 +20,6 @@ pub use registry::{
 };
 pub use traits::{DescriptorHead, DescriptorLoss, Encoder, HomographyHead, InterestPointHead};
 use xpoint_core::{Error, Result};
+
+#[doc(hidden)]
+pub use inventory;

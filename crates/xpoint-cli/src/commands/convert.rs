@@ -4,7 +4,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::bail;
-use clap::builder::PossibleValuesParser;
 use xpoint_model::XPointModel;
 use xpoint_nn::checkpoint::KeyTable;
 use xpoint_nn::checkpoint::{
@@ -19,8 +18,9 @@ pub struct Args {
     pub input: PathBuf,
     /// The safetensors file to write, under our key names (replaced atomically).
     pub output: PathBuf,
-    /// The key-name table from the reference's names to ours.
-    #[arg(long, default_value = "xpoint", value_parser = PossibleValuesParser::new(KeyTable::PRESETS))]
+    /// The key-name table from the reference's names to ours, one that a linked crate
+    /// registers (xpoint, superpoint, vmamba, swinv2 are built in; an unknown name lists them).
+    #[arg(long, default_value = "xpoint")]
     pub table: String,
     /// Import into the model of this experiment config instead of renaming alone: every
     /// variable of the model must be found (shapes checked), and exactly the model's variables

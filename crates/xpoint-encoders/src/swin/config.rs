@@ -153,6 +153,20 @@ pub fn import_pretrained(store: &ParamStore, prefix: &str, path: &Path) -> Resul
     Ok(report)
 }
 
+// Spec 4.3 / 6.3: the ImageNet classifier is dropped; the index and mask buffers depend on the
+// input size and are rebuilt by the encoder.
+xpoint_nn::register_key_table!(
+    "swinv2",
+    "a Swin-V2 checkpoint (`model` dict), classifier head and size-dependent buffers dropped",
+    [
+        KeyRule::strip("module."),
+        KeyRule::drop_keys("head.*"),
+        KeyRule::drop_keys("*.relative_position_index"),
+        KeyRule::drop_keys("*.attn_mask"),
+        KeyRule::drop_keys("*.num_batches_tracked"),
+    ]
+);
+
 macro_rules! swin_config {
     ($(#[$doc:meta])* $name:ident, $reg:literal, $v2:expr, $window:expr, $summary:literal) => {
         $(#[$doc])*
@@ -265,3 +279,25 @@ swin_config!(
     7,
     "Swin Transformer (v1, Swin-T/7) encoder, DCR depth-to-space to stride 8"
 );
+
+#[cfg(test)]
+mod key_table_tests {
+    #![allow(clippy::unwrap_used)]
+    use xpoint_nn::checkpoint::KeyTable;
+
+    #[test]
+    fn swinv2_preset() {
+        let t = KeyTable::preset("swinv2").unwrap();
+        let keep = "layers.0.blocks.0.attn.relative_coords_table";
+        assert_eq!(t.map(keep).unwrap(), keep);
+        assert_eq!(t.map("module.norm.weight").unwrap(), "norm.weight");
+        for k in [
+            "head.fc.weight",
+            "head.bias",
+            "layers.0.blocks.1.attn_mask",
+            "layers.1.blocks.0.attn.relative_position_index",
+        ] {
+            assert!(t.map(k).is_none(), "{k}");
+        }
+    }
+}

@@ -115,6 +115,22 @@ impl VmambaEncoderConfig {
     }
 }
 
+// Spec 4.4: the VMamba ADE20K UperNet checkpoint, loaded into the encoder.
+xpoint_nn::register_key_table!(
+    "vmamba",
+    "a VMamba segmentation checkpoint, its `backbone.` loaded as the encoder",
+    [
+        KeyRule::strip("module."),
+        KeyRule::strip("backbone."),
+        KeyRule::drop_keys("decode_head.*"),
+        KeyRule::drop_keys("auxiliary_head.*"),
+        KeyRule::drop_keys("outnorm*"),
+        KeyRule::drop_keys("*.num_batches_tracked"),
+        KeyRule::segment("ln_1", "norm"),
+        KeyRule::segment("self_attention", "op"),
+    ]
+);
+
 xpoint_core::component! {
     name: "vmamba",
     summary: "VMamba-T (SS2D v05_noz), stride 8, 3-channel input, sizes multiple of 32 (spec §4.4)",
@@ -353,5 +369,39 @@ impl Encoder for VmambaEncoder {
 
     fn input_multiple(&self) -> usize {
         self.multiple
+    }
+}
+
+#[cfg(test)]
+mod key_table_tests {
+    #![allow(clippy::unwrap_used)]
+    use xpoint_nn::checkpoint::KeyTable;
+
+    #[test]
+    fn vmamba_preset() {
+        let t = KeyTable::preset("vmamba").unwrap();
+        let ours = "layers.0.blocks.0.op.x_proj_weight";
+        assert_eq!(t.map(ours).unwrap(), ours);
+        assert_eq!(t.map(&format!("backbone.{ours}")).unwrap(), ours);
+        assert_eq!(
+            t.map("backbone.patch_embed.5.weight").unwrap(),
+            "patch_embed.5.weight"
+        );
+        assert_eq!(
+            t.map("backbone.layers.2.blocks.1.self_attention.A_logs")
+                .unwrap(),
+            "layers.2.blocks.1.op.A_logs"
+        );
+        assert_eq!(
+            t.map("layers.1.blocks.0.ln_1.bias").unwrap(),
+            "layers.1.blocks.0.norm.bias"
+        );
+        for k in [
+            "decode_head.conv_seg.weight",
+            "auxiliary_head.bn.num_batches_tracked",
+            "backbone.outnorm3.weight",
+        ] {
+            assert!(t.map(k).is_none(), "{k}");
+        }
     }
 }

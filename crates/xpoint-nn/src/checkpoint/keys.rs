@@ -1,5 +1,5 @@
-//! The one table from the reference's PyTorch key names to ours: named presets, each an ordered
-//! list of rules. Our names are the reference module's own `state_dict` names, so the rules only
+//! Tables from the reference's PyTorch key names to ours: named, registered presets, each an
+//! ordered list of rules; the crate that owns a model registers its table. Our names are the reference module's own `state_dict` names, so the rules only
 //! undo wrapping (DataParallel's `module.`, a segmentation model's `backbone.`), old names, and
 //! entries that are not parameters of the module.
 
@@ -30,86 +30,75 @@ pub enum KeyRule {
     Drop(Cow<'static, str>),
 }
 
-const fn strip(p: &'static str) -> KeyRule {
-    KeyRule::StripPrefix(Cow::Borrowed(p))
-}
+impl KeyRule {
+    /// [`KeyRule::StripPrefix`] of a static prefix.
+    pub const fn strip(p: &'static str) -> KeyRule {
+        KeyRule::StripPrefix(Cow::Borrowed(p))
+    }
 
-const fn segment(from: &'static str, to: &'static str) -> KeyRule {
-    KeyRule::RenameSegment {
-        from: Cow::Borrowed(from),
-        to: Cow::Borrowed(to),
+    /// [`KeyRule::RenameSegment`] of static names.
+    pub const fn segment(from: &'static str, to: &'static str) -> KeyRule {
+        KeyRule::RenameSegment {
+            from: Cow::Borrowed(from),
+            to: Cow::Borrowed(to),
+        }
+    }
+
+    /// [`KeyRule::RenamePrefix`] of static prefixes.
+    pub const fn rename(from: &'static str, to: &'static str) -> KeyRule {
+        KeyRule::RenamePrefix {
+            from: Cow::Borrowed(from),
+            to: Cow::Borrowed(to),
+        }
+    }
+
+    /// [`KeyRule::Drop`] of a static pattern.
+    pub const fn drop_keys(p: &'static str) -> KeyRule {
+        KeyRule::Drop(Cow::Borrowed(p))
     }
 }
 
-const fn rename(from: &'static str, to: &'static str) -> KeyRule {
-    KeyRule::RenamePrefix {
-        from: Cow::Borrowed(from),
-        to: Cow::Borrowed(to),
-    }
+/// A named key table, submitted with [`crate::register_key_table!`] by the crate that owns
+/// the model it imports into, so that a plugin encoder brings its own table.
+#[derive(Debug)]
+pub struct KeyTablePreset {
+    /// The name `--table` and [`KeyTable::preset`] take.
+    pub name: &'static str,
+    /// What it reads, in one line.
+    pub summary: &'static str,
+    /// The rules, in order.
+    pub rules: &'static [KeyRule],
 }
 
-const fn drop_keys(p: &'static str) -> KeyRule {
-    KeyRule::Drop(Cow::Borrowed(p))
+inventory::collect!(KeyTablePreset);
+
+/// Registers a named key table.
+///
+/// ```ignore
+/// xpoint_nn::register_key_table!("myenc", "my encoder's checkpoints", [KeyRule::strip("module.")]);
+/// ```
+#[macro_export]
+macro_rules! register_key_table {
+    ($name:expr, $summary:expr, [$($rule:expr),* $(,)?]) => {
+        $crate::inventory::submit! {
+            $crate::checkpoint::KeyTablePreset {
+                name: $name,
+                summary: $summary,
+                rules: &[$($rule),*],
+            }
+        }
+    };
 }
 
-/// The presets: name, what it reads, rules in order.
-const PRESETS: &[(&str, &str, &[KeyRule])] = &[
-    (
-        "xpoint",
-        "the reference XPoint module (`torch.save(model.state_dict())`, training checkpoints)",
-        &[strip("module."), drop_keys("*.num_batches_tracked")],
-    ),
-    (
-        // MagicLeap's names onto the `cnn` encoder and `cell65` / `dense` heads built without
-        // batch norms and with zero padding (encoder modules: pad, conv, ReLU per unit, a pool
-        // after each stage but the last).
-        "superpoint",
-        "MagicLeap's SuperPoint (`conv1a` … `convDb`) as the no-batch-norm CNN model",
-        &[
-            strip("module."),
-            rename("conv1a.", "encoder.1."),
-            rename("conv1b.", "encoder.4."),
-            rename("conv2a.", "encoder.8."),
-            rename("conv2b.", "encoder.11."),
-            rename("conv3a.", "encoder.15."),
-            rename("conv3b.", "encoder.18."),
-            rename("conv4a.", "encoder.22."),
-            rename("conv4b.", "encoder.25."),
-            rename("convPa.", "detector_head_convolutions.1."),
-            rename("convPb.", "detector_head_convolutions.4."),
-            rename("convDa.", "descriptor_head_convolutions.1."),
-            rename("convDb.", "descriptor_head_convolutions.4."),
-        ],
-    ),
-    (
-        // Spec 4.4: the VMamba ADE20K UperNet checkpoint, loaded into the encoder.
-        "vmamba",
-        "a VMamba segmentation checkpoint, its `backbone.` loaded as the encoder",
-        &[
-            strip("module."),
-            strip("backbone."),
-            drop_keys("decode_head.*"),
-            drop_keys("auxiliary_head.*"),
-            drop_keys("outnorm*"),
-            drop_keys("*.num_batches_tracked"),
-            segment("ln_1", "norm"),
-            segment("self_attention", "op"),
-        ],
-    ),
-    (
-        // Spec 4.3 / 6.3: the ImageNet classifier is dropped; the index and mask buffers depend
-        // on the input size and are rebuilt by the encoder.
-        "swinv2",
-        "a Swin-V2 checkpoint (`model` dict), classifier head and size-dependent buffers dropped",
-        &[
-            strip("module."),
-            drop_keys("head.*"),
-            drop_keys("*.relative_position_index"),
-            drop_keys("*.attn_mask"),
-            drop_keys("*.num_batches_tracked"),
-        ],
-    ),
-];
+// The reference XPoint module's own state dict: our names are its names.
+crate::register_key_table!(
+    "xpoint",
+    "the reference XPoint module (`torch.save(model.state_dict())`, training checkpoints)",
+    [
+        KeyRule::strip("module."),
+        KeyRule::drop_keys("*.num_batches_tracked"),
+    ]
+);
 
 impl KeyRule {
     /// The key after this rule: `None` when the rule drops it.
@@ -164,8 +153,15 @@ pub struct KeyTable {
 }
 
 impl KeyTable {
-    /// The preset names, in the order [`KeyTable::preset`] documents them.
-    pub const PRESETS: [&'static str; 4] = ["xpoint", "superpoint", "vmamba", "swinv2"];
+    /// The registered table names, sorted.
+    pub fn presets() -> Vec<&'static str> {
+        let mut names: Vec<_> = inventory::iter::<KeyTablePreset>
+            .into_iter()
+            .map(|p| p.name)
+            .collect();
+        names.sort_unstable();
+        names
+    }
 
     /// A table of your own.
     pub fn new(name: impl Into<String>, rules: Vec<KeyRule>) -> Self {
@@ -175,24 +171,26 @@ impl KeyTable {
         }
     }
 
-    /// A named preset: `xpoint` (the reference XPoint module: strips `module.`, drops
-    /// `num_batches_tracked`), `vmamba` (also strips `backbone.`, drops the segmentation heads
-    /// and `outnorm*`, renames the legacy `ln_1` / `self_attention` to `norm` / `op`), `swinv2`
-    /// (drops `head.*`, `relative_position_index` and `attn_mask`).
+    /// A registered table: `xpoint` (registered here: the reference XPoint module, strips
+    /// `module.`, drops `num_batches_tracked`), and those the linked crates register (the
+    /// encoders' `vmamba` and `swinv2`, the model's `superpoint`).
     pub fn preset(name: &str) -> Result<Self> {
-        PRESETS
-            .iter()
-            .find(|(n, _, _)| *n == name)
-            .map(|(n, _, rules)| KeyTable::new(*n, rules.to_vec()))
+        inventory::iter::<KeyTablePreset>
+            .into_iter()
+            .find(|p| p.name == name)
+            .map(|p| KeyTable::new(p.name, p.rules.to_vec()))
             .ok_or_else(|| {
-                let valid = Self::PRESETS.join(", ");
+                let valid = Self::presets().join(", ");
                 Error::invalid("table", name, format!("valid choices: {valid}"))
             })
     }
 
-    /// A one-line description of preset `name`.
+    /// A one-line description of table `name`.
     pub fn describe(name: &str) -> Option<&'static str> {
-        PRESETS.iter().find(|(n, _, _)| *n == name).map(|p| p.1)
+        inventory::iter::<KeyTablePreset>
+            .into_iter()
+            .find(|p| p.name == name)
+            .map(|p| p.summary)
     }
 
     /// The table's name.
@@ -229,9 +227,15 @@ mod tests {
         };
         assert_eq!(rename.apply("enc.1.weight").unwrap(), "encoder.1.weight");
         assert_eq!(rename.apply("xenc.1").unwrap(), "xenc.1");
-        assert_eq!(strip("module.").apply("module.a.b").unwrap(), "a.b");
-        assert_eq!(strip("module.").apply("a.module.b").unwrap(), "a.module.b");
-        let seg = segment("ln_1", "norm");
+        assert_eq!(
+            KeyRule::strip("module.").apply("module.a.b").unwrap(),
+            "a.b"
+        );
+        assert_eq!(
+            KeyRule::strip("module.").apply("a.module.b").unwrap(),
+            "a.module.b"
+        );
+        let seg = KeyRule::segment("ln_1", "norm");
         assert_eq!(
             seg.apply("layers.0.blocks.1.ln_1.weight").unwrap(),
             "layers.0.blocks.1.norm.weight"
@@ -240,11 +244,15 @@ mod tests {
             seg.apply("layers.0.xln_1.weight").unwrap(),
             "layers.0.xln_1.weight"
         );
-        assert!(drop_keys("*.num_batches_tracked")
+        assert!(KeyRule::drop_keys("*.num_batches_tracked")
             .apply("encoder.3.num_batches_tracked")
             .is_none());
-        assert!(drop_keys("head.*").apply("head.fc.weight").is_none());
-        assert!(drop_keys("head.*").apply("layers.0.head.weight").is_some());
+        assert!(KeyRule::drop_keys("head.*")
+            .apply("head.fc.weight")
+            .is_none());
+        assert!(KeyRule::drop_keys("head.*")
+            .apply("layers.0.head.weight")
+            .is_some());
     }
 
     #[test]
@@ -271,72 +279,10 @@ mod tests {
     }
 
     #[test]
-    fn vmamba_preset() {
-        let t = preset("vmamba");
-        let ours = "layers.0.blocks.0.op.x_proj_weight";
-        assert_eq!(t.map(ours).unwrap(), ours);
-        assert_eq!(t.map(&format!("backbone.{ours}")).unwrap(), ours);
-        assert_eq!(
-            t.map("backbone.patch_embed.5.weight").unwrap(),
-            "patch_embed.5.weight"
-        );
-        assert_eq!(
-            t.map("backbone.layers.2.blocks.1.self_attention.A_logs")
-                .unwrap(),
-            "layers.2.blocks.1.op.A_logs"
-        );
-        assert_eq!(
-            t.map("layers.1.blocks.0.ln_1.bias").unwrap(),
-            "layers.1.blocks.0.norm.bias"
-        );
-        for k in [
-            "decode_head.conv_seg.weight",
-            "auxiliary_head.bn.num_batches_tracked",
-            "backbone.outnorm3.weight",
-        ] {
-            assert!(t.map(k).is_none(), "{k}");
-        }
-    }
-
-    #[test]
-    fn swinv2_preset() {
-        let t = preset("swinv2");
-        let keep = "layers.0.blocks.0.attn.relative_coords_table";
-        assert_eq!(t.map(keep).unwrap(), keep);
-        assert_eq!(t.map("module.norm.weight").unwrap(), "norm.weight");
-        for k in [
-            "head.fc.weight",
-            "head.bias",
-            "layers.0.blocks.1.attn_mask",
-            "layers.1.blocks.0.attn.relative_position_index",
-        ] {
-            assert!(t.map(k).is_none(), "{k}");
-        }
-    }
-
-    #[test]
-    fn superpoint_names_map_onto_the_cnn_model() {
-        let t = preset("superpoint");
-        assert_eq!(t.map("conv1a.weight").unwrap(), "encoder.1.weight");
-        assert_eq!(t.map("conv4b.bias").unwrap(), "encoder.25.bias");
-        assert_eq!(
-            t.map("module.convDb.weight").unwrap(),
-            "descriptor_head_convolutions.4.weight"
-        );
-        assert_eq!(
-            t.map("convPa.bias").unwrap(),
-            "detector_head_convolutions.1.bias"
-        );
-    }
-
-    #[test]
     fn unknown_preset_lists_choices() {
         let e = KeyTable::preset("resnet").unwrap_err().to_string();
-        assert!(
-            e.contains("resnet") && e.contains("xpoint, superpoint, vmamba, swinv2"),
-            "{e}"
-        );
-        for n in KeyTable::PRESETS {
+        assert!(e.contains("resnet") && e.contains("xpoint"), "{e}");
+        for n in KeyTable::presets() {
             assert!(KeyTable::describe(n).is_some());
             assert_eq!(preset(n).name(), n);
         }

@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 
 pub use import::{import_into, map_names, ImportReport, Mapped};
-pub use keys::{KeyRule, KeyTable};
+pub use keys::{KeyRule, KeyTable, KeyTablePreset};
 
 use crate::{Error, Result};
 
