@@ -16,6 +16,7 @@ pub mod memory;
 pub mod pool;
 pub mod random;
 mod rows;
+pub mod simd;
 mod small_matmul;
 pub mod threads;
 mod vmath;

@@ -47,7 +47,7 @@ fn run<const TL: bool>(
         });
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if crate::simd::avx2_fma() {
         // SAFETY: the CPU has the features the function is compiled for.
         unsafe { product_fma::<TL>(dst, lhs, rhs, m, n, k) };
         return Ok(());

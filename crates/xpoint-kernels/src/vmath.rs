@@ -211,9 +211,7 @@ macro_rules! dispatch {
 
         fn $name($($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            if $crate::simd::avx2_fma() {
                 // SAFETY: the CPU has the features the function is compiled for.
                 return unsafe { $fma($($arg),*) };
             }

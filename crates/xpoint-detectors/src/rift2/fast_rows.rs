@@ -11,7 +11,7 @@ use super::fast::CIRCLE;
 /// as `score_map` defines them, if the CPU has AVX-512 BW; returns whether it did.
 pub(super) fn score_row(map: &[u8], w: usize, y: usize, t: i32, out: &mut [i32]) -> bool {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512bw") && w >= 7 && out.len() == w {
+    if xpoint_kernels::simd::avx512bw() && w >= 7 && out.len() == w {
         let h = map.len() / w;
         if y >= 3 && y + 3 < h {
             // SAFETY: AVX-512 F and BW are present; `3 ≤ y < H − 3` and `W ≥ 7`, so every

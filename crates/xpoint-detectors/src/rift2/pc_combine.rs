@@ -62,7 +62,7 @@ pub(crate) fn combine(
 ) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && orients.len() <= u8::MAX as usize {
+    if xpoint_kernels::simd::avx512f() && orients.len() <= u8::MAX as usize {
         // SAFETY: AVX-512 F is present; every map holds the pixels `at..at + len`.
         done = unsafe { combine_avx512(orients, sig, at, m_out, i_out) };
     }

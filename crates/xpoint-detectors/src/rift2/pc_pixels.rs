@@ -60,9 +60,7 @@ pub(crate) fn pixel(block: &[Cplx], bases: &[usize], at: usize, ne: f64) -> Pixe
 /// The terms of the four pixels `at..at + 4`, vectorised where the CPU has AVX2.
 pub(crate) fn pixels4(block: &[Cplx], bases: &[usize], at: usize, ne: f64) -> [PixelTerms; 4] {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2")
-        && bases.iter().all(|&b| b + at + 4 <= block.len())
-    {
+    if xpoint_kernels::simd::avx2() && bases.iter().all(|&b| b + at + 4 <= block.len()) {
         // SAFETY: AVX2 is present and every line holds the four pixels (checked above).
         return unsafe { pixels4_avx2(block, bases, at, ne) };
     }

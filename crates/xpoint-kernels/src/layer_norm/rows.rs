@@ -105,7 +105,7 @@ unsafe fn forward_avx2(yc: &mut [f32], res: Option<&[f32]>, wb: (&[f32], &[f32])
 
 #[cfg(target_arch = "x86_64")]
 fn has_avx2() -> bool {
-    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+    crate::simd::avx2_fma()
 }
 
 /// See [`backward_body`]; `dw`, `db` have `w.len()` values.

@@ -148,13 +148,7 @@ impl RowKernel<'_> {
         // `⌊2v⌋` never exceeds `top`, so that the counters need no clamp.
         let unclamped =
             self.offset >= 0.0 && 2.0 * (f64::from(self.map.max) + self.offset) <= self.top as f64;
-        if self.wide
-            && self.map.max < 8
-            && unclamped
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-        {
+        if self.wide && self.map.max < 8 && unclamped && xpoint_kernels::simd::avx512_f_vl_bw() {
             return true;
         }
         false
@@ -200,7 +194,7 @@ impl RowKernel<'_> {
         }
         let counts = &mut counts.lanes;
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if xpoint_kernels::simd::avx2() {
             for (vs, vc, row_base) in rows {
                 // SAFETY: AVX2 is present; the kernel's loads stay inside the padded map (see
                 // `row_avx2`).
