@@ -2,7 +2,6 @@
 
 mod commands;
 mod plugins;
-mod viz;
 
 use std::process::ExitCode;
 

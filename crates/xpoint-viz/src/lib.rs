@@ -1,6 +1,7 @@
-//! xpoint-viz: the pictures of xpoint. Line charts rendered to PNG without a plotting
-//! dependency: axes with ticks and numeric labels, any number of named series with a legend,
-//! and a title, in a built-in 5×7 font.
+//! xpoint-viz: the pictures of xpoint, all drawn on one [`Canvas`]: matches side by side,
+//! warped images and checkerboard overlays, and line charts rendered to PNG without a plotting
+//! dependency (axes with ticks and numeric labels, named series with a legend, a title, in a
+//! built-in 5×7 font).
 //!
 //! ```
 //! use xpoint_viz::LineChart;
@@ -16,14 +17,16 @@
 
 mod canvas;
 mod font;
+mod pictures;
 mod ticks;
 
 use std::path::Path;
 
 use image::RgbImage;
 
-use canvas::{Canvas, Rect, Rgb};
+pub use canvas::{Canvas, Rect, Rgb};
 use font::{text_width, GLYPH_H};
+pub use pictures::{checkerboard, draw_matches, warp_into};
 use xpoint_core::io::write_atomic;
 use xpoint_core::{Error, Result};
 

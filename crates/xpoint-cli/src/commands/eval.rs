@@ -14,7 +14,7 @@ use xpoint_train::eval::{
 };
 use xpoint_viz::LineChart;
 
-use crate::viz;
+use xpoint_viz as viz;
 
 /// Arguments of `xpoint eval`.
 #[derive(Debug, clap::Args)]

@@ -7,7 +7,7 @@ use serde::Serialize;
 use xpoint_core::pipeline::Timings;
 use xpoint_core::{Image, Result};
 
-use crate::viz;
+use xpoint_viz as viz;
 
 /// Arguments of `xpoint register`.
 #[derive(Debug, clap::Args)]

@@ -3,59 +3,14 @@
 
 use std::borrow::Cow;
 
-use xpoint_core::image::{quantize, save_png_u8};
+use xpoint_core::image::quantize;
 use xpoint_core::{Features, Homography, Image, Matches, Result};
 use xpoint_geometry::warp::{warp_perspective, Border, Interpolation};
 
+use crate::Canvas;
+
 const INLIER: [f32; 3] = [0.1, 0.9, 0.2];
 const OUTLIER: [f32; 3] = [0.95, 0.15, 0.1];
-
-/// An 8-bit RGB picture to draw on: a quarter of the memory of an f32 image, written as is.
-#[derive(Clone, Debug)]
-pub struct Canvas {
-    width: usize,
-    height: usize,
-    data: Vec<u8>,
-}
-
-impl Canvas {
-    /// Saves as a PNG, atomically.
-    pub fn save_png(&self, path: impl AsRef<std::path::Path>) -> Result<()> {
-        save_png_u8(path, &self.data, self.width, self.height, 3)
-    }
-
-    /// Mixes `colour` (RGB in [0, 1]) into the pixel at `(x, y)` with weight `alpha`.
-    fn blend(&mut self, x: i64, y: i64, colour: [f32; 3], alpha: f32) {
-        let (w, h) = (self.width as i64, self.height as i64);
-        if x < 0 || y < 0 || x >= w || y >= h {
-            return;
-        }
-        let i = ((y * w + x) * 3) as usize;
-        for (p, c) in self.data[i..i + 3].iter_mut().zip(colour) {
-            *p = quantize((f32::from(*p) / 255.0) * (1.0 - alpha) + c * alpha);
-        }
-    }
-}
-
-#[cfg(test)]
-impl Canvas {
-    pub fn width(&self) -> usize {
-        self.width
-    }
-
-    pub fn height(&self) -> usize {
-        self.height
-    }
-
-    /// The RGB levels at `(x, y)`, if inside.
-    pub fn pixel(&self, x: usize, y: usize) -> Option<[u8; 3]> {
-        if x >= self.width || y >= self.height {
-            return None;
-        }
-        let i = (y * self.width + x) * 3;
-        Some([self.data[i], self.data[i + 1], self.data[i + 2]])
-    }
-}
 
 /// RGB canvas with both images side by side (first left) and one line per match: inliers green
 /// over outliers red.
@@ -86,11 +41,9 @@ pub fn draw_matches(
             }
         }
     }
-    let mut canvas = Canvas {
-        width,
-        height,
-        data,
-    };
+    let picture = image::RgbImage::from_raw(width as u32, height as u32, data)
+        .ok_or_else(|| xpoint_core::Error::msg("draw_matches: picture size overflows"))?;
+    let mut canvas = Canvas::from_image(picture);
     let offset = first.width() as f64;
     // Outliers first so that inliers stay visible on top.
     for pass_inliers in [false, true] {
@@ -106,9 +59,9 @@ pub fn draw_matches(
             let colour = if is_inlier { INLIER } else { OUTLIER };
             let alpha = if is_inlier { 0.9 } else { 0.35 };
             let (x0, y0, x1, y1) = (ka.x as f64, ka.y as f64, kb.x as f64 + offset, kb.y as f64);
-            draw_line(&mut canvas, x0, y0, x1, y1, colour, alpha);
-            draw_dot(&mut canvas, x0, y0, colour);
-            draw_dot(&mut canvas, x1, y1, colour);
+            canvas.line_blend((x0, y0), (x1, y1), colour, alpha);
+            canvas.dot((x0, y0), colour);
+            canvas.dot((x1, y1), colour);
         }
     }
     Ok(canvas)
@@ -155,33 +108,6 @@ fn in_colour(img: &Image, ch: usize) -> Cow<'_, Image> {
         Cow::Borrowed(img)
     } else {
         Cow::Owned(img.to_rgb())
-    }
-}
-
-fn draw_line(img: &mut Canvas, x0: f64, y0: f64, x1: f64, y1: f64, colour: [f32; 3], alpha: f32) {
-    let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
-    if steps > 100_000 {
-        return;
-    }
-    for s in 0..=steps {
-        let t = s as f64 / steps as f64;
-        img.blend(
-            (x0 + t * (x1 - x0)).round() as i64,
-            (y0 + t * (y1 - y0)).round() as i64,
-            colour,
-            alpha,
-        );
-    }
-}
-
-fn draw_dot(img: &mut Canvas, x: f64, y: f64, colour: [f32; 3]) {
-    let (cx, cy) = (x.round() as i64, y.round() as i64);
-    for dy in -2..=2i64 {
-        for dx in -2..=2i64 {
-            if dx * dx + dy * dy <= 5 {
-                img.blend(cx + dx, cy + dy, colour, 1.0);
-            }
-        }
     }
 }
 
