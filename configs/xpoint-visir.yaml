@@ -9,7 +9,7 @@ model:
     descriptor: { type: dense, dim: 256 }
 infer:
   weights: ../weights/xpoint-visir.safetensors
-  threshold: 0.015
-  nms_radius: 8
+  detection_threshold: 0.015
+  nms_size: 8
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 3.0 }

@@ -28,7 +28,7 @@ train:
   validate_every: 200
   seed: 0
 infer:
-  threshold: 0.015
-  nms_radius: 8
+  detection_threshold: 0.015
+  nms_size: 8
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 3.0 }

@@ -25,11 +25,11 @@ pub struct InferConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weights: Option<PathBuf>,
     /// Detection threshold on the keypoint probability.
-    #[serde(default = "defaults::threshold")]
-    pub threshold: f64,
+    #[serde(default = "defaults::detection_threshold", alias = "threshold")]
+    pub detection_threshold: f64,
     /// Side of the NMS box in pixels.
-    #[serde(default = "defaults::nms_radius")]
-    pub nms_radius: usize,
+    #[serde(default = "defaults::nms_size", alias = "nms_radius")]
+    pub nms_size: usize,
     /// Fewest inliers for an estimate to count as a registration; below it `H` is null.
     #[serde(default = "defaults::min_inliers")]
     pub min_inliers: usize,
@@ -53,10 +53,16 @@ impl InferConfig {
                 "infer",
             ));
         }
-        if !(self.threshold.is_finite() && (0.0..=1.0).contains(&self.threshold)) {
+        if !(self.detection_threshold.is_finite()
+            && (0.0..=1.0).contains(&self.detection_threshold))
+        {
             return Err(keyed(
-                Error::invalid("threshold", self.threshold, "must be in [0, 1]"),
-                "infer.threshold",
+                Error::invalid(
+                    "detection_threshold",
+                    self.detection_threshold,
+                    "must be in [0, 1]",
+                ),
+                "infer.detection_threshold",
             ));
         }
         if self.min_inliers < 4 {
@@ -76,12 +82,12 @@ impl InferConfig {
 
 /// The defaults that several sections share, written once.
 pub mod defaults {
-    /// Detection threshold on a keypoint probability (spec §2.2).
-    pub fn threshold() -> f64 {
+    /// Detection threshold on a keypoint probability (fidelity §2.2).
+    pub fn detection_threshold() -> f64 {
         0.015
     }
     /// Side of the NMS box in pixels.
-    pub fn nms_radius() -> usize {
+    pub fn nms_size() -> usize {
         8
     }
     /// Fewest inliers for a registration.

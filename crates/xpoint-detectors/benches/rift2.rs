@@ -1,4 +1,4 @@
-//! RIFT2 detect + describe (spec §3.2) on a 500×500 and the 640×512 thermal sample.
+//! RIFT2 detect + describe (fidelity §3.2) on a 500×500 and the 640×512 thermal sample.
 //! Reference: about 3 s per 512×640 image on 2 cores (fixture README).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 

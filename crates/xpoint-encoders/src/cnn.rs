@@ -1,5 +1,5 @@
 //! The MultiPoint/SuperPoint VGG-style CNN encoder (SuperPoint, DeTone et al. 2018; MultiPoint,
-//! Achermann et al. 2020), as configured by XPoint (arXiv 2411.07430), spec §4.2.
+//! Achermann et al. 2020), as configured by XPoint (arXiv 2411.07430), fidelity §4.2.
 //!
 //! Shapes: `B×C₀×H×W → B×C_last×H/s×W/s` with `channels = [C₀, C₁, …, C_last]`, one stage per
 //! consecutive pair, a 2×2 max pool after every stage but the last, so `s = 2^(stages−1)`
@@ -52,7 +52,7 @@ impl Default for CnnEncoderConfig {
 
 xpoint_core::component! {
     name: "cnn",
-    summary: "MultiPoint/SuperPoint VGG encoder, stride 8 (spec §4.2)",
+    summary: "MultiPoint/SuperPoint VGG encoder, stride 8 (fidelity §4.2)",
     example: "type: cnn\nchannels: [1, 64, 64, 128, 128]\nreflection_pad: true\n",
     impl EncoderConfig for CnnEncoderConfig {
         fn validate(&self, _ctx: &BuildContext) -> Result<()> {

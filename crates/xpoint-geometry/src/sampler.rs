@@ -1,4 +1,4 @@
-//! The random homography sampler of the reference (spec §1.1) and its corner variant (§1.2).
+//! The random homography sampler of the reference (fidelity §1.1) and its corner variant (§1.2).
 //!
 //! Every draw is uniform, as in the shipped code (not the truncated normal of the paper). The
 //! random stream cannot match NumPy's, so only the distribution is reproduced.
@@ -9,7 +9,7 @@ use rand::Rng;
 use crate::{perspective_transform, CornerHomographyParams, HomographyParams};
 use crate::{Error, Homography, Point, Result};
 
-/// Samples a random homography for a `width × height` image (spec §1.1, or §1.2 when
+/// Samples a random homography for a `width × height` image (fidelity §1.1, or §1.2 when
 /// `params.corner_homography` is set).
 ///
 /// The result maps the full image (corners at `0` and `W`/`H`) onto a shrunken, perturbed,
@@ -265,7 +265,7 @@ fn pick<R: Rng + ?Sized>(
     Some(*v)
 }
 
-/// The corner-perturbation variant (spec §1.2): a random square patch whose corners move by
+/// The corner-perturbation variant (fidelity §1.2): a random square patch whose corners move by
 /// integers in `[−rho, rho]`; returns the inverse of the patch → perturbed map, as the reference.
 fn sample_corner_homography<R: Rng + ?Sized>(
     width: usize,

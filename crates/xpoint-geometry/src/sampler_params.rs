@@ -1,11 +1,11 @@
-//! Parameters of the random homography sampler (spec §1.1, §1.2): plain data with defaults.
+//! Parameters of the random homography sampler (fidelity §1.1, §1.2): plain data with defaults.
 
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
 /// Parameters of [`crate::sample_homography`]. Defaults are the reference function's
-/// own defaults (spec §1.1); the shipped export and training configs override some of them.
+/// own defaults (fidelity §1.1); the shipped export and training configs override some of them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HomographyParams {
@@ -35,7 +35,7 @@ pub struct HomographyParams {
     pub allow_artifacts: bool,
     /// Extra translation beyond the in-bounds range (only with artifacts allowed).
     pub translation_overflow: f64,
-    /// Use the corner-perturbation (DeTone) variant of spec §1.2 instead.
+    /// Use the corner-perturbation (DeTone) variant of fidelity §1.2 instead.
     pub corner_homography: Option<CornerHomographyParams>,
 }
 
@@ -60,7 +60,7 @@ impl Default for HomographyParams {
     }
 }
 
-/// The corner-perturbation variant (spec §1.2).
+/// The corner-perturbation variant (fidelity §1.2).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CornerHomographyParams {

@@ -1,5 +1,5 @@
 //! The two-convolution decoder shared by the interest-point and descriptor heads (XPoint,
-//! arXiv 2411.07430, spec §4.5): `pad 1 → conv 3×3 C→hidden → ReLU → BN → conv 1×1
+//! arXiv 2411.07430, fidelity §4.5): `pad 1 → conv 3×3 C→hidden → ReLU → BN → conv 1×1
 //! hidden→out → BN`, shapes `B×C×Hc×Wc → B×out×Hc×Wc`.
 //!
 //! Module indices follow the reference's `nn.Sequential` (`1` conv, `3` BN, `4` conv, `5` BN;

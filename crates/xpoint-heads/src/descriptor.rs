@@ -1,8 +1,8 @@
 //! The dense descriptor head `dense` and its hinge loss (XPoint, arXiv 2411.07430; the
-//! SuperPoint descriptor decoder), spec §4.5 and §5.2.
+//! SuperPoint descriptor decoder), fidelity §4.5 and §5.2.
 //!
 //! Shapes: features `B×C×Hc×Wc` → descriptors `B×D×Hc×Wc`, L2-normalised over D (eps 1e-12).
-//! No upsampling in the network: keypoint descriptors are sampled later (spec §7.2).
+//! No upsampling in the network: keypoint descriptors are sampled later (fidelity §7.2).
 //!
 //! Loss: for cell p of the second image and q of the first, with centres `(s·i + s/2,
 //! s·j + s/2)` brought to the common frame by each image's inverse homography,
@@ -76,7 +76,7 @@ impl Default for DenseDescriptorHeadConfig {
 
 xpoint_core::component! {
     name: "dense",
-    summary: "SuperPoint dense descriptor head (L2-normalised), hinge loss λ_d 250, margins 1 / 0.2 (spec §4.5, §5.2)",
+    summary: "SuperPoint dense descriptor head (L2-normalised), hinge loss λ_d 250, margins 1 / 0.2 (fidelity §4.5, §5.2)",
     example: "type: dense\ndim: 256\nthreshold: 4.0\n",
     impl DescriptorHeadConfig for DenseDescriptorHeadConfig {
         fn validate(&self, _ctx: &BuildContext) -> Result<()> {

@@ -1,5 +1,5 @@
 //! Keypoint extraction from the interest-point probability map and descriptor sampling from
-//! the dense descriptor map (XPoint, arXiv 2411.07430; spec §2.5, §7.1, §7.2).
+//! the dense descriptor map (XPoint, arXiv 2411.07430; fidelity §2.5, §7.1, §7.2).
 //!
 //! Shapes: probabilities `H×W` (one image), descriptors `D×Hc×Wc`. Keypoints come out in
 //! row-major order (as the reference's `torch.nonzero`), as `(x, y) = (col, row)`.
@@ -12,7 +12,7 @@ use xpoint_nn::{grid_sample, l2_normalize, GridSampleMode, GridSamplePadding};
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExtractConfig {
     /// Keep pixels whose probability exceeds this (0.015 or 0.001 in the paper's tables).
-    pub threshold: f32,
+    pub detection_threshold: f32,
     /// Side of the square NMS box in pixels (8); 0 disables NMS.
     pub nms_size: usize,
     /// IoU above which a box suppresses another (0.1).
@@ -26,7 +26,7 @@ pub struct ExtractConfig {
 impl Default for ExtractConfig {
     fn default() -> Self {
         ExtractConfig {
-            threshold: 0.015,
+            detection_threshold: 0.015,
             nms_size: 8,
             nms_iou: 0.1,
             top_k: 0,
@@ -36,7 +36,7 @@ impl Default for ExtractConfig {
 }
 
 /// Greedy box NMS (torchvision semantics): candidates above `min_prob`, in descending score
-/// order (ties: row-major index first, spec §9 item 28), each suppressing the later ones whose
+/// order (ties: row-major index first, fidelity §9 item 28), each suppressing the later ones whose
 /// `size×size` box overlaps its own with IoU > `iou`. Returns the kept `(row, col, score)` in
 /// that order; `size == 0` keeps every candidate.
 pub fn box_nms(
@@ -97,7 +97,7 @@ pub fn extract_keypoints(prob: &Tensor, cfg: &ExtractConfig) -> Result<Vec<Keypo
         ),
     })?;
     let p = prob.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
-    let mut kept = box_nms(&p, h, w, cfg.nms_size, cfg.threshold, cfg.nms_iou);
+    let mut kept = box_nms(&p, h, w, cfg.nms_size, cfg.detection_threshold, cfg.nms_iou);
     let b = cfg.border;
     kept.retain(|&(r, c, _)| r >= b && c >= b && r + b < h && c + b < w);
     if cfg.top_k > 0 && kept.len() > cfg.top_k {
@@ -112,7 +112,7 @@ pub fn extract_keypoints(prob: &Tensor, cfg: &ExtractConfig) -> Result<Vec<Keypo
 
 /// Descriptors `N×D` of keypoints in an `height×width` image, bilinearly sampled from the
 /// dense map `D×Hc×Wc` at the reference's normalised coordinates `(x/(W/2) − 1, y/(H/2) − 1)`
-/// with `align_corners = true` (spec §7.2, §9 item 8), then L2-normalised.
+/// with `align_corners = true` (fidelity §7.2, §9 item 8), then L2-normalised.
 pub fn sample_descriptors(
     desc: &Tensor,
     keypoints: &[Keypoint],
@@ -152,7 +152,7 @@ mod tests {
 
     #[test]
     fn size_8_suppression_matches_the_spec_table() {
-        // (|dy|, largest suppressed |dx|), spec §2.5.
+        // (|dy|, largest suppressed |dx|), fidelity §2.5.
         let t = overlap_table(8, 0.1);
         for (dy, max_dx) in [(0, 6), (2, 6), (3, 5), (4, 5), (5, 4), (6, 2)] {
             assert!(t[dy * 8 + max_dx], "dy {dy} dx {max_dx}");

@@ -1,6 +1,6 @@
-//! The homography regression head `cost_volume` (XPoint's RegNet, arXiv 2411.07430), spec §4.6
+//! The homography regression head `cost_volume` (XPoint's RegNet, arXiv 2411.07430), fidelity §4.6
 //! and §5.4, with its input channels and pooled size derived from the encoder and the crop
-//! instead of the reference's hard-coded 48 channels and 256 positions (spec §9 item 4).
+//! instead of the reference's hard-coded 48 channels and 256 positions (fidelity §9 item 4).
 //!
 //! Shapes: two feature maps `B×C×Hc×Wc` → shared `conv 3×3 C→c₁ (no bias) → BN → ReLU →
 //! conv 3×3 c₁→c₂ → BN → ReLU → max pool 2` → `B×c₂×h×w` (h = Hc/2) → L2-normalise over
@@ -72,7 +72,7 @@ impl CostVolumeHeadConfig {
 
 xpoint_core::component! {
     name: "cost_volume",
-    summary: "RegNet homography regression: shared convs, cosine cost volume, 2 FC layers (spec §4.6, §5.4)",
+    summary: "RegNet homography regression: shared convs, cosine cost volume, 2 FC layers (fidelity §4.6, §5.4)",
     example: "type: cost_volume\ncrop: [256, 256]\n",
     impl HomographyHeadConfig for CostVolumeHeadConfig {
         fn validate(&self, ctx: &BuildContext) -> Result<()> {

@@ -1,5 +1,5 @@
 //! The interest-point head `cell65` and its detector loss (XPoint, arXiv 2411.07430; the
-//! SuperPoint decoder), spec §4.5 and §5.1.
+//! SuperPoint decoder), fidelity §4.5 and §5.1.
 //!
 //! Shapes: features `B×C×Hc×Wc` → logits `B×(s²+1)×Hc×Wc` (65 at stride s = 8: class
 //! `s·dy + dx` for the pixel at offset (dy, dx) of its cell, then the dustbin) → probabilities
@@ -20,7 +20,7 @@ use xpoint_nn::{depth_to_space, space_to_depth, Mode, ParamStore, Scope};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
 
-/// How a cell with several keypoints becomes a target (spec §5.1).
+/// How a cell with several keypoints becomes a target (fidelity §5.1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Assignment {
@@ -70,7 +70,7 @@ impl Default for Cell65HeadConfig {
 
 xpoint_core::component! {
     name: "cell65",
-    summary: "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard cross-entropy (spec §4.5, §5.1)",
+    summary: "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard cross-entropy (fidelity §4.5, §5.1)",
     example: "type: cell65\ndustbin_weight: 0.025\nassignment: soft\n",
     impl InterestPointHeadConfig for Cell65HeadConfig {
         fn validate(&self, _ctx: &BuildContext) -> Result<()> {

@@ -1,4 +1,4 @@
-//! Network heads for xpoint on candle (XPoint, arXiv 2411.07430, spec §4.5–§4.6 and §5):
+//! Network heads for xpoint on candle (XPoint, arXiv 2411.07430, fidelity §4.5–§4.6 and §5):
 //! interest points (`cell65`), dense descriptors (`dense`) and homography regression
 //! (`cost_volume`), each owning its loss, plus keypoint extraction and descriptor sampling.
 

@@ -17,7 +17,7 @@ pub struct ModelConfig {
     /// The heads on top of it.
     pub heads: HeadsConfig,
     /// Let the homography loss train the encoder (the paper's stated intent). The reference
-    /// feeds the homography head detached features (spec §9 item 2), so the default is false.
+    /// feeds the homography head detached features (fidelity §9 item 2), so the default is false.
     #[serde(default)]
     pub hom_head_grad_to_encoder: bool,
 }

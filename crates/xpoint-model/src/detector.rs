@@ -1,4 +1,4 @@
-//! The learned pipeline's detector (XPoint, arXiv 2411.07430, spec §7.1–§7.2): the network in
+//! The learned pipeline's detector (XPoint, arXiv 2411.07430, fidelity §7.1–§7.2): the network in
 //! eval mode on one grey image, keypoints from its probability map, descriptors sampled from
 //! its dense map. It is a [`Detector`] like the classical ones, so matching, outlier
 //! rejection, `register` and evaluation need nothing else.
@@ -63,8 +63,8 @@ impl LearnedDetector {
         let model = XPointModel::build(model_cfg, ctx)?;
         model.load_weights(&weights)?;
         let extract = ExtractConfig {
-            threshold: infer.threshold as f32,
-            nms_size: infer.nms_radius,
+            detection_threshold: infer.detection_threshold as f32,
+            nms_size: infer.nms_size,
             ..ExtractConfig::default()
         };
         Ok(LearnedDetector::new(Arc::new(model), extract))

@@ -1,4 +1,4 @@
-//! xpoint-model: the XPoint network assembled from config (XPoint, arXiv 2411.07430, spec §4.1): one encoder,
+//! xpoint-model: the XPoint network assembled from config (XPoint, arXiv 2411.07430, fidelity §4.1): one encoder,
 //! the interest-point and descriptor heads, and the optional homography head, all in one
 //! [`ParamStore`] under the reference's PyTorch names, so that its checkpoints load directly.
 //!
@@ -207,9 +207,9 @@ impl XPointModel {
     }
 
     /// A batch of pairs. Each spectrum goes through the network on its own, so that batch-norm
-    /// statistics (and their running averages) are per spectrum, as in the reference (spec §9
+    /// statistics (and their running averages) are per spectrum, as in the reference (fidelity §9
     /// item 26); the homography head sees both feature maps, detached unless
-    /// `hom_head_grad_to_encoder` is set (spec §9 item 2).
+    /// `hom_head_grad_to_encoder` is set (fidelity §9 item 2).
     pub fn forward_pair(&self, first: &Tensor, second: &Tensor, mode: Mode) -> Result<PairOutputs> {
         if first.dims() != second.dims() {
             return Err(Error::SizeMismatch {

@@ -1,11 +1,11 @@
 //! Training-side stages of xpoint: pair datasets, augmentation, pseudo-label export by
 //! homographic adaptation, and the trainer.
 //!
-//! Stage A (pseudo labels, spec §2) lives in [`labels`]: a base detector is run on an aligned
+//! Stage A (pseudo labels, fidelity §2) lives in [`labels`]: a base detector is run on an aligned
 //! pair under random homographies, the two spectra's detections are combined by a
 //! [`xpoint_core::Acceptance`] rule, and the result is written to a resumable
 //! [`labels::LabelSet`] file. Pairs come from [`data`]. Evaluation on persisted test sets
-//! (spec §7.5–§7.6) lives in [`eval`], and [`ablation`] runs all three stages for every row of an ablation table.
+//! (fidelity §7.5–§7.6) lives in [`eval`], and [`ablation`] runs all three stages for every row of an ablation table.
 
 pub mod ablation;
 pub mod config;

@@ -81,7 +81,7 @@ impl Canvas {
     }
 
     fn inside(&self, x: i64, y: i64) -> bool {
-        !self.clip.is_some_and(|r| !r.contains(x, y))
+        self.clip.is_none_or(|r| r.contains(x, y))
             && x >= 0
             && y >= 0
             && (x as u32) < self.img.width()

@@ -1,5 +1,5 @@
 //! The shipped ablation rows (`configs/ablation/`): one file per row of the paper's table,
-//! each with the components its row names (spec §8), loading under both presets.
+//! each with the components its row names (fidelity §8), loading under both presets.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
@@ -66,7 +66,7 @@ fn one_file_per_paper_row_with_the_rows_components() {
         );
         assert_eq!(got, want, "row {stem}");
         if let Some(labels) = &cfg.labels {
-            // The shipped export settings (spec §2.2), common to every learned row.
+            // The shipped export settings (fidelity §2.2), common to every learned row.
             assert_eq!(labels.num_homographies, 10, "row {stem}");
             assert_eq!(labels.detection_threshold, 0.015, "row {stem}");
         }

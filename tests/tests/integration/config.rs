@@ -154,8 +154,28 @@ fn unknown_types_are_an_error_kind_of_their_own() {
 
 #[test]
 fn wrong_value_type_names_the_key() {
-    let e = err_of("infer:\n  threshold: high\n");
-    assert!(e.contains("infer.threshold"), "{e}");
+    let e = err_of("infer:\n  detection_threshold: high\n");
+    assert!(e.contains("infer.detection_threshold"), "{e}");
+}
+
+/// The detection threshold and the NMS box have one name in every section; the names of
+/// earlier configs are read as aliases.
+#[test]
+fn detection_threshold_and_nms_size_have_one_name() {
+    let old = "infer:\n  threshold: 0.02\n  nms_radius: 4\n";
+    let cfg = ExperimentConfig::from_yaml_str(old, "old.yaml").unwrap();
+    assert_eq!(
+        (cfg.infer.detection_threshold, cfg.infer.nms_size),
+        (0.02, 4)
+    );
+    let text = cfg.to_yaml().unwrap();
+    assert!(
+        text.contains("detection_threshold: 0.02") && text.contains("nms_size: 4"),
+        "{text}"
+    );
+    let labels = "labels:\n  detector: { type: rift2 }\n  acceptance: { type: window }\n  nms: 6\n";
+    let cfg = ExperimentConfig::from_yaml_str(labels, "labels.yaml").unwrap();
+    assert_eq!(cfg.labels.unwrap().nms_size, 6);
 }
 
 #[test]

@@ -1,5 +1,5 @@
 //! `xpoint eval --config FILE --test-set SET --out DIR`: the paper's metrics on a persisted
-//! test set (spec §7.5), resumable, with a table, `report.json`, an accuracy plot and
+//! test set (fidelity §7.5), resumable, with a table, `report.json`, an accuracy plot and
 //! example images.
 
 use std::path::{Path, PathBuf};

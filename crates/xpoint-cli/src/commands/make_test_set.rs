@@ -1,4 +1,4 @@
-//! `xpoint make-test-set --data DIR --out SET.json`: draws a fixed test set (spec §7.6) once,
+//! `xpoint make-test-set --data DIR --out SET.json`: draws a fixed test set (fidelity §7.6) once,
 //! so that every model is evaluated on the same crops and warps.
 
 use std::path::PathBuf;

@@ -1,5 +1,5 @@
 //! RIFT2: radiation-variation insensitive feature transform, sped up (Li et al., "RIFT2:
-//! Speeding-up RIFT with a new rotation-invariance technique", 2023), as in spec §3.2.
+//! Speeding-up RIFT with a new rotation-invariance technique", 2023), as in fidelity §3.2.
 //!
 //! Pipeline on a gray image `H × W` (0..255, f64):
 //! 1. phase congruency with a log-Gabor bank (`nscale × norient` filters) → maximum moment
@@ -10,7 +10,7 @@
 //!    and a `grid² · nbin` (216-D) descriptor per oriented keypoint.
 //!
 //! The default reproduces the MATLAB original; `python_compat` reproduces the Python port that
-//! the XPoint reference used for its labels (spec §9 item 12). Differences (default vs compat):
+//! the XPoint reference used for its labels (fidelity §9 item 12). Differences (default vs compat):
 //! border window `[r, W−r−1]` vs `[r+1, W−r−1]`; disk vs OpenCV-ellipse orientation mask;
 //! half-away vs half-even angle-bin rounding; MIM `1..=n` with histogram centres and the
 //! `0 → n` wrap fix vs `0..n` with edges `1..=n+1` (value 0 never counted); cell boundaries
@@ -38,7 +38,7 @@ use descriptor::{DescParams, Describer, IndexMap, Scratch};
 use fast::FastCorner;
 use phase_congruency::PcParams;
 
-/// Configuration of [`Rift2Detector`]; the defaults are the reference's (spec §3.2).
+/// Configuration of [`Rift2Detector`]; the defaults are the reference's (fidelity §3.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Rift2Config {

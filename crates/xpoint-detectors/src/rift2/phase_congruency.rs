@@ -22,7 +22,7 @@ use super::filter_bank::{filter_bank, fold, folded_line, transpose, FilterBank, 
 use super::pc_combine::{combine, Orientation, Sigmoid};
 use super::pc_pixels::{pixel, pixels4, PixelTerms, EPS};
 
-/// The filter-bank parameters of phase congruency (spec §3.2.1).
+/// The filter-bank parameters of phase congruency (fidelity §3.2.1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PcParams {
     /// Number of scales.

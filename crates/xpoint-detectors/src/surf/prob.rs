@@ -1,5 +1,5 @@
 //! Conversion of detections into the reference's probability map (XPoint reference
-//! `ClassicDetectors`, spec §3.1 steps 3–4), used by the pseudo-label stage.
+//! `ClassicDetectors`, fidelity §3.1 steps 3–4), used by the pseudo-label stage.
 //!
 //! Output: a row-major `height × width` map, 1.0 at every keypoint rounded to the nearest
 //! pixel (NumPy's round-half-to-even), optionally smoothed by a normalised `k × k` Gaussian

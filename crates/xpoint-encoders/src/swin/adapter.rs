@@ -1,5 +1,5 @@
 //! The image ↔ token adapters around the Swin stages, as the reference XPoint encoder wraps
-//! Swin V2 (arXiv 2111.09883) for its heads, spec §4.3.
+//! Swin V2 (arXiv 2111.09883) for its heads, fidelity §4.3.
 //!
 //! * Input: grey `B×1×H×W` is repeated to 3 channels; bottom/right reflection padding up to a
 //!   multiple of `downsample·window/2` (the reference's rule, 128 for SwinV2-T/8; a no-op at

@@ -1,6 +1,6 @@
 //! Window multi-head self-attention of Swin (Liu et al., "Swin Transformer: Hierarchical Vision
 //! Transformer using Shifted Windows", arXiv 2103.14030) and Swin V2 (Liu et al., "Swin
-//! Transformer V2: Scaling Up Capacity and Resolution", arXiv 2111.09883), spec §4.3.
+//! Transformer V2: Scaling Up Capacity and Resolution", arXiv 2111.09883), fidelity §4.3.
 //!
 //! Shapes: windows `B'×N×C` (`B' = B·windows`, `N = w²` tokens of one `w×w` window) →
 //! `B'×N×C`; per head `h` the logits are `B'×h×N×N`.

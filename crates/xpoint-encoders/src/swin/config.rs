@@ -1,5 +1,5 @@
 //! Configuration of the `swin_v2` (Swin Transformer V2, arXiv 2111.09883) and `swin` (Swin
-//! Transformer, arXiv 2103.14030) encoders, spec §4.3, and the import of pretrained checkpoints.
+//! Transformer, arXiv 2103.14030) encoders, fidelity §4.3, and the import of pretrained checkpoints.
 
 use std::borrow::Cow;
 use std::path::{Path, PathBuf};
@@ -263,12 +263,12 @@ macro_rules! swin_config {
 }
 
 swin_config!(
-    /// Configuration of the `swin_v2` encoder (SwinV2-T window 8 by default, spec §4.3).
+    /// Configuration of the `swin_v2` encoder (SwinV2-T window 8 by default, fidelity §4.3).
     SwinV2EncoderConfig,
     "swin_v2",
     true,
     8,
-    "Swin Transformer V2 encoder (SwinV2-T/8), DCR depth-to-space to stride 8 (spec §4.3)"
+    "Swin Transformer V2 encoder (SwinV2-T/8), DCR depth-to-space to stride 8 (fidelity §4.3)"
 );
 
 swin_config!(

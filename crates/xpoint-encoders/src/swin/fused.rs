@@ -1,5 +1,5 @@
 //! The inference path of Swin's (shifted-)window attention (Liu et al., arXiv 2103.14030; v2:
-//! arXiv 2111.09883), spec §4.3: cyclic shift, window partition, (cosine) logits with the
+//! arXiv 2111.09883), fidelity §4.3: cyclic shift, window partition, (cosine) logits with the
 //! position bias and the shift mask, softmax, `P·V` and the window reverse in one pass over
 //! the qkv projection, parallel over batch × window × head: the forward kernel of the training
 //! op ([`super::attn_op`]) on plain data, with no autograd graph. It computes what the op-by-op

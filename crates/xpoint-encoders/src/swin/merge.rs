@@ -1,5 +1,5 @@
 //! Patch merging, the 2× downsampling between Swin stages (arXiv 2103.14030; Swin V2, arXiv
-//! 2111.09883), spec §4.3.
+//! 2111.09883), fidelity §4.3.
 //!
 //! Shapes: `B×H×W×C → B×H/2×W/2×2C`. The 2×2 neighbours are concatenated in the order (even
 //! row, even col), (odd row, even col), (even row, odd col), (odd row, odd col) into `4C`, then

@@ -1,7 +1,7 @@
 //! Swin Transformer V2 (Liu et al., "Swin Transformer V2: Scaling Up Capacity and Resolution",
 //! arXiv 2111.09883) and Swin v1 (Liu et al., "Swin Transformer: Hierarchical Vision
 //! Transformer using Shifted Windows", arXiv 2103.14030) encoders, wrapped as the reference
-//! XPoint wraps its Swin V2 (spec §4.3).
+//! XPoint wraps its Swin V2 (fidelity §4.3).
 //!
 //! Shapes (SwinV2-T defaults: patch 4, embed 96, depths [2, 2, 6, 2], heads [3, 6, 12, 24],
 //! window 8): `B×1|3×H×W` → patch embedding `B×H/4×W/4×96` → stage `i` at `H/(4·2^i)` with

@@ -1,4 +1,4 @@
-//! The VSS block of VMamba (VMamba, arXiv 2401.10166; spec §4.4):
+//! The VSS block of VMamba (VMamba, arXiv 2401.10166; fidelity §4.4):
 //! `x ← x + DropPath(SS2D(LN(x)))`, then `x ← x + DropPath(MLP(LN₂(x)))` with
 //! `MLP = Linear(C→rC) → GELU (exact) → Linear(rC→C)`.
 //!

@@ -1,5 +1,5 @@
 //! Parameter creation for the VMamba encoder (VMamba, arXiv 2401.10166) with the reference's
-//! "v0" initialisation (spec §4.4): names are the reference's PyTorch keys below a prefix.
+//! "v0" initialisation (fidelity §4.4): names are the reference's PyTorch keys below a prefix.
 //!
 //! Everything draws from the [`ParamStore`]'s own seeded generator (uniform draws, transformed
 //! here), so a model built twice from one seed is identical. A variable that already exists

@@ -1,5 +1,5 @@
 //! The VMamba-T encoder of the final XPoint (VMamba, arXiv 2401.10166; XPoint, arXiv
-//! 2411.07430; spec §4.4), forward type `v05_noz`.
+//! 2411.07430; fidelity §4.4), forward type `v05_noz`.
 //!
 //! Shapes (`C₀` = embed_dim, `Cᵢ = C₀·2ⁱ`, `S` stages):
 //! `B×3×H×W` → patch embed v2 → `B×H/4×W/4×C₀` (channel-last) → stage `i`: VSS blocks at
@@ -133,7 +133,7 @@ xpoint_nn::register_key_table!(
 
 xpoint_core::component! {
     name: "vmamba",
-    summary: "VMamba-T (SS2D v05_noz), stride 8, 3-channel input, sizes multiple of 32 (spec §4.4)",
+    summary: "VMamba-T (SS2D v05_noz), stride 8, 3-channel input, sizes multiple of 32 (fidelity §4.4)",
     example: "type: vmamba\ndepths: [2, 2, 2, 2]\nembed_dim: 96\ndt_rank: auto\n",
     impl EncoderConfig for VmambaEncoderConfig {
         fn validate(&self, _ctx: &BuildContext) -> Result<()> {
@@ -223,7 +223,7 @@ pub struct VmambaEncoder {
 
 impl VmambaEncoder {
     /// Creates the variables under `prefix` (normally `encoder`) in `store`, initialised as the
-    /// reference's v0 (spec §4.4).
+    /// reference's v0 (fidelity §4.4).
     pub fn new(cfg: &VmambaEncoderConfig, store: &ParamStore, prefix: &str) -> Result<Self> {
         cfg.validate(&BuildContext::default())?;
         let names = Names::new(store.clone(), prefix);

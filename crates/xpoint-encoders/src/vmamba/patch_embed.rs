@@ -1,4 +1,4 @@
-//! VMamba's stem and stage transitions (VMamba, arXiv 2401.10166; spec §4.4): patch embed
+//! VMamba's stem and stage transitions (VMamba, arXiv 2401.10166; fidelity §4.4): patch embed
 //! "v2" and downsample "v3", both stride-2 3×3 convolutions followed by a channel LayerNorm.
 //!
 //! Shapes: patch embed `B×3×H×W → B×H/4×W/4×C` (channel-last); downsample

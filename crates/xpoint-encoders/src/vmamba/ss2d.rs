@@ -1,5 +1,5 @@
 //! SS2D, the 2-D selective-scan mixer of VMamba (VMamba, arXiv 2401.10166), forward type
-//! `v05_noz` (spec §4.4 steps 1–7): no z-gate, no output activation, dropout 0.
+//! `v05_noz` (fidelity §4.4 steps 1–7): no z-gate, no output activation, dropout 0.
 //!
 //! Shapes (`D` = d_inner, `N` = d_state, `R` = dt_rank, `K` = 4 directions, `L = h·w`):
 //! * input / output: channel-last `B×h×w×C`;

@@ -1,4 +1,4 @@
-//! Homography estimation accuracy (spec §7.5, the reference's `compute_pts_dist_for_sample`
+//! Homography estimation accuracy (fidelity §7.5, the reference's `compute_pts_dist_for_sample`
 //! and `compute_homography_dict`), and the paper's per-corner variant.
 
 use crate::{Homography, Point};

@@ -1,4 +1,4 @@
-//! Matching score (spec §7.5, the reference's `compute_descriptor_for_sample`).
+//! Matching score (fidelity §7.5, the reference's `compute_descriptor_for_sample`).
 
 use crate::{Error, Homography, Match, Point, Result};
 

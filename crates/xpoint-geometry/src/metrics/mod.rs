@@ -1,9 +1,9 @@
-//! The evaluation metrics of spec §7.5 (repeatability, matching score, homography estimation
+//! The evaluation metrics of fidelity §7.5 (repeatability, matching score, homography estimation
 //! accuracy) and the ReDFeat landmark protocol, as pure functions on points and homographies.
 //!
 //! Each function works on one test pair; the means over a test set are plain averages, with
 //! the reference's rules for pairs that have nothing to measure (see each function). Test
-//! pairs follow the protocol of spec §7.6: the *slot homographies* `H_first` and `H_second`
+//! pairs follow the protocol of fidelity §7.6: the *slot homographies* `H_first` and `H_second`
 //! map the unwarped crop onto each image (one of them is the identity), and the ground truth
 //! from the first image to the second is `H_gt = H_second · H_first⁻¹`.
 

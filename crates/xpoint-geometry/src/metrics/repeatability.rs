@@ -1,4 +1,4 @@
-//! Repeatability (spec §7.5, the reference's `compute_repeatability_for_sample`).
+//! Repeatability (fidelity §7.5, the reference's `compute_repeatability_for_sample`).
 
 use crate::{Homography, Point};
 

@@ -1,5 +1,5 @@
 //! PyTorch's `grid_sample` on plain buffers (no tensors), for the reference-compatible tensor
-//! warper (spec §1.4) and anything else that needs the same sampling rule.
+//! warper (fidelity §1.4) and anything else that needs the same sampling rule.
 
 use rayon::prelude::*;
 

@@ -1,5 +1,5 @@
 //! Moving keypoints by a homography: exact, bounded, and the reference's truncating variant
-//! (spec §1.3).
+//! (fidelity §1.3).
 
 use crate::{Homography, Point};
 
@@ -30,7 +30,7 @@ pub fn warp_points_in_bounds(
         .unzip()
 }
 
-/// The reference's keypoint warp (`warp_keypoints` + `filter_points`, spec §1.3) on integer
+/// The reference's keypoint warp (`warp_keypoints` + `filter_points`, fidelity §1.3) on integer
 /// `(x, y)` points: map by `h`, truncate each coordinate toward zero, keep `0 ≤ x < width`,
 /// `0 ≤ y < height`.
 ///

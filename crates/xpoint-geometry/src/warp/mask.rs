@@ -1,4 +1,4 @@
-//! Valid masks of warped images (spec §1.3) and binary erosion.
+//! Valid masks of warped images (fidelity §1.3) and binary erosion.
 
 use rayon::prelude::*;
 
@@ -90,7 +90,7 @@ fn check_size(width: usize, height: usize) -> Result<()> {
 }
 
 /// The valid mask of a `width × height` image warped by `h` into the same size (the reference's
-/// `compute_valid_mask`, spec §1.3).
+/// `compute_valid_mask`, fidelity §1.3).
 ///
 /// A pixel is valid when nearest-neighbour warping of an all-ones image with a constant-0
 /// border gives 1 there, i.e. when `floor(H⁻¹·(x, y) + 0.5)` lies inside the source. With

@@ -1,5 +1,5 @@
 //! Perspective warping of images: OpenCV `warpPerspective` semantics with exact float math, and
-//! the reference's kornia tensor warper (spec §1.4) for label export.
+//! the reference's kornia tensor warper (fidelity §1.4) for label export.
 
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
@@ -199,7 +199,7 @@ fn check_out_size(out_width: usize, out_height: usize, channels: usize) -> Resul
     Ok(())
 }
 
-/// The reference's tensor warper (kornia 0.1.4 `warp_perspective` on PyTorch ≥ 1.3, spec §1.4),
+/// The reference's tensor warper (kornia 0.1.4 `warp_perspective` on PyTorch ≥ 1.3, fidelity §1.4),
 /// used in homographic adaptation; reproduce it where labels must match the reference.
 ///
 /// `h` is normalised to the corner-aligned `[−1, 1]` range, the destination grid is mapped by

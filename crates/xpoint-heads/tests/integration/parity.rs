@@ -341,7 +341,7 @@ fn keypoints_and_descriptors_match_reference() {
         let (h, w) = prob.dims2().unwrap();
         for (tag, thr) in [("015", 0.015f32), ("001", 0.001)] {
             let cfg = xpoint_heads::ExtractConfig {
-                threshold: thr,
+                detection_threshold: thr,
                 ..Default::default()
             };
             let kps = xpoint_heads::extract_keypoints(&prob, &cfg).unwrap();

@@ -1,4 +1,4 @@
-//! Robust homography estimation: RANSAC and MAGSAC++ (spec §7.4).
+//! Robust homography estimation: RANSAC and MAGSAC++ (fidelity §7.4).
 //!
 //! Both share the seeded uniform [`sampler`], the 4-point [`minimal`] solver with its
 //! degeneracy checks, and the residuals in [`scoring`]. "No model" is a value

@@ -1,5 +1,5 @@
 //! Depth-to-space and space-to-depth, as reshapes and permutations (so candle differentiates
-//! them). Two channel orders exist (spec §0):
+//! them). Two channel orders exist (fidelity §0):
 //!
 //! * CRD (PyTorch `PixelShuffle`): output `(c, r·h+i, r·w+j)` = input `(c·r² + i·r + j, h, w)`;
 //!   the interest-point head decodes with this (with C' = 1, class `8·dy + dx`).

@@ -1,5 +1,5 @@
 //! The paper's ablation table ("Ablation Study of XPoint Architectural Configurations",
-//! optical–thermal; spec §8): its row order and its numbers, printed beside ours.
+//! optical–thermal; fidelity §8): its row order and its numbers, printed beside ours.
 
 /// The paper's four metrics for one row.
 #[derive(Clone, Copy, Debug, PartialEq)]

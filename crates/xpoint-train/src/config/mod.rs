@@ -59,8 +59,8 @@ pub struct ExperimentConfig {
     pub eval: Option<EvalConfig>,
 }
 
-/// Label export settings (spec §2). Defaults are those of the shipped export config
-/// (`config_export_keypoints.yaml`, spec §2.2); the paper's values are noted where they differ.
+/// Label export settings (fidelity §2). Defaults are those of the shipped export config
+/// (`config_export_keypoints.yaml`, fidelity §2.2); the paper's values are noted where they differ.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LabelsConfig {
@@ -91,15 +91,15 @@ pub struct LabelsConfig {
     #[serde(default = "defaults::min_count")]
     pub min_count: usize,
     /// Final threshold on the aggregated probability, also the NMS candidate threshold (0.015).
-    #[serde(default = "defaults::threshold")]
+    #[serde(default = "defaults::detection_threshold")]
     pub detection_threshold: f64,
     /// Side of the NMS box in pixels; 0 disables NMS (8).
-    #[serde(default = "defaults::nms_radius")]
-    pub nms: usize,
+    #[serde(default = "defaults::nms_size", alias = "nms")]
+    pub nms_size: usize,
     /// Keep at most this many labels per image after NMS, strongest first; 0 keeps all (0).
     #[serde(default)]
     pub top_k: usize,
-    /// Warp views with the reference's kornia tensor warper (spec §1.4, a `W/(W−1)` stretch)
+    /// Warp views with the reference's kornia tensor warper (fidelity §1.4, a `W/(W−1)` stretch)
     /// so that labels match the reference (true); false uses the exact warp.
     #[serde(default = "defaults::yes")]
     pub reference_compat: bool,
@@ -114,7 +114,7 @@ pub struct EvalConfig {
     /// Pixel thresholds of the accuracy curves.
     pub thresholds_px: Vec<f64>,
     /// Measure the homography accuracy at the reference's corners, including its `(H, H)`
-    /// typo for the last one (spec §7.5); identical on square crops.
+    /// typo for the last one (fidelity §7.5); identical on square crops.
     pub reference_compat: bool,
     /// Pairs (from the start of the test set) drawn as example images.
     pub examples: usize,
@@ -131,11 +131,11 @@ impl Default for EvalConfig {
     }
 }
 
-/// Default of `labels.min_count`: views (identity included) a pixel must be valid in (spec §2.2).
+/// Default of `labels.min_count`: views (identity included) a pixel must be valid in (fidelity §2.2).
 pub const DEFAULT_MIN_COUNT: usize = 5;
 
 mod defaults {
-    pub use xpoint_core::config::defaults::{nms_radius, threshold, yes};
+    pub use xpoint_core::config::defaults::{detection_threshold, nms_size, yes};
 
     pub fn num_homographies() -> usize {
         10
@@ -146,7 +146,7 @@ mod defaults {
     pub fn min_count() -> usize {
         super::DEFAULT_MIN_COUNT
     }
-    /// The homographies of the shipped export config (spec §2.2).
+    /// The homographies of the shipped export config (fidelity §2.2).
     pub fn label_homographies() -> xpoint_geometry::HomographyParams {
         xpoint_geometry::HomographyParams {
             scaling_amplitude: 0.2,

@@ -1,5 +1,5 @@
-//! The `train` section (stage B, spec §6.2–§6.4). Defaults are the shipped XPoint-EXP1 training
-//! config (spec §6.4), kept in the `Default` impls below; the paper's values are noted where
+//! The `train` section (stage B, fidelity §6.2–§6.4). Defaults are the shipped XPoint-EXP1 training
+//! config (fidelity §6.4), kept in the `Default` impls below; the paper's values are noted where
 //! they differ.
 
 use serde::{Deserialize, Serialize};
@@ -50,13 +50,13 @@ pub struct TrainConfig {
     pub lambda: f64,
     /// Homography-loss weight γ (1).
     pub gamma: f64,
-    /// The reference's quirk of giving the warped image its unwarped labels (spec §9 item 1);
+    /// The reference's quirk of giving the warped image its unwarped labels (fidelity §9 item 1);
     /// false moves them with the image.
     pub unwarped_labels: bool,
     /// The reference's quirk of keeping label sets in their slots when `random_pairs` swaps
-    /// the images (spec §9 item 19); false lets the labels follow their image.
+    /// the images (fidelity §9 item 19); false lets the labels follow their image.
     pub labels_stay_in_slot: bool,
-    /// The reference's raw, direction-dependent homography target (spec §9 item 3); false
+    /// The reference's raw, direction-dependent homography target (fidelity §9 item 3); false
     /// uses `H_gt` with perspective division, normalised.
     pub raw_homography_target: bool,
     /// Fraction of pairs held out for a validation loss (0 = none).
@@ -163,7 +163,7 @@ pub enum LrScheduleConfig {
     },
 }
 
-/// Photometric augmentation (spec §6.2 step 5): primitives applied in random order to each
+/// Photometric augmentation (fidelity §6.2 step 5): primitives applied in random order to each
 /// slot independently. Ranges are the reference's, on images in `[0, 1]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -201,7 +201,7 @@ impl Default for PhotometricConfig {
     }
 }
 
-/// The training homographies of the shipped configs (spec §6.4).
+/// The training homographies of the shipped configs (fidelity §6.4).
 pub fn train_homographies() -> HomographyParams {
     HomographyParams {
         scaling_amplitude: 0.2,

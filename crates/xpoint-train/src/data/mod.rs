@@ -1,4 +1,4 @@
-//! Aligned image-pair datasets (spec §6.1): the folder layout (one folder per modality with
+//! Aligned image-pair datasets (fidelity §6.1): the folder layout (one folder per modality with
 //! the same file names) and the reference's HDF5 files (one group per pair).
 
 mod folder;

@@ -25,7 +25,7 @@ const ERROR_CAP: f64 = 1e9;
 pub struct EvalOptions {
     /// Distance thresholds in pixels for every metric.
     pub thresholds: Vec<f64>,
-    /// Reproduce the reference's `(H, H)` corner (spec §7.5).
+    /// Reproduce the reference's `(H, H)` corner (fidelity §7.5).
     pub reference_compat: bool,
     /// The JSON-lines result cache; `None` evaluates everything without one.
     pub cache: Option<PathBuf>,
@@ -90,7 +90,7 @@ pub fn evaluate(
     ))
 }
 
-/// Runs the pipeline on one pair and measures it (spec §7.5). Keypoints outside their own
+/// Runs the pipeline on one pair and measures it (fidelity §7.5). Keypoints outside their own
 /// image's valid mask are dropped before matching, as the reference masks its probability
 /// maps. Repeatability uses the keypoints rounded to pixels (duplicates merged, as on the
 /// reference's probability maps); matching score and accuracy use the exact positions.

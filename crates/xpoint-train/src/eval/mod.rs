@@ -1,4 +1,4 @@
-//! Evaluation (stage C, spec §7.5–§7.6): persisted test sets of warped crops, the evaluator
+//! Evaluation (stage C, fidelity §7.5–§7.6): persisted test sets of warped crops, the evaluator
 //! that runs any [`xpoint_core::pipeline::Pipeline`] over one with a resumable result cache,
 //! and the report it aggregates.
 

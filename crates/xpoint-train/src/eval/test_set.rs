@@ -1,4 +1,4 @@
-//! Persisted test sets (spec §7.6): per pair a crop, the slot that is warped and the
+//! Persisted test sets (fidelity §7.6): per pair a crop, the slot that is warped and the
 //! homography, drawn once from a seed and stored as JSON, so that every model is measured on
 //! the same warps.
 
@@ -20,7 +20,7 @@ pub const TEST_SET_FORMAT: &str = "xpoint-test-set";
 /// The current file version.
 pub const TEST_SET_VERSION: u32 = 1;
 
-/// The homography parameters of the test protocol (spec §7.6): scaling 0.1, perspective
+/// The homography parameters of the test protocol (fidelity §7.6): scaling 0.1, perspective
 /// 0.05/0.05, patch ratio 0.9, max angle 1.57, translation overflow 0.05, artifacts allowed.
 pub fn test_homography_params() -> HomographyParams {
     HomographyParams {

@@ -1,4 +1,4 @@
-//! The three keypoint-acceptance rules of the ablation (spec §2.3 step 6–7, §2.4), each a
+//! The three keypoint-acceptance rules of the ablation (fidelity §2.3 step 6–7, §2.4), each a
 //! registered [`Acceptance`] component:
 //!
 //! * `gaussian_product`: MultiPoint's `prod` aggregation of Gaussian-smoothed maps; one label
@@ -202,7 +202,7 @@ xpoint_core::component! {
     }
 }
 
-/// The window rules (`search_window`, spec §2.4): `out_A = A · S_B`, `out_B = B · S_A` with
+/// The window rules (`search_window`, fidelity §2.4): `out_A = A · S_B`, `out_B = B · S_A` with
 /// `S` the window sum; binary (`weighted = false`) turns every positive value into 1.
 #[derive(Debug)]
 pub struct Window {

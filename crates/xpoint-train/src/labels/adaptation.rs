@@ -1,4 +1,4 @@
-//! Multispectral homographic adaptation (spec §2.3): the base detector is run on the aligned
+//! Multispectral homographic adaptation (fidelity §2.3): the base detector is run on the aligned
 //! pair and on `num_homographies − 1` random warps of it; each view's detections are brought
 //! back, combined across spectra by the acceptance rule, masked, accumulated and normalised by
 //! the per-pixel view count; then `min_count`, NMS and the detection threshold give the labels.
@@ -37,10 +37,10 @@ pub struct AdaptationSettings {
     /// Final threshold and NMS candidate threshold.
     pub detection_threshold: f32,
     /// NMS box side; 0 disables NMS.
-    pub nms: usize,
+    pub nms_size: usize,
     /// Labels kept per image after NMS; 0 keeps all.
     pub top_k: usize,
-    /// Use the reference's kornia warper (spec §1.4) instead of the exact warp.
+    /// Use the reference's kornia warper (fidelity §1.4) instead of the exact warp.
     pub reference_compat: bool,
 }
 
@@ -54,7 +54,7 @@ impl AdaptationSettings {
             mask_border: cfg.mask_border,
             min_count: cfg.min_count,
             detection_threshold: cfg.detection_threshold as f32,
-            nms: cfg.nms,
+            nms_size: cfg.nms_size,
             top_k: cfg.top_k,
             reference_compat: cfg.reference_compat,
         }
@@ -297,10 +297,11 @@ impl HomographicAdaptation {
         let (maps, _) = self.aggregate(first, second, rng)?;
         let s = &self.settings;
         let points = |m: &ProbMap| {
-            let mut p: Vec<[u32; 2]> = box_nms(m, s.nms, s.detection_threshold, NMS_IOU, s.top_k)
-                .into_iter()
-                .map(|k| [k.x as u32, k.y as u32])
-                .collect();
+            let mut p: Vec<[u32; 2]> =
+                box_nms(m, s.nms_size, s.detection_threshold, NMS_IOU, s.top_k)
+                    .into_iter()
+                    .map(|k| [k.x as u32, k.y as u32])
+                    .collect();
             p.sort_by_key(|&[x, y]| (y, x));
             p
         };

@@ -1,4 +1,4 @@
-//! Stage A: pseudo labels by multispectral homographic adaptation (spec §2).
+//! Stage A: pseudo labels by multispectral homographic adaptation (fidelity §2).
 
 pub mod acceptance;
 pub mod adaptation;
@@ -15,7 +15,7 @@ pub use labelset::{LabelHeader, LabelSet, LabelWriter, PairLabels};
 #[cfg(feature = "hdf5")]
 pub use reference::read_reference_labels;
 
-/// Reads the reference's label HDF5 (spec §2.6): this build has no HDF5 support.
+/// Reads the reference's label HDF5 (fidelity §2.6): this build has no HDF5 support.
 #[cfg(not(feature = "hdf5"))]
 pub fn read_reference_labels(path: impl AsRef<std::path::Path>) -> xpoint_core::Result<LabelSet> {
     Err(crate::no_hdf5(path.as_ref()))

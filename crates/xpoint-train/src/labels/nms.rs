@@ -1,4 +1,4 @@
-//! The reference's greedy box NMS (spec §2.5, tie-break of spec §9.28) on a label probability
+//! The reference's greedy box NMS (fidelity §2.5, tie-break of fidelity §9.28) on a label probability
 //! map: [`xpoint_heads::extract::box_nms`] with pixels as `(x, y)` peaks.
 
 use xpoint_core::traits::ProbMap;

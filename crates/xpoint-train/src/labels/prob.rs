@@ -1,4 +1,4 @@
-//! Probability maps from detections (spec §3.1) and the Gaussian smoothing of spec §2.3.
+//! Probability maps from detections (fidelity §3.1) and the Gaussian smoothing of fidelity §2.3.
 
 use serde::{Deserialize, Serialize};
 use xpoint_core::traits::ProbMap;
@@ -122,7 +122,7 @@ pub fn gaussian_smooth(map: &ProbMap, size: usize, padding: SmoothingPadding) ->
     out
 }
 
-/// `S(p) = Σ map(q)` over the `size × size` window centred at `p`, zero padded (spec §2.4).
+/// `S(p) = Σ map(q)` over the `size × size` window centred at `p`, zero padded (fidelity §2.4).
 pub fn window_sum(map: &ProbMap, size: usize) -> ProbMap {
     let (w, h) = (map.width, map.height);
     let r = size / 2;

@@ -1,4 +1,4 @@
-//! The reference's label HDF5 (spec §2.6), read into a [`LabelSet`]: one group per sample with
+//! The reference's label HDF5 (fidelity §2.6), read into a [`LabelSet`]: one group per sample with
 //! `keypoints_optical` and `keypoints_thermal`, or `keypoints` shared by both, each int64
 //! `(N, 2)` rows of `(row, col)`.
 

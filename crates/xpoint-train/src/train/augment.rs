@@ -1,4 +1,4 @@
-//! Photometric augmentation (spec §6.2 step 5), on gray images in `[0, 1]`: the reference's
+//! Photometric augmentation (fidelity §6.2 step 5), on gray images in `[0, 1]`: the reference's
 //! six primitives, applied in a random order.
 
 use crate::config::PhotometricConfig;

@@ -1,9 +1,9 @@
-//! Training samples (spec §6.2): random crop of an aligned pair, optional same/cross-spectrum
+//! Training samples (fidelity §6.2): random crop of an aligned pair, optional same/cross-spectrum
 //! pairing, photometric augmentation, homographic augmentation of one random slot with its
 //! valid mask, label maps, and the homography-regression target (§5.4); then batching.
 //!
 //! The default is the correct behaviour; one flag per quirk reproduces the reference's bugs
-//! (spec §9 items 1, 3 and 19).
+//! (fidelity §9 items 1, 3 and 19).
 
 use crate::config::TrainConfig;
 use candle_core::{Device, Tensor};
@@ -245,7 +245,7 @@ fn keypoint_map(p: &[(usize, usize)], w: usize, h: usize) -> Vec<f32> {
     m
 }
 
-/// The homography-regression target (spec §5.4). Reference: the corners of the central 128²
+/// The homography-regression target (fidelity §5.4). Reference: the corners of the central 128²
 /// square with the `(h/2, w/2)` origin read as `(x, y)`, moved by the warped slot's H without
 /// perspective division and truncated. Correct (§9 item 3): corners of the central square
 /// moved by `H_gt = H₂·H₁⁻¹` with division, displacements divided by the square's side.

@@ -1,4 +1,4 @@
-//! The training loop (spec §6.3): batches of augmented pairs, the XPoint loss (spec §5:
+//! The training loop (fidelity §6.3): batches of augmented pairs, the XPoint loss (fidelity §5:
 //! `L = L_det(1) + L_det(2) + λ·L_desc + γ·L_hom`), Adam/AdamW with a schedule and gradient
 //! accumulation, a seeded validation split, checkpoints with exact resumption, a metrics log
 //! and plot, and a stop file (`RUN/STOP`) that checkpoints and ends the run.

@@ -68,7 +68,7 @@ fn settings(reference_compat: bool) -> AdaptationSettings {
         mask_border: true,
         min_count: 3,
         detection_threshold: 0.015,
-        nms: 8,
+        nms_size: 8,
         top_k: 0,
         reference_compat,
     }

@@ -16,7 +16,7 @@ fn defaults_are_the_export_config_and_partial_homographies_keep_them() {
     .unwrap();
     assert_eq!(cfg.num_homographies, 10);
     assert_eq!(
-        (cfg.erosion_radius, cfg.min_count, cfg.nms, cfg.top_k),
+        (cfg.erosion_radius, cfg.min_count, cfg.nms_size, cfg.top_k),
         (3, 5, 8, 0)
     );
     assert!(cfg.mask_border && cfg.reference_compat);
@@ -50,6 +50,6 @@ fn bad_keys_are_rejected_with_their_name() {
             .to_string()
     };
     assert!(parse("homographies: { bogus: 1 }\n").contains("bogus"));
-    assert!(parse("nms_size: 3\n").contains("nms_size"));
+    assert!(parse("nms_radius: 3\n").contains("nms_radius"));
     assert!(parse("homographies: 3\n").contains("mapping"));
 }

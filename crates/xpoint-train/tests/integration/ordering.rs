@@ -1,7 +1,7 @@
 //! Label counts per rule on the aligned thermal/optical sample, with RIFT2 and the shipped
 //! export settings (10 views). The paper's qualitative comparison orders them proposed window
 //! ≥ window ≥ Gaussian product; window ≥ Gaussian holds here, proposed ≥ window cannot with the
-//! rules as the reference writes them (spec §2.4): per view the binary rule scores 1 wherever
+//! rules as the reference writes them (fidelity §2.4): per view the binary rule scores 1 wherever
 //! the weighted rule scores A·S_B > 0, and A·S_B ≤ 1 almost everywhere, so the binary map
 //! dominates the weighted one pixel by pixel and keeps more peaks above the threshold. With the
 //! paper's 100 views the proposed rule gives 739/738 labels (python_compat RIFT2), close to the
@@ -79,7 +79,7 @@ fn label_counts_per_rule_on_the_thermal_optical_sample() {
     let [g, w, p] = [counts[0], counts[1], counts[2]];
     assert!(g.0 > 0 && p.0 > 0 && p.1 > 0, "{counts:?}");
     assert!(w.0 >= g.0 && w.1 >= g.1, "window < gaussian: {counts:?}");
-    // The paper shows proposed ≥ window; the reference's rules as specified (spec §2.4) give
+    // The paper shows proposed ≥ window; the reference's rules as specified (fidelity §2.4) give
     // the opposite here (575/573 vs 698/716): the binary rule turns every positive product,
     // even a bilinear tail of a partner at the window's edge, into a full 1, so its support is
     // a superset of the weighted rule's, whose small products fall under the threshold.

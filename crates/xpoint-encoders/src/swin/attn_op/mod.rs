@@ -1,5 +1,5 @@
 //! The training path's (shifted-)window attention core of Swin (Liu et al., arXiv 2103.14030;
-//! v2: arXiv 2111.09883), spec §4.3, as one custom op with an analytic backward: per window
+//! v2: arXiv 2111.09883), fidelity §4.3, as one custom op with an analytic backward: per window
 //! and head, `softmax(scale·(q̂·k̂ᵀ) + bias + mask)·v`, where v2 takes unit rows
 //! (`x / max(‖x‖, eps)`) and v1 the raw ones. The cyclic shift and the window partition are
 //! index arithmetic on the token grid and the region mask is evaluated from the token

@@ -1,5 +1,5 @@
 //! The (shifted-)window transformer block of Swin (arXiv 2103.14030) and Swin V2 (arXiv
-//! 2111.09883), spec §4.3.
+//! 2111.09883), fidelity §4.3.
 //!
 //! Shapes: `B×H×W×C → B×H×W×C` (channel-last tokens).
 //! * v2 (res-post-norm): `x ← x + DropPath(LN1(WA(x)))`, `x ← x + DropPath(LN2(MLP(x)))`.
@@ -152,7 +152,7 @@ impl SwinBlock {
     pub(crate) fn new(scope: &Scope, s: BlockSpec) -> Result<Self> {
         // Declared first, initialised by the calls below in their usual order.
         let packed = pack(scope, &s)?;
-        // v2's res-post-norm init zeroes the block norms (spec §4.3).
+        // v2's res-post-norm init zeroes the block norms (fidelity §4.3).
         let nw = if s.v2 { 0.0 } else { 1.0 };
         let attn = WindowAttention::new(&scope.pp("attn"), s.dim, s.heads, s.window, s.v2)?;
         let mlp = scope.pp("mlp");

@@ -7,24 +7,28 @@
 //!   Adam). `XPOINT_BENCH_BATCH` sets B (default 8; the README's loaded-machine PyTorch number
 //!   is for 16).
 //!
-//! Run: `cargo bench -p xpoint-heads --bench cnn_model`.
+//! Run: `cargo bench -p xpoint-model --bench cnn_model`.
 
 #![allow(clippy::unwrap_used)] // a benchmark: a failure should stop it loudly
 
 use candle_core::{DType, Device, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
-use xpoint_heads::Cell65HeadConfig;
-use xpoint_nn::traits::{DescriptorHead, Encoder, InterestPointHead};
-use xpoint_nn::Mode;
-use xpoint_nn::{Adam, AdamConfig};
+use xpoint_core::BuildContext;
+use xpoint_encoders as _;
+use xpoint_model::{ModelConfig, XPointModel};
+use xpoint_nn::{Adam, AdamConfig, Mode};
 
-// The same model the parity tests assemble.
-#[path = "../tests/integration/common/mod.rs"]
-mod common;
-use common::Model;
+/// The CNN model of the parity tests: the `cnn` encoder with the default heads.
+const CNN: &str = "
+encoder: { type: cnn }
+heads:
+  interest_point: { type: cell65 }
+  descriptor: { type: dense }
+";
 
-fn model() -> Model {
-    Model::new(Cell65HeadConfig::default())
+fn model() -> XPointModel {
+    let cfg: ModelConfig = serde_yaml_ng::from_str(CNN).unwrap();
+    XPointModel::build(&cfg, &BuildContext::default()).unwrap()
 }
 
 fn forward(c: &mut Criterion) {
@@ -36,12 +40,12 @@ fn forward(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("forward_512x640", |b| {
         b.iter(|| {
-            let f = m.encoder.forward_t(&x, Mode::Eval).unwrap();
+            let f = m.encoder().forward_t(&x, Mode::Eval).unwrap();
             let p = m
-                .detector
-                .probabilities(&m.detector.forward_t(&f, Mode::Eval).unwrap())
+                .interest_point()
+                .probabilities(&m.interest_point().forward_t(&f, Mode::Eval).unwrap())
                 .unwrap();
-            let d = m.descriptor.forward_t(&f, Mode::Eval).unwrap();
+            let d = m.descriptor().forward_t(&f, Mode::Eval).unwrap();
             (p, d)
         })
     });
@@ -58,7 +62,7 @@ fn train_step(c: &mut Criterion) {
     let m = model();
     let dev = Device::Cpu;
     let opt_vars = m
-        .store
+        .store()
         .trainable()
         .unwrap()
         .into_iter()
@@ -91,26 +95,26 @@ fn train_step(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function(format!("train_step_{b}x256"), |bench| {
         bench.iter(|| {
-            let fo = m.encoder.forward_t(&xo, Mode::train(0)).unwrap();
-            let ft = m.encoder.forward_t(&xt, Mode::train(0)).unwrap();
+            let fo = m.encoder().forward_t(&xo, Mode::train(0)).unwrap();
+            let ft = m.encoder().forward_t(&xt, Mode::train(0)).unwrap();
             let (lo, lt) = (
-                m.detector.forward_t(&fo, Mode::train(0)).unwrap(),
-                m.detector.forward_t(&ft, Mode::train(0)).unwrap(),
+                m.interest_point().forward_t(&fo, Mode::train(0)).unwrap(),
+                m.interest_point().forward_t(&ft, Mode::train(0)).unwrap(),
             );
             let (d_o, d_t) = (
-                m.descriptor.forward_t(&fo, Mode::train(0)).unwrap(),
-                m.descriptor.forward_t(&ft, Mode::train(0)).unwrap(),
+                m.descriptor().forward_t(&fo, Mode::train(0)).unwrap(),
+                m.descriptor().forward_t(&ft, Mode::train(0)).unwrap(),
             );
             let loss = (m
-                .detector
+                .interest_point()
                 .loss(&lo, &labels, &valid, Mode::train(1))
                 .unwrap()
-                + m.detector
+                + m.interest_point()
                     .loss(&lt, &labels, &valid, Mode::train(2))
                     .unwrap())
             .unwrap();
             let desc = m
-                .descriptor
+                .descriptor()
                 .loss(&d_o, &d_t, &eye, &eye, &valid, &valid)
                 .unwrap();
             let loss = (loss + desc.total).unwrap();
