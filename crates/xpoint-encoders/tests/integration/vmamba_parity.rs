@@ -1,6 +1,6 @@
-//! Parity of the `vmamba` encoder with the reference VSSM (fixtures `encoders/vmamba_xpoint_small`
-//! and the whole XPoint model in `networks/xpoint_vmamba_small`), gradients reaching every
-//! variable, and the `pretrained` import report.
+//! Parity of the `vmamba` encoder with the reference VSSM (fixture `encoders/vmamba_xpoint_small`),
+//! gradients reaching every variable, and the `pretrained` import report. The whole XPoint
+//! model on this encoder is checked in `xpoint-model`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers: a failure should stop the test
 
@@ -12,9 +12,6 @@ use candle_core::{DType, Device, Tensor};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::testutil::shared_dir;
 use xpoint_encoders::{VmambaEncoder, VmambaEncoderConfig};
-use xpoint_heads as _;
-use xpoint_model::ModelConfig;
-use xpoint_model::XPointModel;
 use xpoint_nn::registry::EncoderConfig;
 use xpoint_nn::traits::Encoder;
 use xpoint_nn::ParamStore;
@@ -76,57 +73,6 @@ fn encoder_matches_reference_fixture() {
         (8, 8, 32)
     );
     assert_eq!(enc.params().names().unwrap().len(), 164);
-}
-
-const MODEL: &str = "
-encoder: { type: vmamba, embed_dim: 16, depths: [2, 2, 2, 2] }
-heads:
-  interest_point: { type: cell65 }
-  descriptor: { type: dense }
-";
-
-#[test]
-fn whole_model_matches_reference_fixture() {
-    let Some(dir) = fixtures("vmamba model parity") else {
-        return;
-    };
-    let dir = dir.join("networks").join("xpoint_vmamba_small");
-    // The `model:` section of an experiment file.
-    let cfg: ModelConfig = serde_yaml_ng::from_str(MODEL).unwrap();
-    let model = XPointModel::build(&cfg, &BuildContext::default()).unwrap();
-    model
-        .load_weights(&dir.join("weights.safetensors"))
-        .unwrap();
-    let enc = small_encoder(&dir.join("weights.safetensors"));
-    let io = load(&dir.join("io.safetensors"));
-    for s in ["optical", "thermal"] {
-        let input = format!("input.{s}");
-        check_acts(&enc, &io, &input, &format!("{s}.act.encoder."));
-        let x = io[&input].repeat((1, 3, 1, 1)).unwrap();
-        let out = model.forward_t(&x, Mode::Eval).unwrap();
-        let prob = model.probabilities(&out.logits).unwrap();
-        let want_prob = &io[&format!("{s}.prob")];
-        for (name, got, want, tol) in [
-            (
-                "encoder_output",
-                &out.features,
-                &io[&format!("{s}.encoder_output")],
-                1e-4,
-            ),
-            ("logits", &out.logits, &io[&format!("{s}.logits")], 1e-4),
-            ("desc", &out.descriptors, &io[&format!("{s}.desc")], 2e-5),
-            (
-                "prob",
-                &prob.reshape(want_prob.shape()).unwrap(),
-                want_prob,
-                1e-6,
-            ),
-        ] {
-            let (d, r) = errors(got, want);
-            println!("{s}.{name}: max |Δ| = {d:e} (rel {r:e})");
-            assert!(d <= tol, "{s}.{name}: {d}");
-        }
-    }
 }
 
 #[test]

@@ -1,6 +1,4 @@
 //! The integration tests of `xpoint-heads`, linked into one test binary to keep the build small.
-
-mod common;
+//! Tests of whole models (heads on an encoder) live in `xpoint-model`.
 
 mod config;
-mod parity;

@@ -1,0 +1,7 @@
+//! Tests of whole models (an encoder with its heads) against the reference, linked into one
+//! test binary to keep the build small.
+
+mod common;
+
+mod cnn_parity;
+mod vmamba_model;
