@@ -7,6 +7,7 @@ use crate::common;
 use common::{assert_clear_failure, root, s, text, xpoint};
 
 use std::path::{Path, PathBuf};
+use std::process::Output;
 
 use xpoint_core::{Homography, Image};
 use xpoint_geometry::warp::{warp_perspective, Border, Interpolation};
@@ -168,22 +169,29 @@ fn register_the_infrared_optical_pair() {
     assert!(v["inliers"].as_u64().unwrap() >= 50, "{v}");
 }
 
-/// The default pipeline registers the thermal image onto its co-registered visible image
-/// (aligned within about 1 px), and the estimate is bounded against that truth by the
-/// benchmarks' success line, 10 px (it measures about 6.6 px: RIFT2 across this gap is
-/// coarse, as the paper's RIFT2 row says).
-#[test]
-fn register_crosses_the_thermal_visible_gap_within_bounds() {
+/// `xpoint register` of the shipped thermal image onto `second` of the same folder: the
+/// output, the output folder, and the temporary folder that holds it.
+fn register_thermal_onto(second: &str) -> (Output, PathBuf, tempfile::TempDir) {
     let data = root().join("data/thermal-optical");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     let o = xpoint(&[
         "register",
         s(&data.join("thermal.png")),
-        s(&data.join("visible.png")),
+        s(&data.join(second)),
         "--out",
         s(&out),
     ]);
+    (o, out, dir)
+}
+
+/// The default pipeline registers the thermal image onto its co-registered visible image
+/// (aligned within about 1 px), and the estimate is bounded against that truth by the
+/// benchmarks' success line, 10 px (it measures about 6.6 px: RIFT2 across this gap is
+/// coarse, as the paper's RIFT2 row says).
+#[test]
+fn register_crosses_the_thermal_visible_gap_within_bounds() {
+    let (o, out, _dir) = register_thermal_onto("visible.png");
     assert!(o.status.success(), "{}", text(&o));
     let h = h_from_json(&out.join("homography.json")).expect("a homography");
     let err = h.image_corner_error(&Homography::identity(), 640, 512);
@@ -199,16 +207,7 @@ fn register_crosses_the_thermal_visible_gap_within_bounds() {
 /// true homography.
 #[test]
 fn register_reports_consistently_on_the_warped_thermal_visible_pair() {
-    let data = root().join("data/thermal-optical");
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("out");
-    let o = xpoint(&[
-        "register",
-        s(&data.join("thermal.png")),
-        s(&data.join("visible_warped.png")),
-        "--out",
-        s(&out),
-    ]);
+    let (o, out, _dir) = register_thermal_onto("visible_warped.png");
     assert!(!text(&o).contains("panicked"), "{}", text(&o));
     let v: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("homography.json")).unwrap()).unwrap();
@@ -219,7 +218,7 @@ fn register_reports_consistently_on_the_warped_thermal_visible_pair() {
     assert!(m > 0 && i <= m, "{v}");
     assert_eq!(o.status.success(), !v["H"].is_null(), "{v}");
     if let Some(h) = h_from_json(&out.join("homography.json")) {
-        let truth = read_h(&data.join("H_thermal_to_visible_warped.txt"));
+        let truth = read_h(&root().join("data/thermal-optical/H_thermal_to_visible_warped.txt"));
         let err = h.image_corner_error(&truth, 640, 512);
         assert!(
             err < 10.0,
