@@ -8,6 +8,7 @@
 
 pub mod config;
 mod detector;
+mod learned;
 
 use std::path::Path;
 
@@ -15,6 +16,7 @@ use candle_core::Tensor;
 
 pub use config::{HeadsConfig, ModelConfig};
 pub use detector::LearnedDetector;
+pub use learned::LearnedDetectorConfig;
 pub use xpoint_heads::extract::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
 
 use xpoint_core::registry::BuildContext;

@@ -203,3 +203,54 @@ fn superpoint_loads_through_its_key_table_and_matches() {
         assert!(norm <= 1e-4, "descriptors {norm}");
     }
 }
+
+/// `type: learned` in `infer.detector` is the detector that a `model` section with `infer`'s
+/// weights and extraction settings gives: the same keypoints and descriptors, bit for bit, on
+/// the shipped thermal image with the shipped weights.
+#[test]
+fn the_registered_learned_detector_is_the_model_section_detector() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let configs = root.join("configs");
+    let shipped_path = configs.join("xpoint-visir.yaml");
+    let shipped = ExperimentConfig::from_file(&shipped_path).unwrap();
+    let doc: serde_yaml_ng::Value =
+        serde_yaml_ng::from_str(&std::fs::read_to_string(&shipped_path).unwrap()).unwrap();
+    let explicit = format!(
+        "infer:\n  detector:\n    type: learned\n    model: {}\n    weights: {}\n    \
+         detection_threshold: {}\n    nms_size: {}\n",
+        serde_json::to_string(&doc["model"]).unwrap(),
+        serde_json::to_string(&doc["infer"]["weights"]).unwrap(),
+        shipped.infer.detection_threshold,
+        shipped.infer.nms_size,
+    );
+    let explicit = ExperimentConfig::from_yaml_str_at(&explicit, configs.join("explicit.yaml"))
+        .unwrap_or_else(|e| panic!("{e}\n{explicit}"));
+    let ctx = BuildContext {
+        base_dir: Some(configs.clone()),
+        ..BuildContext::default()
+    };
+    let image = Image::load(root.join("data/thermal-optical/thermal.png")).unwrap();
+    let a = shipped
+        .build_detector(&ctx, None)
+        .unwrap()
+        .detect(&image)
+        .unwrap();
+    let b = explicit
+        .build_detector(&ctx, None)
+        .unwrap()
+        .detect(&image)
+        .unwrap();
+    assert!(a.len() > 100, "{} keypoints", a.len());
+    assert_eq!(a, b);
+    // The registered form checks its own values.
+    let bad = "infer:\n  detector: { type: learned, model: { encoder: { type: cnn }, heads: \
+               { interest_point: { type: cell65 }, descriptor: { type: dense } } }, \
+               weights: w.safetensors, detection_threshold: 2.0 }\n";
+    let e = ExperimentConfig::from_yaml_str(bad, "bad.yaml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("infer.detector") && e.contains("detection_threshold"),
+        "{e}"
+    );
+}
