@@ -19,7 +19,6 @@ use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Homography, Point, Result};
 use xpoint_nn::registry::DescriptorHeadConfig;
 use xpoint_nn::traits::{DescriptorHead, DescriptorLoss};
-use xpoint_nn::NetContext;
 use xpoint_nn::{l2_normalize, relu, space_to_depth, Mode, ParamStore, Scope};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
@@ -101,19 +100,12 @@ xpoint_core::component! {
 
         fn build(&self, ctx: &BuildContext) -> Result<Box<dyn DescriptorHead>> {
             self.validate(ctx)?;
-            let (c, s) = crate::encoder_dims(ctx, "dense")?;
-            let store = ctx.store(2);
-            let head = DenseDescriptorHead::new(
-                self,
-                c,
-                s,
-                &store.scope("descriptor_head_convolutions"),
-                store.clone(),
-            )?;
-            ctx.load_component_weights(
-                &store,
-                "descriptor_head_convolutions",
+            let head = crate::build_head(
+                ctx,
+                "dense",
+                (2, "descriptor_head_convolutions"),
                 self.weights.as_deref(),
+                |c, s, scope, store| DenseDescriptorHead::new(self, c, s, scope, store),
             )?;
             Ok(Box::new(head))
         }

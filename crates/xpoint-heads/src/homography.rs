@@ -16,7 +16,6 @@ use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
 use xpoint_nn::registry::HomographyHeadConfig;
 use xpoint_nn::traits::HomographyHead;
-use xpoint_nn::NetContext;
 use xpoint_nn::{
     dropout, l2_normalize, max_pool2d, relu, BatchNorm2d, Conv2d, Linear, Mode, ParamStore, Scope,
 };
@@ -99,10 +98,13 @@ xpoint_core::component! {
 
         fn build(&self, ctx: &BuildContext) -> Result<Box<dyn HomographyHead>> {
             self.validate(ctx)?;
-            let (c, s) = crate::encoder_dims(ctx, "cost_volume")?;
-            let store = ctx.store(3);
-            let head = CostVolumeHead::new(self, c, s, &store.scope("hm_regressor"), store.clone())?;
-            ctx.load_component_weights(&store, "hm_regressor", self.weights.as_deref())?;
+            let head = crate::build_head(
+                ctx,
+                "cost_volume",
+                (3, "hm_regressor"),
+                self.weights.as_deref(),
+                |c, s, scope, store| CostVolumeHead::new(self, c, s, scope, store),
+            )?;
             Ok(Box::new(head))
         }
     }

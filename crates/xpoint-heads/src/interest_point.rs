@@ -15,7 +15,6 @@ use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
 use xpoint_nn::registry::InterestPointHeadConfig;
 use xpoint_nn::traits::InterestPointHead;
-use xpoint_nn::NetContext;
 use xpoint_nn::{depth_to_space, space_to_depth, Mode, ParamStore, Scope};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
@@ -89,19 +88,12 @@ xpoint_core::component! {
 
         fn build(&self, ctx: &BuildContext) -> Result<Box<dyn InterestPointHead>> {
             self.validate(ctx)?;
-            let (c, s) = crate::encoder_dims(ctx, "cell65")?;
-            let store = ctx.store(1);
-            let head = Cell65Head::new(
-                self,
-                c,
-                s,
-                &store.scope("detector_head_convolutions"),
-                store.clone(),
-            )?;
-            ctx.load_component_weights(
-                &store,
-                "detector_head_convolutions",
+            let head = crate::build_head(
+                ctx,
+                "cell65",
+                (1, "detector_head_convolutions"),
                 self.weights.as_deref(),
+                |c, s, scope, store| Cell65Head::new(self, c, s, scope, store),
             )?;
             Ok(Box::new(head))
         }

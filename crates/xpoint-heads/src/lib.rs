@@ -17,6 +17,23 @@ pub use interest_point::{Assignment, Cell65Head, Cell65HeadConfig};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::{Error, Result};
 
+/// What every head's `build` does: the encoder's channels and stride from `ctx`, the store of
+/// stream `offset`, the head made under `prefix` by `make`, then its own `weights` loaded.
+pub(crate) fn build_head<H>(
+    ctx: &BuildContext,
+    head: &str,
+    (offset, prefix): (u64, &str),
+    weights: Option<&std::path::Path>,
+    make: impl FnOnce(usize, usize, &xpoint_nn::Scope, xpoint_nn::ParamStore) -> Result<H>,
+) -> Result<H> {
+    use xpoint_nn::NetContext;
+    let (c, s) = encoder_dims(ctx, head)?;
+    let store = ctx.store(offset);
+    let built = make(c, s, &store.scope(prefix), store.clone())?;
+    ctx.load_component_weights(&store, prefix, weights)?;
+    Ok(built)
+}
+
 /// The encoder's output channels and stride from the build context, or an error naming them.
 pub(crate) fn encoder_dims(ctx: &BuildContext, head: &str) -> Result<(usize, usize)> {
     match (ctx.encoder_channels, ctx.encoder_stride) {

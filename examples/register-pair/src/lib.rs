@@ -14,13 +14,13 @@ use xpoint::{BuildContext, Image, Pipeline, Registration};
 /// Builds the pipeline from typed configs and registers `a` onto `b`.
 pub fn register(a: &Path, b: &Path) -> anyhow::Result<Registration> {
     let ctx = BuildContext::default();
-    let detector = Rift2Config::default().build(&ctx)?;
-    let matcher = MnnConfig::default().build(&ctx)?;
+    let detector = Rift2Config::default().checked_build(&ctx)?;
+    let matcher = MnnConfig::default().checked_build(&ctx)?;
     let rejector = MagsacConfig {
         threshold: 3.0,
         ..MagsacConfig::default()
     }
-    .build(&ctx)?;
+    .checked_build(&ctx)?;
     let pipeline = Pipeline::new(detector, matcher, rejector);
     let first = Image::load(a).with_context(|| format!("loading {}", a.display()))?;
     let second = Image::load(b).with_context(|| format!("loading {}", b.display()))?;
