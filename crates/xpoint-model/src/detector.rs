@@ -60,14 +60,32 @@ impl LearnedDetector {
                 }
             })?),
         };
-        let model = XPointModel::build(model_cfg, ctx)?;
-        model.load_weights(&weights)?;
+        Self::load(
+            model_cfg,
+            &weights,
+            infer.detection_threshold,
+            infer.nms_size,
+            ctx,
+        )
+    }
+
+    /// Builds the network of `model`, loads `weights` into it, and extracts keypoints at
+    /// `detection_threshold` with NMS boxes of side `nms_size`.
+    pub fn load(
+        model: &ModelConfig,
+        weights: &Path,
+        detection_threshold: f64,
+        nms_size: usize,
+        ctx: &BuildContext,
+    ) -> Result<Self> {
+        let net = XPointModel::build(model, ctx)?;
+        net.load_weights(weights)?;
         let extract = ExtractConfig {
-            detection_threshold: infer.detection_threshold as f32,
-            nms_size: infer.nms_size,
+            detection_threshold: detection_threshold as f32,
+            nms_size,
             ..ExtractConfig::default()
         };
-        Ok(LearnedDetector::new(Arc::new(model), extract))
+        Ok(LearnedDetector::new(Arc::new(net), extract))
     }
 
     /// The network.

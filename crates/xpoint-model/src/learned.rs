@@ -4,14 +4,13 @@
 //! detector from that section and `infer`.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use xpoint_core::config::defaults;
 use xpoint_core::registry::{BuildContext, DetectorConfig};
 use xpoint_core::{Detector, Error, Result};
 
-use crate::{ExtractConfig, LearnedDetector, ModelConfig, XPointModel};
+use crate::{LearnedDetector, ModelConfig};
 
 /// Config of the `learned` detector.
 #[derive(Debug, Serialize, Deserialize)]
@@ -52,14 +51,13 @@ xpoint_core::component! {
         }
 
         fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Detector>> {
-            let model = XPointModel::build(&self.model, ctx)?;
-            model.load_weights(&ctx.resolve(&self.weights))?;
-            let extract = ExtractConfig {
-                detection_threshold: self.detection_threshold as f32,
-                nms_size: self.nms_size,
-                ..ExtractConfig::default()
-            };
-            Ok(Box::new(LearnedDetector::new(Arc::new(model), extract)))
+            Ok(Box::new(LearnedDetector::load(
+                &self.model,
+                &ctx.resolve(&self.weights),
+                self.detection_threshold,
+                self.nms_size,
+                ctx,
+            )?))
         }
     }
 }
