@@ -36,7 +36,9 @@ enum Command {
     Convert(commands::convert::Args),
     /// Draw a fixed test set of cropped, warped pairs from aligned pairs (JSON).
     MakeTestSet(commands::make_test_set::Args),
-    /// Repeatability, matching score and homography accuracy on a test set (resumable).
+    /// Whole-image registration pairs, one image of each warped by a seeded homography.
+    MakeBenchmark(commands::make_benchmark::Args),
+    /// Score a pipeline on a test set (the paper's metrics) or a benchmark (resumable).
     Eval(commands::eval::Args),
     /// Every row of an ablation table: labels, training and evaluation, then the table.
     Ablate(commands::ablate::Args),
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
         Command::Train(a) => commands::train::run(a),
         Command::Convert(a) => commands::convert::run(a),
         Command::MakeTestSet(a) => commands::make_test_set::run(a),
+        Command::MakeBenchmark(a) => commands::make_benchmark::run(a),
         Command::Eval(a) => commands::eval::run(a),
         Command::Ablate(a) => commands::ablate::run(a),
     };

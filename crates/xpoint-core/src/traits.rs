@@ -16,6 +16,13 @@ pub trait Detector: Send + Sync + std::fmt::Debug {
         Ok(())
     }
 
+    /// The dense keypoint probability of every pixel (`height × width`, in `[0, 1]`), for a
+    /// detector that has one (the learned network). Homographic adaptation aggregates it as a
+    /// soft map instead of the thresholded detections. The default has none.
+    fn probability_map(&self, _image: &Image) -> Result<Option<ProbMap>> {
+        Ok(None)
+    }
+
     /// Detects keypoints in two images (a registration's pair); the default runs both
     /// detections at the same time. A detector may order the work differently, with the same
     /// results as two [`detect`](Self::detect) calls.

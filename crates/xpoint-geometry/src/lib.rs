@@ -9,12 +9,14 @@ mod refine;
 mod sampler;
 mod sampler_params;
 pub mod warp;
+mod warp_range;
 
 pub use dlt::*;
 pub use four_point::*;
 pub use refine::*;
 pub use sampler::*;
 pub use sampler_params::{CornerHomographyParams, HomographyParams};
+pub use warp_range::{sample_centred_homography, WarpRange};
 pub use xpoint_core::{image_corners, Homography};
 use xpoint_core::{Error, Image, Match, Point, Result};
 

@@ -14,7 +14,7 @@ use candle_core::{Device, Tensor};
 
 use super::{extract_keypoints, sample_descriptors, ExtractConfig, ModelConfig, XPointModel};
 use xpoint_core::registry::BuildContext;
-use xpoint_core::traits::Detector;
+use xpoint_core::traits::{Detector, ProbMap};
 use xpoint_core::{Descriptors, Error, Features, Image, InferConfig, Result};
 use xpoint_nn::{reflection_pad2d, Mode};
 
@@ -120,13 +120,31 @@ impl LearnedDetector {
     }
 }
 
+fn check_finite(image: &Image) -> Result<()> {
+    if image.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::NonFinite(
+            "image given to the learned detector".into(),
+        ))
+    }
+}
+
 impl Detector for LearnedDetector {
+    fn probability_map(&self, image: &Image) -> Result<Option<ProbMap>> {
+        check_finite(image)?;
+        let (w, h) = (image.width(), image.height());
+        let (prob, _, _, _) = self.infer(image)?;
+        let prob = prob.narrow(0, 0, h)?.narrow(1, 0, w)?;
+        Ok(Some(ProbMap {
+            width: w,
+            height: h,
+            data: prob.flatten_all()?.to_vec1::<f32>()?,
+        }))
+    }
+
     fn detect(&self, image: &Image) -> Result<Features> {
-        if !image.is_finite() {
-            return Err(Error::NonFinite(
-                "image given to the learned detector".into(),
-            ));
-        }
+        check_finite(image)?;
         let (w, h) = (image.width(), image.height());
         let (prob, desc, hp, wp) = self.infer(image)?;
         let prob = prob.narrow(0, 0, h)?.narrow(1, 0, w)?;

@@ -30,6 +30,9 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Pairs to leave out: a benchmark folder (its pairs.json) or a text file of names.
+    #[arg(long)]
+    pub exclude: Option<std::path::PathBuf>,
 }
 
 /// Labels every pair not yet in `--out`.
@@ -44,13 +47,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some([a, b]) => Some([a.as_str(), b.as_str()]),
         Some(other) => anyhow::bail!("--modalities takes two folder names, got {other:?}"),
     };
-    let dataset = open_pairs(&args.data, modalities)?;
+    let all = open_pairs(&args.data, modalities)?;
+    let subset = super::without_excluded(all.as_ref(), args.exclude.as_deref())?;
+    let dataset: &dyn xpoint_train::data::PairDataset = &subset;
     let adaptation = HomographicAdaptation::from_config(labels, &ctx)?;
-    let header = header_for(labels, dataset.as_ref())?;
+    let header = header_for(labels, dataset)?;
     save_config(&cfg, &args.out)?;
     let go = || {
         label_dataset(
-            dataset.as_ref(),
+            dataset,
             &adaptation,
             &header,
             labels.seed,

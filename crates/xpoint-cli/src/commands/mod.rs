@@ -6,6 +6,7 @@ pub mod detect;
 pub mod eval;
 pub mod label;
 pub mod list;
+pub mod make_benchmark;
 pub mod make_test_set;
 pub mod register;
 pub mod show_labels;
@@ -35,6 +36,52 @@ pub fn apply_weights(cfg: &mut ExperimentConfig, weights: Option<&Path>) -> anyh
     let abs = std::path::absolute(w).with_context(|| format!("--weights {}", w.display()))?;
     cfg.infer.weights = Some(abs);
     Ok(())
+}
+
+/// The pair names of `--exclude`: a benchmark folder (the names in its pairs.json) or a text
+/// file of names, one per line (`#` starts a comment).
+pub fn excluded_names(path: Option<&Path>) -> anyhow::Result<Vec<String>> {
+    let Some(p) = path else {
+        return Ok(Vec::new());
+    };
+    if p.is_dir() {
+        let bench = xpoint_train::eval::benchmark::Benchmark::load(p)?;
+        return Ok(bench.names());
+    }
+    let text = std::fs::read_to_string(p).with_context(|| format!("--exclude {}", p.display()))?;
+    Ok(text
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+        .filter(|l| !l.is_empty())
+        .map(String::from)
+        .collect())
+}
+
+/// `dataset` without the pairs named by `--exclude`; a warning when none of them is in it.
+pub fn without_excluded<'a>(
+    dataset: &'a dyn xpoint_train::data::PairDataset,
+    exclude: Option<&Path>,
+) -> anyhow::Result<xpoint_train::data::Subset<'a>> {
+    let excluded = excluded_names(exclude)?;
+    let keep: Vec<String> = dataset
+        .names()
+        .iter()
+        .filter(|n| !excluded.contains(n))
+        .cloned()
+        .collect();
+    if let Some(p) = exclude {
+        let dropped = dataset.names().len() - keep.len();
+        if dropped == 0 {
+            eprintln!(
+                "warning: --exclude {}: none of its {} names is in the dataset",
+                p.display(),
+                excluded.len()
+            );
+        } else {
+            eprintln!("--exclude {}: {dropped} pairs left out", p.display());
+        }
+    }
+    Ok(xpoint_train::data::Subset::new(dataset, keep)?)
 }
 
 /// Loads `--config` (or the embedded default pipeline) with the build context for its folder.

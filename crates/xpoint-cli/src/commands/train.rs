@@ -40,6 +40,9 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Pairs never to train on: a benchmark folder (its pairs.json) or a text file of names.
+    #[arg(long)]
+    pub exclude: Option<PathBuf>,
 }
 
 /// Trains and reports where the run stands.
@@ -66,6 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     } else {
         open_pairs(&args.data, None)?
     };
+    let subset = super::without_excluded(dataset.as_ref(), args.exclude.as_deref())?;
     if let (Some(w), false) = (&args.init, args.resume) {
         model
             .load_weights(w)
@@ -74,7 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     cfg.save_resolved(args.out.join("config.yaml"))?;
-    let mut trainer = Trainer::new(&model, &train, dataset.as_ref(), &labels)?;
+    let mut trainer = Trainer::new(&model, &train, &subset, &labels)?;
     let interrupt = super::interrupt_flag();
     let opts = TrainOptions {
         out: args.out.clone(),

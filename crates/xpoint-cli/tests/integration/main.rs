@@ -3,6 +3,7 @@
 mod common;
 
 mod ablate;
+mod benchmark;
 mod cli;
 mod convert;
 mod eval;

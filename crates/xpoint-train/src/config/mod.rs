@@ -103,6 +103,10 @@ pub struct LabelsConfig {
     /// so that labels match the reference (true); false uses the exact warp.
     #[serde(default = "defaults::yes")]
     pub reference_compat: bool,
+    /// Aggregate a detector's probability map where it has one (the learned detector), as
+    /// the reference's export with a model does, instead of its thresholded detections (true).
+    #[serde(default = "defaults::yes")]
+    pub soft_maps: bool,
 }
 
 /// Evaluation settings.
@@ -118,6 +122,10 @@ pub struct EvalConfig {
     pub reference_compat: bool,
     /// Pairs (from the start of the test set) drawn as example images.
     pub examples: usize,
+    /// A benchmark pair succeeds when its error is below this, in pixels (10, ReDFeat's).
+    pub success_px: f64,
+    /// Landmarks a benchmark pair needs to be scored by them rather than by its `H` (5).
+    pub min_landmarks: usize,
 }
 
 impl Default for EvalConfig {
@@ -127,6 +135,8 @@ impl Default for EvalConfig {
             thresholds_px: (1..=10).map(f64::from).collect(),
             reference_compat: false,
             examples: 3,
+            success_px: 10.0,
+            min_landmarks: 5,
         }
     }
 }

@@ -7,10 +7,9 @@ use std::fs::{File, OpenOptions};
 use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use xpoint_core::{Error, Result};
-
-use super::PairResult;
 
 #[derive(Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -18,6 +17,22 @@ struct Header {
     xpoint_eval_cache: u32,
     /// Hash of the config, test set and metric settings the results belong to.
     fingerprint: String,
+}
+
+/// FNV-1a of `text`, in hex: the cache key of everything a cached row depends on.
+pub fn fingerprint_of(text: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.as_bytes() {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// A row of a result cache, keyed by its pair's name.
+pub trait CachedRow: Serialize + DeserializeOwned {
+    /// The pair the row belongs to.
+    fn key(&self) -> &str;
 }
 
 /// An open cache: the results read back and a handle to append new ones.
@@ -30,7 +45,10 @@ impl ResultCache {
     /// Opens (or creates) the cache at `path` for runs with `fingerprint`, returning the
     /// results already in it by pair name. A cache of other settings is an error, not
     /// silently mixed in.
-    pub fn open(path: &Path, fingerprint: &str) -> Result<(Self, BTreeMap<String, PairResult>)> {
+    pub fn open<R: CachedRow>(
+        path: &Path,
+        fingerprint: &str,
+    ) -> Result<(Self, BTreeMap<String, R>)> {
         let header = Header {
             xpoint_eval_cache: 1,
             fingerprint: fingerprint.into(),
@@ -57,8 +75,8 @@ impl ResultCache {
                         )));
                     }
                 } else {
-                    let r: PairResult = serde_json::from_slice(line).map_err(|e| bad(no, e))?;
-                    done.insert(r.name.clone(), r);
+                    let r: R = serde_json::from_slice(line).map_err(|e| bad(no, e))?;
+                    done.insert(r.key().to_string(), r);
                 }
                 keep += line.len();
             }
@@ -90,7 +108,7 @@ impl ResultCache {
     }
 
     /// Appends one pair's result and syncs it to disk.
-    pub fn append(&mut self, result: &PairResult) -> Result<()> {
+    pub fn append<R: CachedRow>(&mut self, result: &R) -> Result<()> {
         self.append_json(result)
     }
 

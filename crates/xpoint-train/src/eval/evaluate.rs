@@ -192,10 +192,5 @@ fn fingerprint(set: &TestSet, opts: &EvalOptions) -> Result<String> {
         "{set_json}\n{}\n{:?}\n{}",
         opts.meta.config, opts.thresholds, opts.reference_compat
     );
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.as_bytes() {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    Ok(format!("{h:016x}"))
+    Ok(super::cache::fingerprint_of(&text))
 }

@@ -2,6 +2,7 @@
 //! that runs any [`xpoint_core::pipeline::Pipeline`] over one with a resumable result cache,
 //! and the report it aggregates.
 
+pub mod benchmark;
 mod cache;
 mod evaluate;
 mod report;

@@ -43,6 +43,12 @@ pub struct PairResult {
     pub timings_ms: Timings,
 }
 
+impl super::cache::CachedRow for PairResult {
+    fn key(&self) -> &str {
+        &self.name
+    }
+}
+
 /// The metrics at one threshold.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

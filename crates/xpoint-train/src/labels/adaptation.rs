@@ -42,6 +42,9 @@ pub struct AdaptationSettings {
     pub top_k: usize,
     /// Use the reference's kornia warper (fidelity §1.4) instead of the exact warp.
     pub reference_compat: bool,
+    /// Aggregate the detector's probability map, where it has one, instead of its
+    /// thresholded detections (the reference's export with a model).
+    pub soft_maps: bool,
 }
 
 impl AdaptationSettings {
@@ -57,6 +60,7 @@ impl AdaptationSettings {
             nms_size: cfg.nms_size,
             top_k: cfg.top_k,
             reference_compat: cfg.reference_compat,
+            soft_maps: cfg.soft_maps,
         }
     }
 }
@@ -323,6 +327,11 @@ impl HomographicAdaptation {
     }
 
     fn detect(&self, image: &Image) -> Result<ProbMap> {
+        if self.settings.soft_maps {
+            if let Some(map) = self.detector.probability_map(image)? {
+                return Ok(map);
+            }
+        }
         let f = self.detector.detect(image)?;
         Ok(detections_to_prob_map(&f, image.width(), image.height()))
     }

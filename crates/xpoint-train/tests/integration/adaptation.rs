@@ -71,6 +71,7 @@ fn settings(reference_compat: bool) -> AdaptationSettings {
         nms_size: 8,
         top_k: 0,
         reference_compat,
+        soft_maps: true,
     }
 }
 
@@ -131,4 +132,49 @@ fn pair_size_mismatch_and_bad_settings_are_errors() {
     let mut s = settings(true);
     s.num_homographies = 0;
     assert!(HomographicAdaptation::new(Box::new(BlobDetector), rule(), s).is_err());
+}
+
+/// A detector whose probability map is the image to the 16th power (peaks as sharp as a
+/// network's) and whose thresholded detections are empty: labels can only come from the soft
+/// maps.
+#[derive(Debug)]
+struct SoftOnly;
+
+impl Detector for SoftOnly {
+    fn detect(&self, _: &Image) -> Result<Features> {
+        Features::new(Vec::new(), None)
+    }
+
+    fn probability_map(&self, img: &Image) -> Result<Option<xpoint_core::traits::ProbMap>> {
+        Ok(Some(xpoint_core::traits::ProbMap {
+            width: img.width(),
+            height: img.height(),
+            data: img.data().iter().map(|v| v.powi(16)).collect(),
+        }))
+    }
+}
+
+#[test]
+fn soft_maps_are_aggregated_when_the_detector_has_them() {
+    let img = blob_image(190, 160);
+    let ctx = BuildContext::default();
+    for soft in [true, false] {
+        let mut s = settings(false);
+        s.soft_maps = soft;
+        let rule = ProposedWindowConfig::default().build(&ctx).unwrap();
+        let ha = HomographicAdaptation::new(Box::new(SoftOnly), rule, s).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let l = ha.label("blobs", &img, &img, &mut rng).unwrap();
+        if !soft {
+            assert!(l.first.is_empty() && l.second.is_empty(), "{l:?}");
+            continue;
+        }
+        assert_eq!(l.first.len(), BLOBS.len(), "{:?}", l.first);
+        for &(bx, by) in &BLOBS {
+            let near = l.first.iter().any(|&[x, y]| {
+                (f64::from(x) - bx).abs() <= 1.0 && (f64::from(y) - by).abs() <= 1.0
+            });
+            assert!(near, "blob ({bx},{by}): {:?}", l.first);
+        }
+    }
 }

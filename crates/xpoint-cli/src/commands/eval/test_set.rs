@@ -1,10 +1,10 @@
-//! `xpoint eval --config FILE --test-set SET --out DIR`: the paper's metrics on a persisted
-//! test set (fidelity §7.5), resumable, with a table, `report.json`, an accuracy plot and
-//! example images.
+//! `xpoint eval --test-set SET`: the paper's metrics on a persisted test set (fidelity §7.5),
+//! resumable, with a table, `report.json`, an accuracy plot and example images.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use super::Args;
 use anyhow::Context;
 use xpoint_core::pipeline::Registration;
 use xpoint_core::Result;
@@ -14,57 +14,17 @@ use xpoint_train::eval::{
 };
 use xpoint_viz::LineChart;
 
-use xpoint_viz as viz;
-
-/// Arguments of `xpoint eval`.
-#[derive(Debug, clap::Args)]
-pub struct Args {
-    /// Experiment config: the `infer` section builds the pipeline, `eval` sets thresholds.
-    #[arg(long)]
-    pub config: PathBuf,
-    /// The test set (from `xpoint make-test-set`).
-    #[arg(long)]
-    pub test_set: PathBuf,
-    /// Output folder: report.json, accuracy.png, examples/, and the resumable
-    /// report.pairs.jsonl.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Model weights, overriding `infer.weights`.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-    /// Earlier reports to compare with (table columns and accuracy curves).
-    #[arg(long, num_args = 1..)]
-    pub compare: Vec<PathBuf>,
-    /// The dataset, when it is no longer where the test set says.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Name of this run in tables and legends (default: the config file's stem).
-    #[arg(long)]
-    pub label: Option<String>,
-    /// Example pairs to draw (default: `eval.examples`).
-    #[arg(long)]
-    pub examples: Option<usize>,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
-}
-
 /// Evaluates, then writes and prints the results.
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let (mut cfg, ctx) = super::load_config(Some(&args.config))?;
-    super::apply_weights(&mut cfg, args.weights.as_deref())?;
+pub fn run(args: &Args, test_set: &Path) -> anyhow::Result<ExitCode> {
+    let (mut cfg, ctx) = super::super::load_config(Some(&args.config))?;
+    super::super::apply_weights(&mut cfg, args.weights.as_deref())?;
     let pipeline = cfg.build_pipeline(&ctx)?;
     let eval_cfg = cfg.eval.clone().unwrap_or_default();
-    let set = TestSet::load(&args.test_set)?;
-    let data = dataset_path(&args, &set)?;
+    let set = TestSet::load(test_set)?;
+    let data = dataset_path(args, test_set, &set)?;
     let [m0, m1] = &set.modalities;
     let dataset = open_pairs(&data, Some([m0.as_str(), m1.as_str()]))?;
-    let label = args.label.clone().unwrap_or_else(|| {
-        args.config
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "run".into())
-    });
+    let label = super::run_label(args);
     let opts = EvalOptions {
         thresholds: eval_cfg.thresholds_px.clone(),
         reference_compat: eval_cfg.reference_compat,
@@ -72,7 +32,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         progress: !args.quiet,
         meta: ReportMeta {
             label,
-            test_set: args.test_set.display().to_string(),
+            test_set: test_set.display().to_string(),
             dataset: data.display().to_string(),
             config: cfg.to_yaml()?,
             reference_compat: eval_cfg.reference_compat,
@@ -88,18 +48,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let started = std::time::Instant::now();
     let mut draw = |i: usize, pair: &MaterialisedPair, reg: &Registration| {
         if i < n_examples {
-            draw_example(pair, reg, &examples)?;
+            super::draw_example(&pair.first, &pair.second, &pair.name, reg, &examples)?;
         }
         Ok(())
     };
     let report = evaluate(&pipeline, dataset.as_ref(), &set, &opts, &mut draw)?;
     // Pairs taken from the cache of an earlier run were not drawn by this one.
     for i in 0..n_examples.min(set.pairs.len()) {
-        if !example_path(&examples, &set.pairs[i].name, "matches").exists() {
+        if !super::example_path(&examples, &set.pairs[i].name, "matches").exists() {
             let pair = set.materialise(i, dataset.as_ref())?;
             let (_, reg) =
                 evaluate_pair(&pipeline, &pair, &opts.thresholds, opts.reference_compat)?;
-            draw_example(&pair, &reg, &examples)?;
+            super::draw_example(&pair.first, &pair.second, &pair.name, &reg, &examples)?;
         }
     }
     cfg.save_resolved(args.out.join("config.yaml"))?;
@@ -118,7 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 }
 
 /// `--data`, else the set's dataset as written, else that path relative to the set's folder.
-fn dataset_path(args: &Args, set: &TestSet) -> anyhow::Result<PathBuf> {
+fn dataset_path(args: &Args, test_set: &Path, set: &TestSet) -> anyhow::Result<PathBuf> {
     if let Some(d) = &args.data {
         return Ok(d.clone());
     }
@@ -126,49 +86,14 @@ fn dataset_path(args: &Args, set: &TestSet) -> anyhow::Result<PathBuf> {
     if given.exists() {
         return Ok(given);
     }
-    let beside = args.test_set.parent().map(|p| p.join(&given));
+    let beside = test_set.parent().map(|p| p.join(&given));
     beside.filter(|p| p.exists()).with_context(|| {
         format!(
             "{}: dataset {} not found; pass --data",
-            args.test_set.display(),
+            test_set.display(),
             set.dataset
         )
     })
-}
-
-fn example_path(dir: &Path, name: &str, what: &str) -> PathBuf {
-    let stem = Path::new(name)
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| name.to_string());
-    dir.join(format!("{stem}_{what}.png"))
-}
-
-/// The matches side by side and, with an estimate, the checkerboard of the second image and
-/// the first warped onto it.
-fn draw_example(pair: &MaterialisedPair, reg: &Registration, dir: &Path) -> Result<()> {
-    viz::draw_matches(
-        &pair.first,
-        &pair.second,
-        &reg.first,
-        &reg.second,
-        &reg.matches,
-        &reg.estimate.inliers,
-    )?
-    .save_png(example_path(dir, &pair.name, "matches"))?;
-    let board = example_path(dir, &pair.name, "checkerboard");
-    match reg.homography() {
-        Some(h) => {
-            let (w, hgt) = (pair.second.width(), pair.second.height());
-            let warped = viz::warp_into(&pair.first, h, w, hgt)?;
-            viz::checkerboard(&pair.second, &warped, 32)?.save_png(board)
-        }
-        None => {
-            // A board from an earlier run would contradict this one.
-            let _ = std::fs::remove_file(board);
-            Ok(())
-        }
-    }
 }
 
 /// Homography accuracy against the threshold, one curve per report.

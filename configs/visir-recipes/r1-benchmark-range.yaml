@@ -1,0 +1,37 @@
+# Recipe r1 (docs/training.md): the shipped model fine-tuned (--init) for whole-image
+# registration: training homographies of the benchmark's range (±15°, scale ±15 %, mild
+# perspective, no zoom-out patch) instead of ±90° rotations, the reference's photometric
+# augmentation, RIFT2 labels of the training pairs. Run with:
+#   xpoint label --config configs/labels-rift2-proposed.yaml --data ../shared/data/roadscene/train \
+#     --exclude BENCH --out runs/r1/labels.jsonl
+#   xpoint train --config configs/visir-recipes/r1-benchmark-range.yaml --labels runs/r1/labels.jsonl \
+#     --data ../shared/data/roadscene/train --exclude BENCH --init weights/xpoint-visir.safetensors --out runs/r1
+model:
+  encoder: { type: cnn, channels: [1, 32, 64, 96, 128], reflection_pad: true }
+  heads:
+    interest_point: { type: cell65, final_batch_norm: true, reflection_pad: true }
+    descriptor: { type: dense, dim: 256 }
+train:
+  steps: 1500
+  batch_size: 8
+  crop: [128, 128]
+  lr: 5.0e-4
+  lr_schedule: { type: cosine, min_lr: 1.0e-5 }
+  warmup_steps: 50
+  checkpoint_every: 100
+  validation_fraction: 0.1
+  validate_every: 250
+  homographies:
+    max_angle: 0.26
+    scaling_amplitude: 0.15
+    perspective_amplitude_x: 0.1
+    perspective_amplitude_y: 0.1
+    patch_ratio: 1.0
+    translation_overflow: 0.05
+  photometric: {}
+  seed: 1
+infer:
+  detection_threshold: 0.015
+  nms_size: 8
+  matcher: { type: mnn, metric: l2, cross_check: true }
+  rejector: { type: magsac, threshold: 3.0 }
