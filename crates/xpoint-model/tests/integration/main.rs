@@ -4,4 +4,5 @@
 mod common;
 
 mod cnn_parity;
+mod probability_map;
 mod vmamba_model;

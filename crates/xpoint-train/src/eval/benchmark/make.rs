@@ -18,7 +18,7 @@ use crate::data::{split_names, PairDataset};
 pub const SOURCE_FILE: &str = "source.json";
 
 /// How [`make_benchmark`] draws a benchmark.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MakeBenchmarkOptions {
     /// Number of pairs, a seeded random subset kept in dataset order (`None`: every pair).
@@ -33,18 +33,6 @@ pub struct MakeBenchmarkOptions {
     /// split `xpoint ablate` makes with the same seed), so a model trained on the other
     /// part is measured on pairs it never saw.
     pub split: Option<f64>,
-}
-
-impl Default for MakeBenchmarkOptions {
-    fn default() -> Self {
-        MakeBenchmarkOptions {
-            pairs: None,
-            seed: 0,
-            range: WarpRange::default(),
-            exclude: Vec::new(),
-            split: None,
-        }
-    }
 }
 
 #[derive(Serialize)]
@@ -143,5 +131,5 @@ pub fn make_benchmark(
 /// `h` scaled so that its last entry is 1 (it is near 1 for this range).
 fn normalised(h: &Homography) -> Homography {
     let m = h.matrix();
-    Homography::checked(m / m[(2, 2)]).unwrap_or_else(|| h.clone())
+    Homography::checked(m / m[(2, 2)]).unwrap_or(*h)
 }

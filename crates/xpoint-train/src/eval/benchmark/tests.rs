@@ -77,7 +77,7 @@ fn made_pairs_follow_the_homography_convention() {
         let (warped, back) = if i % 2 == 0 {
             (&second, h.inverse())
         } else {
-            (&first, h.clone())
+            (&first, h)
         };
         let mut checked = 0;
         for y in (5..85).step_by(7) {
