@@ -8,8 +8,6 @@ model:
     interest_point: { type: cell65, final_batch_norm: true, reflection_pad: true }
     descriptor: { type: dense, dim: 256 }
 infer:
-  weights: ../weights/xpoint-visir.safetensors
-  detection_threshold: 0.015
-  nms_size: 8
+  detector: { type: learned, weights: ../weights/xpoint-visir.safetensors, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 3.0 }

@@ -13,7 +13,6 @@ model:
     homography: { type: cost_volume }
 train: { lr: 1.0e-4, batch_size: 16, epochs: 3000 }
 infer:
-  detection_threshold: 0.015
-  nms_size: 8
+  detector: { type: learned, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 2.0 }

@@ -31,7 +31,6 @@ train:
   photometric: {}
   seed: 1
 infer:
-  detection_threshold: 0.015
-  nms_size: 8
+  detector: { type: learned, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 3.0 }

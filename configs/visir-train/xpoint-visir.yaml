@@ -28,7 +28,6 @@ train:
   validate_every: 200
   seed: 0
 infer:
-  detection_threshold: 0.015
-  nms_size: 8
+  detector: { type: learned, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 3.0 }

@@ -14,22 +14,13 @@ use crate::registry::{
 };
 use crate::{Error, Result};
 
-/// Inference: a base detector (classical pipeline) or a model, then matcher and rejector.
+/// Inference: a detector (classical, or `type: learned` for the network), then matcher and
+/// rejector.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct InferConfig {
-    /// Classical detector; when absent the `model` section is used.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub detector: Option<Box<dyn DetectorConfig>>,
-    /// Weights of the model (safetensors), relative to the config file.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub weights: Option<PathBuf>,
-    /// Detection threshold on the keypoint probability.
-    #[serde(default = "defaults::detection_threshold", alias = "threshold")]
-    pub detection_threshold: f64,
-    /// Side of the NMS box in pixels.
-    #[serde(default = "defaults::nms_size", alias = "nms_radius")]
-    pub nms_size: usize,
+    /// Keypoints and descriptors.
+    pub detector: Box<dyn DetectorConfig>,
     /// Fewest inliers for an estimate to count as a registration; below it `H` is null.
     #[serde(default = "defaults::min_inliers")]
     pub min_inliers: usize,
@@ -41,30 +32,9 @@ pub struct InferConfig {
 
 impl InferConfig {
     /// Validates every component and value; errors carry their key path under `infer`.
-    pub fn validate(&self, ctx: &BuildContext, has_model: bool) -> Result<()> {
+    pub fn validate(&self, ctx: &BuildContext) -> Result<()> {
         let at = |key: &str, r: Result<()>| r.map_err(|e| keyed(e, key));
-        if let Some(d) = &self.detector {
-            at("infer.detector", d.validate(ctx))?;
-        } else if !has_model {
-            return Err(keyed(
-                Error::msg(
-                    "needs either `infer.detector` (classical pipeline) or a `model` section",
-                ),
-                "infer",
-            ));
-        }
-        if !(self.detection_threshold.is_finite()
-            && (0.0..=1.0).contains(&self.detection_threshold))
-        {
-            return Err(keyed(
-                Error::invalid(
-                    "detection_threshold",
-                    self.detection_threshold,
-                    "must be in [0, 1]",
-                ),
-                "infer.detection_threshold",
-            ));
-        }
+        at("infer.detector", self.detector.validate(ctx))?;
         if self.min_inliers < 4 {
             return Err(keyed(
                 Error::invalid(
@@ -78,6 +48,35 @@ impl InferConfig {
         at("infer.matcher", self.matcher.validate(ctx))?;
         at("infer.rejector", self.rejector.validate(ctx))
     }
+}
+
+/// The `type` a component config is registered under (its tag when written as YAML).
+pub fn component_type<T: Serialize + ?Sized>(component: &T) -> Result<String> {
+    let v = serde_yaml_ng::to_value(component)
+        .map_err(|e| Error::msg(format!("cannot write a component as YAML: {e}")))?;
+    v.get("type")
+        .and_then(Value::as_str)
+        .map(String::from)
+        .ok_or_else(|| Error::msg("a component config without a `type`"))
+}
+
+/// A copy of a component config with `key` set to `value`, through its YAML form, so that a
+/// command-line flag can override one key of any component (for example `--weights`).
+pub fn with_key<T: Serialize + DeserializeOwned>(
+    component: &T,
+    key: &str,
+    value: impl Serialize,
+) -> Result<T> {
+    let bad = |e: serde_yaml_ng::Error| Error::invalid(key, "(override)", e.to_string());
+    let mut v = serde_yaml_ng::to_value(component).map_err(bad)?;
+    let Value::Mapping(m) = &mut v else {
+        return Err(Error::msg("a component config that is not a mapping"));
+    };
+    m.insert(
+        Value::String(key.into()),
+        serde_yaml_ng::to_value(value).map_err(bad)?,
+    );
+    serde_yaml_ng::from_value(v).map_err(bad)
 }
 
 /// The defaults that several sections share, written once.

@@ -82,17 +82,24 @@ impl Pipeline {
         self
     }
 
-    /// Builds the matcher and rejector of `infer` around `detector` (the base detector that
-    /// `infer.detector` names, or a learned one).
-    pub fn from_infer(
-        infer: &InferConfig,
-        detector: Box<dyn Detector>,
-        ctx: &BuildContext,
-    ) -> Result<Self> {
+    /// Builds the detector, matcher and rejector of `infer` (each validated, then built).
+    pub fn from_infer(infer: &InferConfig, ctx: &BuildContext) -> Result<Self> {
+        fn at(key: &'static str) -> impl Fn(crate::Error) -> crate::Error {
+            move |e| crate::config::keyed(e, key)
+        }
         let pipeline = Pipeline::new(
-            detector,
-            infer.matcher.checked_build(ctx)?,
-            infer.rejector.checked_build(ctx)?,
+            infer
+                .detector
+                .checked_build(ctx)
+                .map_err(at("infer.detector"))?,
+            infer
+                .matcher
+                .checked_build(ctx)
+                .map_err(at("infer.matcher"))?,
+            infer
+                .rejector
+                .checked_build(ctx)
+                .map_err(at("infer.rejector"))?,
         );
         Ok(pipeline.with_min_inliers(infer.min_inliers))
     }

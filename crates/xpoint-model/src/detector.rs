@@ -15,7 +15,7 @@ use candle_core::{Device, Tensor};
 use super::{extract_keypoints, sample_descriptors, ExtractConfig, ModelConfig, XPointModel};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::traits::{Detector, ProbMap};
-use xpoint_core::{Descriptors, Error, Features, Image, InferConfig, Result};
+use xpoint_core::{Descriptors, Error, Features, Image, Result};
 use xpoint_nn::{reflection_pad2d, Mode};
 
 /// Keypoints and descriptors from the network (see the module docs).
@@ -29,44 +29,6 @@ impl LearnedDetector {
     /// Wraps a model (with its weights loaded) and the extraction settings.
     pub fn new(model: Arc<XPointModel>, extract: ExtractConfig) -> Self {
         LearnedDetector { model, extract }
-    }
-
-    /// The learned detector of a config: its `model` section, the weights of `weights` (or
-    /// else `infer.weights`, relative to the config's folder) and the `infer` threshold and
-    /// NMS size.
-    pub fn from_config(
-        model: Option<&ModelConfig>,
-        infer: &InferConfig,
-        ctx: &BuildContext,
-        weights: Option<&Path>,
-    ) -> Result<Self> {
-        let file = ctx.base_dir.clone().unwrap_or_default();
-        let model_cfg = model.ok_or_else(|| Error::Config {
-            file: file.clone(),
-            key: "infer.detector".into(),
-            reason: "name a classical detector (for example `type: rift2`), or give a `model` \
-                     section and weights for the learned pipeline"
-                .into(),
-        })?;
-        let weights = match weights {
-            Some(w) => w.to_path_buf(),
-            None => ctx.resolve(infer.weights.as_deref().ok_or_else(|| {
-                Error::Config {
-                    file,
-                    key: "infer.weights".into(),
-                    reason: "the learned pipeline needs weights: set `infer.weights` or pass \
-                             --weights"
-                        .into(),
-                }
-            })?),
-        };
-        Self::load(
-            model_cfg,
-            &weights,
-            infer.detection_threshold,
-            infer.nms_size,
-            ctx,
-        )
     }
 
     /// Builds the network of `model`, loads `weights` into it, and extracts keypoints at

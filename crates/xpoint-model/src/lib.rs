@@ -16,7 +16,7 @@ use candle_core::Tensor;
 
 pub use config::{HeadsConfig, ModelConfig};
 pub use detector::LearnedDetector;
-pub use learned::LearnedDetectorConfig;
+pub use learned::{LearnedDetectorConfig, ModelSection};
 pub use xpoint_heads::extract::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
 
 use xpoint_core::registry::BuildContext;

@@ -22,10 +22,9 @@ fn type_of<T: serde::Serialize + ?Sized>(c: &T) -> String {
 /// (acceptance, base detector, encoder or classical detector, homography head)
 fn columns(cfg: &ExperimentConfig) -> (Option<String>, Option<String>, String, bool) {
     let labels = cfg.labels.as_ref();
-    let encoder = match (&cfg.model, &cfg.infer.detector) {
-        (Some(m), _) => type_of(&m.encoder),
-        (None, Some(d)) => type_of(d),
-        (None, None) => panic!("row with neither a model nor a detector"),
+    let encoder = match &cfg.model {
+        Some(m) => type_of(&m.encoder),
+        None => type_of(&cfg.infer.detector),
     };
     (
         labels.map(|l| type_of(&l.acceptance)),

@@ -154,25 +154,27 @@ fn unknown_types_are_an_error_kind_of_their_own() {
 
 #[test]
 fn wrong_value_type_names_the_key() {
-    let e = err_of("infer:\n  detection_threshold: high\n");
-    assert!(e.contains("infer.detection_threshold"), "{e}");
+    let e = err_of("infer:\n  min_inliers: many\n");
+    assert!(e.contains("infer.min_inliers"), "{e}");
 }
 
-/// The detection threshold and the NMS box have one name in every section; the names of
-/// earlier configs are read as aliases.
+/// The detection threshold and the NMS box have one name in every section: the learned
+/// detector's keys; `infer` has none of its own any more; the labels' NMS reads its earlier
+/// name as an alias.
 #[test]
 fn detection_threshold_and_nms_size_have_one_name() {
-    let old = "infer:\n  threshold: 0.02\n  nms_radius: 4\n";
-    let cfg = ExperimentConfig::from_yaml_str(old, "old.yaml").unwrap();
-    assert_eq!(
-        (cfg.infer.detection_threshold, cfg.infer.nms_size),
-        (0.02, 4)
-    );
+    let learned =
+        "model:\n  encoder: { type: cnn }\n  heads:\n    interest_point: { type: cell65 }\n    \
+                   descriptor: { type: dense }\ninfer:\n  detector: { type: learned, \
+                   detection_threshold: 0.02, nms_size: 4 }\n";
+    let cfg = ExperimentConfig::from_yaml_str(learned, "learned.yaml").unwrap();
     let text = cfg.to_yaml().unwrap();
     assert!(
         text.contains("detection_threshold: 0.02") && text.contains("nms_size: 4"),
         "{text}"
     );
+    let e = err_of("infer:\n  detection_threshold: 0.02\n");
+    assert!(e.contains("detection_threshold"), "{e}");
     let labels = "labels:\n  detector: { type: rift2 }\n  acceptance: { type: window }\n  nms: 6\n";
     let cfg = ExperimentConfig::from_yaml_str(labels, "labels.yaml").unwrap();
     assert_eq!(cfg.labels.unwrap().nms_size, 6);

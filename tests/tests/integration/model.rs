@@ -30,6 +30,8 @@ model:
   heads:
     interest_point: { type: cell65 }
     descriptor: { type: dense }
+infer:
+  detector: { type: learned }
 ";
 
 fn config() -> ExperimentConfig {
@@ -67,14 +69,9 @@ fn learned_detector_matches_the_reference_extraction() {
         return;
     };
     let mut cfg = config();
-    cfg.infer.weights = Some(dir.join("xpoint_cnn").join("weights.safetensors"));
-    let det = LearnedDetector::from_config(
-        cfg.model.as_ref(),
-        &cfg.infer,
-        &BuildContext::default(),
-        None,
-    )
-    .unwrap();
+    cfg.set_weights(&dir.join("xpoint_cnn").join("weights.safetensors"))
+        .unwrap();
+    let det = cfg.build_detector(&BuildContext::default()).unwrap();
     let io = load(dir.join("xpoint_cnn").join("io.safetensors"));
     for s in ["optical", "thermal"] {
         let x = &io[&format!("input.{s}")];
@@ -149,16 +146,24 @@ fn a_pair_runs_each_spectrum_with_its_own_batch_statistics() {
 
 #[test]
 fn missing_weights_are_a_config_error() {
-    let cfg = config();
-    let err = LearnedDetector::from_config(
-        cfg.model.as_ref(),
-        &cfg.infer,
-        &BuildContext::default(),
-        None,
-    )
-    .unwrap_err()
-    .to_string();
-    assert!(err.contains("infer.weights"), "{err}");
+    let err = config()
+        .build_detector(&BuildContext::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("infer.detector") && err.contains("weights"),
+        "{err}"
+    );
+    // Weights are for the learned detector only.
+    let mut classical = ExperimentConfig::from_yaml_str("", "default").unwrap();
+    let err = classical
+        .set_weights(Path::new("w.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("rift2") && err.contains("w.safetensors"),
+        "{err}"
+    );
 }
 
 const SUPERPOINT: &str = "
@@ -204,24 +209,25 @@ fn superpoint_loads_through_its_key_table_and_matches() {
     }
 }
 
-/// `type: learned` in `infer.detector` is the detector that a `model` section with `infer`'s
-/// weights and extraction settings gives: the same keypoints and descriptors, bit for bit, on
-/// the shipped thermal image with the shipped weights.
+/// `type: learned` without a `model` of its own runs the experiment's `model` section: the
+/// same keypoints and descriptors as with that section written into the detector, bit for
+/// bit, on the shipped thermal image with the shipped weights.
 #[test]
-fn the_registered_learned_detector_is_the_model_section_detector() {
+fn the_learned_detector_runs_the_model_section() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let configs = root.join("configs");
     let shipped_path = configs.join("xpoint-visir.yaml");
     let shipped = ExperimentConfig::from_file(&shipped_path).unwrap();
     let doc: serde_yaml_ng::Value =
         serde_yaml_ng::from_str(&std::fs::read_to_string(&shipped_path).unwrap()).unwrap();
+    let det = &doc["infer"]["detector"];
     let explicit = format!(
         "infer:\n  detector:\n    type: learned\n    model: {}\n    weights: {}\n    \
          detection_threshold: {}\n    nms_size: {}\n",
         serde_json::to_string(&doc["model"]).unwrap(),
-        serde_json::to_string(&doc["infer"]["weights"]).unwrap(),
-        shipped.infer.detection_threshold,
-        shipped.infer.nms_size,
+        serde_json::to_string(&det["weights"]).unwrap(),
+        serde_json::to_string(&det["detection_threshold"]).unwrap(),
+        serde_json::to_string(&det["nms_size"]).unwrap(),
     );
     let explicit = ExperimentConfig::from_yaml_str_at(&explicit, configs.join("explicit.yaml"))
         .unwrap_or_else(|e| panic!("{e}\n{explicit}"));
@@ -231,12 +237,12 @@ fn the_registered_learned_detector_is_the_model_section_detector() {
     };
     let image = Image::load(root.join("data/thermal-optical/thermal.png")).unwrap();
     let a = shipped
-        .build_detector(&ctx, None)
+        .build_detector(&ctx)
         .unwrap()
         .detect(&image)
         .unwrap();
     let b = explicit
-        .build_detector(&ctx, None)
+        .build_detector(&ctx)
         .unwrap()
         .detect(&image)
         .unwrap();
@@ -251,6 +257,15 @@ fn the_registered_learned_detector_is_the_model_section_detector() {
         .to_string();
     assert!(
         e.contains("infer.detector") && e.contains("detection_threshold"),
+        "{e}"
+    );
+    // Without a model anywhere, the error says where one goes.
+    let none = "infer:\n  detector: { type: learned, weights: w.safetensors }\n";
+    let e = ExperimentConfig::from_yaml_str(none, "none.yaml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("infer.detector") && e.contains("`model` section"),
         "{e}"
     );
 }

@@ -37,7 +37,7 @@ struct Output<'a> {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
     super::apply_weights(&mut cfg, args.weights.as_deref())?;
-    let detector = cfg.build_detector(&ctx, None)?;
+    let detector = cfg.build_detector(&ctx)?;
     let image = Image::load(&args.image)?;
     let features = detector.detect(&image)?;
     let descriptors = features.descriptors.as_ref();

@@ -50,7 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let all = open_pairs(&args.data, modalities)?;
     let subset = super::without_excluded(all.as_ref(), args.exclude.as_deref())?;
     let dataset: &dyn xpoint_train::data::PairDataset = &subset;
-    let adaptation = HomographicAdaptation::from_config(labels, &ctx)?;
+    let adaptation = HomographicAdaptation::from_config(labels, &cfg.context(&ctx)?)?;
     let header = header_for(labels, dataset)?;
     save_config(&cfg, &args.out)?;
     let go = || {

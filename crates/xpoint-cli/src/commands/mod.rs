@@ -21,20 +21,14 @@ use anyhow::Context;
 use xpoint_core::BuildContext;
 use xpoint_train::ExperimentConfig;
 
-/// Applies `--weights`: the checkpoint of the learned pipeline, relative to the working folder.
+/// Applies `--weights` (relative to the working folder) to a `type: learned` detector.
 pub fn apply_weights(cfg: &mut ExperimentConfig, weights: Option<&Path>) -> anyhow::Result<()> {
     let Some(w) = weights else {
         return Ok(());
     };
-    if cfg.infer.detector.is_some() || cfg.model.is_none() {
-        anyhow::bail!(
-            "--weights {}: the config runs a classical detector; give a config with a `model` \
-             section (for example configs/xpoint-cnn.yaml)",
-            w.display()
-        );
-    }
     let abs = std::path::absolute(w).with_context(|| format!("--weights {}", w.display()))?;
-    cfg.infer.weights = Some(abs);
+    cfg.set_weights(&abs)
+        .with_context(|| format!("--weights {}", w.display()))?;
     Ok(())
 }
 

@@ -153,7 +153,7 @@ fn bad_input_fails_with_a_message() {
     assert!(text(&o).contains("nope.json"), "{}", text(&o));
     // A learned config whose weights do not exist names the file.
     let cfg = dir.path().join("model.yaml");
-    let model = "model:\n  encoder: { type: cnn }\n  heads:\n    interest_point: { type: cell65 }\n    descriptor: { type: dense }\ninfer:\n  detector: null\n";
+    let model = "model:\n  encoder: { type: cnn }\n  heads:\n    interest_point: { type: cell65 }\n    descriptor: { type: dense }\ninfer:\n  detector: { type: learned }\n";
     std::fs::write(&cfg, model).unwrap();
     let eval = [
         "eval",

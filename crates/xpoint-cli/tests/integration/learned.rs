@@ -86,12 +86,16 @@ fn weights_errors_name_the_problem() {
         "w.safetensors",
     ]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("classical"), "{}", text(&o));
+    assert!(text(&o).contains("type: learned"), "{}", text(&o));
     // A model config without weights.
     let cfg = root().join("configs/xpoint-cnn.yaml");
     let o = xpoint(&["detect", s(&img), "--out", s(&out), "--config", s(&cfg)]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("infer.weights"), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains("infer.detector") && t.contains("--weights"),
+        "{t}"
+    );
     // A missing weights file.
     let missing = dir.path().join("nope.safetensors");
     let o = xpoint(&[

@@ -123,10 +123,12 @@ pub fn load_row(path: &Path, preset: &Preset) -> Result<ExperimentConfig> {
             "a row with a `model` needs a `labels` section to train on",
         )));
     }
-    if cfg.model.is_some() && cfg.infer.detector.is_some() {
-        return Err(in_file(Error::msg(
-            "a row with a `model` evaluates it: leave `infer.detector` out",
-        )));
+    let detector = xpoint_core::config::component_type(&cfg.infer.detector)?;
+    if cfg.model.is_some() && detector != "learned" {
+        return Err(in_file(Error::msg(format!(
+            "a row with a `model` evaluates it: its `infer.detector` must be `type: learned` \
+             (the weights come from the row's training), not `{detector}`"
+        ))));
     }
     Ok(cfg)
 }

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use crate::config::LabelsConfig;
 use crate::ExperimentConfig;
-use serde::Serialize;
+use xpoint_core::config::component_type;
 use xpoint_core::io::write_atomic;
 use xpoint_core::{BuildContext, Error, Result};
 use xpoint_model::XPointModel;
@@ -46,7 +46,8 @@ pub(super) fn run_row(
     if let Some(labels) = &cfg.labels {
         let path = env.opts.out.join("labels").join(label_file_name(labels)?);
         let t0 = Instant::now();
-        let adaptation = HomographicAdaptation::from_config(labels, env.ctx).map_err(in_row)?;
+        let adaptation =
+            HomographicAdaptation::from_config(labels, &cfg.context(env.ctx)?).map_err(in_row)?;
         let header = header_for(labels, env.train)?;
         let s = label_dataset(
             env.train,
@@ -101,8 +102,8 @@ pub(super) fn run_row(
                 )));
             }
         }
-        cfg.infer.weights =
-            Some(std::path::absolute(&weights).map_err(|e| Error::io(&weights, e))?);
+        let abs = std::path::absolute(&weights).map_err(|e| Error::io(&weights, e))?;
+        cfg.set_weights(&abs).map_err(in_row)?;
     }
 
     let eval_dir = dir.join("eval");
@@ -177,16 +178,15 @@ fn summarise(
     seconds: StageSeconds,
 ) -> Result<RowSummary> {
     let labels = cfg.labels.as_ref();
-    let encoder = match (&cfg.model, &cfg.infer.detector) {
-        (Some(m), _) => type_name(&m.encoder)?,
-        (None, Some(d)) => type_name(d)?,
-        (None, None) => "-".into(),
+    let encoder = match &cfg.model {
+        Some(m) => component_type(&m.encoder)?,
+        None => component_type(&cfg.infer.detector)?,
     };
     let at = |t: f64| report.at(t);
     Ok(RowSummary {
         row: stem.to_string(),
-        acceptance: labels.map(|l| type_name(&l.acceptance)).transpose()?,
-        base_detector: labels.map(|l| type_name(&l.detector)).transpose()?,
+        acceptance: labels.map(|l| component_type(&l.acceptance)).transpose()?,
+        base_detector: labels.map(|l| component_type(&l.detector)).transpose()?,
         encoder,
         homography_head: cfg
             .model
@@ -203,14 +203,6 @@ fn summarise(
 }
 
 /// A component config's registered `type`.
-fn type_name<T: Serialize + ?Sized>(component: &T) -> Result<String> {
-    let v = serde_json::to_value(component).map_err(|e| Error::msg(e.to_string()))?;
-    Ok(v.get("type")
-        .and_then(|t| t.as_str())
-        .unwrap_or("?")
-        .to_string())
-}
-
 /// `ACCEPTANCE-DETECTOR-HASH.jsonl`: rows with the same `labels` section share one file.
 fn label_file_name(labels: &LabelsConfig) -> Result<String> {
     let json = serde_json::to_string(labels).map_err(|e| Error::msg(e.to_string()))?;
@@ -220,8 +212,8 @@ fn label_file_name(labels: &LabelsConfig) -> Result<String> {
     });
     Ok(format!(
         "{}-{}-{:08x}.jsonl",
-        type_name(&labels.acceptance)?,
-        type_name(&labels.detector)?,
+        component_type(&labels.acceptance)?,
+        component_type(&labels.detector)?,
         hash >> 32
     ))
 }

@@ -13,11 +13,13 @@ use serde::{Deserialize, Serialize};
 use serde_yaml_ng::{Mapping, Value};
 
 pub use train::{LrScheduleConfig, PhotometricConfig, TrainConfig};
-use xpoint_core::config::{in_file, keyed, overlay, parse_document, InferConfig};
+use xpoint_core::config::{
+    component_type, in_file, keyed, overlay, parse_document, with_key, InferConfig,
+};
 use xpoint_core::registry::{AcceptanceConfig, BuildContext, ComponentKind, DetectorConfig};
 use xpoint_core::{Detector, Error, Pipeline, Result};
 use xpoint_geometry::HomographyParams;
-use xpoint_model::{LearnedDetector, ModelConfig};
+use xpoint_model::{ModelConfig, ModelSection};
 
 /// Where the document's components sit, with their slots.
 const SLOTS: &[(&str, ComponentKind)] = &[
@@ -216,6 +218,7 @@ impl ExperimentConfig {
 
     /// Validates every component; errors carry the key path of the component at fault.
     pub fn validate(&self, ctx: &BuildContext) -> Result<()> {
+        let ctx = &self.context(ctx)?;
         let at = |key: &str, r: Result<()>| r.map_err(|e| keyed(e, key));
         if let Some(l) = &self.labels {
             at("labels.detector", l.detector.validate(ctx))?;
@@ -251,7 +254,7 @@ impl ExperimentConfig {
         if let Some(t) = &self.train {
             t.validate().map_err(|e| keyed(e, "train"))?;
         }
-        self.infer.validate(ctx, self.model.is_some())?;
+        self.infer.validate(ctx)?;
         if let Some(e) = &self.eval {
             if e.thresholds_px.is_empty()
                 || e.thresholds_px.iter().any(|t| !(t.is_finite() && *t > 0.0))
@@ -280,27 +283,43 @@ impl ExperimentConfig {
         xpoint_core::io::write_atomic(path, self.to_yaml()?.as_bytes())
     }
 
-    /// The detector of `infer`: the base detector `infer.detector` names, else the learned one
-    /// of the `model` section with `infer.weights` (or `weights`, when given).
-    pub fn build_detector(
-        &self,
-        ctx: &BuildContext,
-        weights: Option<&Path>,
-    ) -> Result<Box<dyn Detector>> {
-        Ok(match &self.infer.detector {
-            Some(d) => d.checked_build(ctx)?,
-            None => Box::new(LearnedDetector::from_config(
-                self.model.as_ref(),
-                &self.infer,
-                ctx,
-                weights,
-            )?),
-        })
+    /// The build context of this experiment's components: `ctx` with the `model` section,
+    /// which a `type: learned` detector without a `model` of its own runs.
+    pub fn context(&self, ctx: &BuildContext) -> Result<BuildContext> {
+        ModelSection::context(ctx, self.model.as_ref())
+    }
+
+    /// The detector of `infer`.
+    pub fn build_detector(&self, ctx: &BuildContext) -> Result<Box<dyn Detector>> {
+        self.infer
+            .detector
+            .checked_build(&self.context(ctx)?)
+            .map_err(|e| keyed(e, "infer.detector"))
     }
 
     /// The registration pipeline of the `infer` section.
     pub fn build_pipeline(&self, ctx: &BuildContext) -> Result<Pipeline> {
-        Pipeline::from_infer(&self.infer, self.build_detector(ctx, None)?, ctx)
+        Pipeline::from_infer(&self.infer, &self.context(ctx)?)
+    }
+
+    /// Points a `type: learned` `infer.detector` at `weights`; an error for any other detector.
+    pub fn set_weights(&mut self, weights: &Path) -> Result<()> {
+        let kind = component_type(&self.infer.detector)?;
+        if kind != "learned" {
+            return Err(keyed(
+                Error::invalid(
+                    "weights",
+                    weights.display(),
+                    format!(
+                        "the config runs the `{kind}` detector; weights are for `type: learned` \
+                         (for example configs/xpoint-cnn.yaml)"
+                    ),
+                ),
+                "infer.detector",
+            ));
+        }
+        self.infer.detector = with_key(&self.infer.detector, "weights", weights)?;
+        Ok(())
     }
 }
 
@@ -324,14 +343,16 @@ pub(crate) fn overlay_sections(defaults: Value, user: Mapping) -> Value {
             out.insert(infer_key.clone(), d.clone());
         }
     }
-    // A config with a model runs the learned pipeline unless it names a detector itself.
+    // With a model, the default detector is the learned one running it.
     let user_names_detector = user
         .get(&infer_key)
         .and_then(|i| i.get("detector"))
         .is_some();
     if user.contains_key(Value::String("model".into())) && !user_names_detector {
         if let Some(Value::Mapping(infer)) = out.get_mut(&infer_key) {
-            infer.remove(Value::String("detector".into()));
+            let mut learned = Mapping::new();
+            learned.insert("type".into(), "learned".into());
+            infer.insert("detector".into(), Value::Mapping(learned));
         }
     }
     Value::Mapping(out)
@@ -370,10 +391,15 @@ mod tests {
     }
 
     #[test]
-    fn a_model_drops_the_default_detector() {
+    fn with_a_model_the_default_detector_is_the_learned_one() {
         let d = yaml("infer: { detector: { type: rift2 }, matcher: { type: mnn } }");
-        let out = overlay_sections(d, mapping("model: { encoder: { type: cnn } }"));
-        assert_eq!(out.get("infer"), Some(&yaml("{ matcher: { type: mnn } }")));
+        let out = overlay_sections(d.clone(), mapping("model: { encoder: { type: cnn } }"));
+        let want = yaml("{ detector: { type: learned }, matcher: { type: mnn } }");
+        assert_eq!(out.get("infer"), Some(&want));
+        // A detector the user names stays.
+        let user = mapping("model: {}\ninfer: { detector: { type: surf } }");
+        let out = overlay_sections(d, user);
+        assert_eq!(out["infer"]["detector"], yaml("{ type: surf }"));
     }
 
     #[test]

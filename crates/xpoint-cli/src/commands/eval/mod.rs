@@ -29,7 +29,7 @@ pub struct Args {
     /// report.pairs.jsonl.
     #[arg(long)]
     pub out: PathBuf,
-    /// Model weights, overriding `infer.weights`.
+    /// Weights of a `type: learned` detector, overriding its `weights`.
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Earlier reports of the same kind to compare with (table columns and accuracy curves).
