@@ -1,6 +1,7 @@
-# The learned pipeline for visible/infrared pairs: the CNN model trained by the CPU preset
+# The learned pipeline for visible/infrared pairs: the CNN model of the CPU preset
 # (configs/visir-train/xpoint-visir.yaml: RIFT2 pseudo labels on RoadScene's training pairs),
-# with weights shipped in weights/. Run with:
+# fine-tuned for whole-image registration (configs/visir-recipes/r2-no-photometric.yaml), with
+# guided matching after the first estimate; weights shipped in weights/. Run with:
 #   xpoint register A B --out DIR --config configs/xpoint-visir.yaml
 model:
   encoder: { type: cnn, channels: [1, 32, 64, 96, 128], reflection_pad: true }
@@ -11,3 +12,4 @@ infer:
   detector: { type: learned, weights: ../weights/xpoint-visir.safetensors, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 3.0 }
+  guided: { radius_px: 8, rounds: 3 }

@@ -24,6 +24,13 @@ pub struct InferConfig {
     /// Fewest inliers for an estimate to count as a registration; below it `H` is null.
     #[serde(default = "defaults::min_inliers")]
     pub min_inliers: usize,
+    /// Guided matching after the first estimate (absent: off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guided: Option<crate::guided::GuidedConfig>,
+    /// Extra detector/matcher branches whose matches are pooled with the main branch's
+    /// before the robust estimate (a hybrid of two pipelines).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pool: Vec<crate::pipeline::Branch>,
     /// Descriptor matcher.
     pub matcher: Box<dyn MatcherConfig>,
     /// Robust homography estimator.
@@ -35,6 +42,16 @@ impl InferConfig {
     pub fn validate(&self, ctx: &BuildContext) -> Result<()> {
         let at = |key: &str, r: Result<()>| r.map_err(|e| keyed(e, key));
         at("infer.detector", self.detector.validate(ctx))?;
+        if let Some(g) = &self.guided {
+            at("infer.guided", g.validate())?;
+        }
+        for (i, b) in self.pool.iter().enumerate() {
+            at(
+                &format!("infer.pool.{i}.detector"),
+                b.detector.validate(ctx),
+            )?;
+            at(&format!("infer.pool.{i}.matcher"), b.matcher.validate(ctx))?;
+        }
         if self.min_inliers < 4 {
             return Err(keyed(
                 Error::invalid(

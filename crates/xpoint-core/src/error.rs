@@ -40,7 +40,7 @@ pub enum Error {
         reason: String,
     },
     /// A configuration file could not be parsed, or holds an invalid key or value.
-    #[error("config {}{}: {reason}", file.display(), fmt_key(key))]
+    #[error("{}: {reason}", fmt_place(file, key))]
     Config {
         /// The config file (or `<inline>` for strings).
         file: PathBuf,
@@ -152,6 +152,16 @@ fn fmt_key(key: &str) -> String {
         String::new()
     } else {
         format!(" at `{key}`")
+    }
+}
+
+/// `config FILE at `KEY``, leaving out whichever is unknown.
+fn fmt_place(file: &Path, key: &str) -> String {
+    match (file.as_os_str().is_empty(), key.is_empty()) {
+        (false, false) => format!("config {} at `{key}`", file.display()),
+        (false, true) => format!("config {}", file.display()),
+        (true, false) => format!("config key `{key}`"),
+        (true, true) => "config".into(),
     }
 }
 

@@ -9,6 +9,7 @@
 
 pub mod config;
 pub mod error;
+pub mod guided;
 pub mod homography;
 pub mod image;
 pub mod io;
