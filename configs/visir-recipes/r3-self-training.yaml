@@ -1,8 +1,8 @@
 # Recipe r3 (docs/training.md): a self-training round. Labels from r2 (the shipped model,
-# configs/labels-xpoint-visir.yaml: its soft probability maps under 10 views of homographic
+# configs/visir-recipes/r3-labels.yaml: its soft probability maps under 5 views of homographic
 # adaptation) on RoadScene's training pairs and VIFB's 21 pairs, then r2's recipe again from
 # r2's weights. Run with (DATA: a folder holding both sets' vis/ and ir/ files):
-#   xpoint label --config configs/labels-xpoint-visir.yaml --data DATA --exclude BENCH --out runs/r3/labels.jsonl
+#   xpoint label --config configs/visir-recipes/r3-labels.yaml --data DATA --exclude BENCH --out runs/r3/labels.jsonl
 #   xpoint train --config configs/visir-recipes/r3-self-training.yaml --labels runs/r3/labels.jsonl \
 #     --data DATA --exclude BENCH --init weights/xpoint-visir.safetensors --out runs/r3
 model:

@@ -42,11 +42,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .labels
         .as_ref()
         .with_context(|| format!("{} has no `labels` section", args.config.display()))?;
-    let modalities = match args.modalities.as_deref() {
-        None => None,
-        Some([a, b]) => Some([a.as_str(), b.as_str()]),
-        Some(other) => anyhow::bail!("--modalities takes two folder names, got {other:?}"),
-    };
+    let modalities = super::modalities(args.modalities.as_deref())?;
     let all = open_pairs(&args.data, modalities)?;
     let subset = super::without_excluded(all.as_ref(), args.exclude.as_deref())?;
     let dataset: &dyn xpoint_train::data::PairDataset = &subset;

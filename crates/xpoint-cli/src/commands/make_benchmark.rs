@@ -49,11 +49,7 @@ pub struct Args {
 
 /// Draws and writes the benchmark.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let modalities = match args.modalities.as_deref() {
-        None => None,
-        Some([a, b]) => Some([a.as_str(), b.as_str()]),
-        Some(other) => anyhow::bail!("--modalities takes two folder names, got {other:?}"),
-    };
+    let modalities = super::modalities(args.modalities.as_deref())?;
     let [lo, hi] = args.scale[..] else {
         anyhow::bail!(
             "--scale takes a smallest and a largest scale, got {:?}",

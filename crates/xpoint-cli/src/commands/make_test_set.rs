@@ -35,11 +35,7 @@ pub struct Args {
 
 /// Draws and writes the set.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let modalities = match args.modalities.as_deref() {
-        None => None,
-        Some([a, b]) => Some([a.as_str(), b.as_str()]),
-        Some(other) => anyhow::bail!("--modalities takes two folder names, got {other:?}"),
-    };
+    let modalities = super::modalities(args.modalities.as_deref())?;
     let [h, w] = args.crop[..] else {
         anyhow::bail!("--crop takes a height and a width, got {:?}", args.crop);
     };

@@ -32,6 +32,15 @@ pub fn apply_weights(cfg: &mut ExperimentConfig, weights: Option<&Path>) -> anyh
     Ok(())
 }
 
+/// `--modalities A B` as the two folder names, checked to be two.
+pub fn modalities(given: Option<&[String]>) -> anyhow::Result<Option<[&str; 2]>> {
+    match given {
+        None => Ok(None),
+        Some([a, b]) => Ok(Some([a.as_str(), b.as_str()])),
+        Some(other) => anyhow::bail!("--modalities takes two folder names, got {other:?}"),
+    }
+}
+
 /// The pair names of `--exclude`: a benchmark folder (the names in its pairs.json) or a text
 /// file of names, one per line (`#` starts a comment).
 pub fn excluded_names(path: Option<&Path>) -> anyhow::Result<Vec<String>> {

@@ -29,6 +29,22 @@ pub fn fingerprint_of(text: &str) -> String {
     format!("{h:016x}")
 }
 
+/// A bar over `n` pairs (hidden unless `show`), in the style of every evaluation.
+pub fn pair_bar(n: usize, show: bool) -> indicatif::ProgressBar {
+    let bar = if show {
+        indicatif::ProgressBar::new(n as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} pairs, {per_sec}, eta {eta} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
 /// A row of a result cache, keyed by its pair's name.
 pub trait CachedRow: Serialize + DeserializeOwned {
     /// The pair the row belongs to.

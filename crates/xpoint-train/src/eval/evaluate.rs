@@ -4,7 +4,6 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use xpoint_core::pipeline::{Pipeline, Registration};
 use xpoint_core::{Descriptors, Error, Features, Result};
 use xpoint_geometry::metrics::{
@@ -12,7 +11,7 @@ use xpoint_geometry::metrics::{
 };
 use xpoint_geometry::warp::Mask;
 
-use super::cache::ResultCache;
+use super::cache::{pair_bar, ResultCache};
 use super::report::{PairResult, Report, ReportMeta};
 use super::test_set::{MaterialisedPair, TestSet};
 use crate::data::PairDataset;
@@ -53,15 +52,7 @@ pub fn evaluate(
         }
         None => (None, Default::default()),
     };
-    let bar = if opts.progress {
-        ProgressBar::new(set.pairs.len() as u64)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {per_sec}, eta {eta} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = pair_bar(set.pairs.len(), opts.progress);
     let mut results = Vec::with_capacity(set.pairs.len());
     for (i, tp) in set.pairs.iter().enumerate() {
         let result = match done.remove(&tp.name) {

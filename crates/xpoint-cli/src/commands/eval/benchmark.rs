@@ -132,17 +132,5 @@ fn print_table(reports: &[&BenchmarkReport]) {
         ),
     ];
     let head: Vec<String> = reports.iter().map(|r| r.label.clone()).collect();
-    let width = head.iter().map(String::len).max().unwrap_or(0).max(8);
-    print!("{:<18}", "");
-    for h in &head {
-        print!("  {h:>width$}");
-    }
-    println!();
-    for (name, vals) in rows {
-        print!("{name:<18}");
-        for v in vals {
-            print!("  {v:>width$}");
-        }
-        println!();
-    }
+    super::print_columns(&head, rows, 18);
 }

@@ -68,6 +68,23 @@ fn run_label(args: &Args) -> String {
     })
 }
 
+/// A table with one column per run: `head` names the columns, each row a label and its values.
+fn print_columns(head: &[String], rows: Vec<(String, Vec<String>)>, label_width: usize) {
+    let width = head.iter().map(String::len).max().unwrap_or(0).max(8);
+    print!("{:<label_width$}", "");
+    for h in head {
+        print!("  {h:>width$}");
+    }
+    println!();
+    for (name, vals) in rows {
+        print!("{name:<label_width$}");
+        for v in vals {
+            print!("  {v:>width$}");
+        }
+        println!();
+    }
+}
+
 fn example_path(dir: &Path, name: &str, what: &str) -> PathBuf {
     let stem = Path::new(name)
         .file_stem()

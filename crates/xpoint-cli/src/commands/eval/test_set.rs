@@ -154,17 +154,5 @@ fn print_table(reports: &[&Report]) {
             .collect(),
     ));
     let head: Vec<String> = reports.iter().map(|r| r.label.clone()).collect();
-    let width = head.iter().map(String::len).max().unwrap_or(0).max(8);
-    print!("{:<16}", "");
-    for h in &head {
-        print!("  {h:>width$}");
-    }
-    println!();
-    for (name, vals) in rows {
-        print!("{name:<16}");
-        for v in vals {
-            print!("  {v:>width$}");
-        }
-        println!();
-    }
+    super::print_columns(&head, rows, 16);
 }

@@ -3,14 +3,13 @@
 
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use xpoint_core::pipeline::{Pipeline, Registration, Timings};
 use xpoint_core::{Error, Image, Result};
 use xpoint_geometry::metrics::{landmark_rmse, mean};
 
 use super::spec::{Benchmark, BenchmarkPair, GroundTruth};
-use crate::eval::cache::{fingerprint_of, CachedRow, ResultCache};
+use crate::eval::cache::{fingerprint_of, pair_bar, CachedRow, ResultCache};
 
 /// The `format` tag of a benchmark report.
 pub const BENCHMARK_REPORT_FORMAT: &str = "xpoint-benchmark-report";
@@ -243,15 +242,7 @@ pub fn evaluate_benchmark(
         }
         None => (None, Default::default()),
     };
-    let bar = if opts.progress {
-        ProgressBar::new(bench.pairs.len() as u64)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {per_sec}, eta {eta} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = pair_bar(bench.pairs.len(), opts.progress);
     let mut rows = Vec::with_capacity(bench.pairs.len());
     for (i, (pair, truth)) in bench.pairs.iter().zip(&truths).enumerate() {
         let row = match done.remove(&pair.name) {
