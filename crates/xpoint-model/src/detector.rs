@@ -31,22 +31,16 @@ impl LearnedDetector {
         LearnedDetector { model, extract }
     }
 
-    /// Builds the network of `model`, loads `weights` into it, and extracts keypoints at
-    /// `detection_threshold` with NMS boxes of side `nms_size`.
+    /// Builds the network of `model`, loads `weights` into it, and extracts keypoints with
+    /// `extract`.
     pub fn load(
         model: &ModelConfig,
         weights: &Path,
-        detection_threshold: f64,
-        nms_size: usize,
+        extract: ExtractConfig,
         ctx: &BuildContext,
     ) -> Result<Self> {
         let net = XPointModel::build(model, ctx)?;
         net.load_weights(weights)?;
-        let extract = ExtractConfig {
-            detection_threshold: detection_threshold as f32,
-            nms_size,
-            ..ExtractConfig::default()
-        };
         Ok(LearnedDetector::new(Arc::new(net), extract))
     }
 

@@ -11,7 +11,7 @@ use xpoint_core::config::defaults;
 use xpoint_core::registry::{BuildContext, DetectorConfig};
 use xpoint_core::{Detector, Error, Result};
 
-use crate::{LearnedDetector, ModelConfig};
+use crate::{ExtractConfig, LearnedDetector, ModelConfig};
 
 /// The experiment's `model` section, as a learned detector without a `model` of its own finds
 /// it in [`BuildContext::extensions`].
@@ -59,6 +59,9 @@ pub struct LearnedDetectorConfig {
     /// Side of the NMS box in pixels (8).
     #[serde(default = "defaults::nms_size")]
     pub nms_size: usize,
+    /// Keep at most this many keypoints, the most probable first (0: all).
+    #[serde(default)]
+    pub top_k: usize,
 }
 
 impl Default for LearnedDetectorConfig {
@@ -68,6 +71,7 @@ impl Default for LearnedDetectorConfig {
             weights: None,
             detection_threshold: defaults::detection_threshold(),
             nms_size: defaults::nms_size(),
+            top_k: 0,
         }
     }
 }
@@ -122,13 +126,13 @@ xpoint_core::component! {
                 )
             })?;
             let detector = self.with_model(ctx, |m| {
-                LearnedDetector::load(
-                    m,
-                    &ctx.resolve(weights),
-                    self.detection_threshold,
-                    self.nms_size,
-                    ctx,
-                )
+                let extract = ExtractConfig {
+                    detection_threshold: self.detection_threshold as f32,
+                    nms_size: self.nms_size,
+                    top_k: self.top_k,
+                    ..ExtractConfig::default()
+                };
+                LearnedDetector::load(m, &ctx.resolve(weights), extract, ctx)
             })?;
             Ok(Box::new(detector))
         }
