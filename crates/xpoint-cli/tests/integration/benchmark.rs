@@ -13,6 +13,19 @@ fn default_config() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/default.yaml")
 }
 
+/// `eval --config CFG --benchmark BENCH --out OUT`.
+fn eval_args<'a>(cfg: &'a Path, bench: &'a Path, out: &'a Path) -> [&'a str; 7] {
+    [
+        "eval",
+        "--config",
+        s(cfg),
+        "--benchmark",
+        s(bench),
+        "--out",
+        s(out),
+    ]
+}
+
 #[test]
 fn make_benchmark_then_eval_resume_and_compare() {
     let Some(shared) = xpoint_core::testutil::shared_dir("make_benchmark_then_eval") else {
@@ -37,15 +50,7 @@ fn make_benchmark_then_eval_resume_and_compare() {
 
     let out = dir.path().join("run");
     let cfg = default_config();
-    let eval = [
-        "eval",
-        "--config",
-        s(&cfg),
-        "--benchmark",
-        s(&bench),
-        "--out",
-        s(&out),
-    ];
+    let eval = eval_args(&cfg, &bench, &out);
     let o = xpoint(&[&eval[..], &["--quiet", "--label", "rift2"]].concat());
     let t = text(&o);
     assert!(o.status.success(), "{t}");
@@ -73,15 +78,7 @@ fn make_benchmark_then_eval_resume_and_compare() {
     let rerun: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(rerun["rows"], report["rows"]);
-    let eval2 = [
-        "eval",
-        "--config",
-        s(&cfg),
-        "--benchmark",
-        s(&bench),
-        "--out",
-        s(&again_out),
-    ];
+    let eval2 = eval_args(&cfg, &bench, &again_out);
     let o = xpoint(
         &[
             &eval2[..],

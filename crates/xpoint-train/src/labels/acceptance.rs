@@ -164,6 +164,13 @@ impl Default for ProposedWindowConfig {
     }
 }
 
+/// The window rule of `size` (checked odd), binary or weighted; validation runs again here
+/// because `build` may be called without it.
+fn window(size: usize, weighted: bool) -> Result<Box<dyn Acceptance>> {
+    check_odd("window_size", size, false)?;
+    Ok(Box::new(Window { size, weighted }))
+}
+
 xpoint_core::component! {
     name: "window",
     summary: "binary windowing: a detection counts when the other spectrum detects within the window",
@@ -173,12 +180,8 @@ xpoint_core::component! {
             check_odd("window_size", self.window_size, false)
         }
 
-        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
-            self.validate(ctx)?;
-            Ok(Box::new(Window {
-                size: self.window_size,
-                weighted: false,
-            }))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
+            window(self.window_size, false)
         }
     }
 }
@@ -192,12 +195,8 @@ xpoint_core::component! {
             check_odd("window_size", self.window_size, false)
         }
 
-        fn build(&self, ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
-            self.validate(ctx)?;
-            Ok(Box::new(Window {
-                size: self.window_size,
-                weighted: true,
-            }))
+        fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Acceptance>> {
+            window(self.window_size, true)
         }
     }
 }

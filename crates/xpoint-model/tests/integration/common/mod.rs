@@ -44,21 +44,7 @@ pub fn load(path: PathBuf) -> HashMap<String, Tensor> {
     out
 }
 
-/// max |a − b|.
-pub fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    let a = a.to_dtype(DType::F32).unwrap();
-    let b = b.to_dtype(DType::F32).unwrap();
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
-}
+pub use xpoint_nn::testutil::max_abs;
 
 /// max |t|.
 pub fn max_of(t: &Tensor) -> f32 {
