@@ -144,12 +144,7 @@ impl Pipeline {
 
     /// Detects keypoints in both images (through the detector's [`Detector::detect_pair`]).
     pub fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
-        // Size-dependent state is built before the two detections race to build it twice.
-        self.detector.prepare(first.width(), first.height())?;
-        if (first.width(), first.height()) != (second.width(), second.height()) {
-            self.detector.prepare(second.width(), second.height())?;
-        }
-        self.detector.detect_pair(first, second)
+        detect_prepared(self.detector.as_ref(), first, second)
     }
 
     /// Registers `first` onto `second`. Images may differ in size. "No homography" is a value
@@ -170,11 +165,7 @@ impl Pipeline {
         }
         let mut found = vec![(fa, fb)];
         for (detector, _) in &self.pool {
-            detector.prepare(first.width(), first.height())?;
-            if (first.width(), first.height()) != (second.width(), second.height()) {
-                detector.prepare(second.width(), second.height())?;
-            }
-            found.push(detector.detect_pair(first, second)?);
+            found.push(detect_prepared(detector.as_ref(), first, second)?);
         }
         let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
@@ -290,6 +281,20 @@ impl Pipeline {
         };
         Ok((estimate, t0.elapsed().as_secs_f64() * 1e3))
     }
+}
+
+/// Both images' features from `detector`, its size-dependent state built first so that the
+/// two detections do not race to build it twice.
+fn detect_prepared(
+    detector: &dyn Detector,
+    first: &Image,
+    second: &Image,
+) -> Result<(Features, Features)> {
+    detector.prepare(first.width(), first.height())?;
+    if (first.width(), first.height()) != (second.width(), second.height()) {
+        detector.prepare(second.width(), second.height())?;
+    }
+    detector.detect_pair(first, second)
 }
 
 #[cfg(test)]
