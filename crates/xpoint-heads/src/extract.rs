@@ -6,7 +6,8 @@
 
 use candle_core::{DType, Tensor};
 use xpoint_core::{Error, Keypoint, Result};
-use xpoint_nn::{grid_sample, l2_normalize, GridSampleMode, GridSamplePadding};
+use xpoint_geometry::warp::{GridSampleOptions, Interpolation, Padding};
+use xpoint_nn::{grid_sample, l2_normalize};
 
 /// Settings of [`extract_keypoints`] (reference inference defaults).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -135,13 +136,12 @@ pub fn sample_descriptors(
         .collect();
     let grid = Tensor::from_vec(grid, (1, 1, keypoints.len(), 2), desc.device())?;
     let input = desc.to_dtype(DType::F32)?.unsqueeze(0)?;
-    let s = grid_sample(
-        &input,
-        &grid,
-        GridSampleMode::Bilinear,
-        GridSamplePadding::Zeros,
-        true,
-    )?;
+    let opts = GridSampleOptions {
+        mode: Interpolation::Bilinear,
+        padding: Padding::Zeros,
+        align_corners: true,
+    };
+    let s = grid_sample(&input, &grid, opts)?;
     let s = s.squeeze(0)?.squeeze(1)?.t()?;
     l2_normalize(&s, 1, 1e-12)
 }

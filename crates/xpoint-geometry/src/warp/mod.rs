@@ -6,7 +6,7 @@ mod keypoints;
 mod mask;
 mod perspective;
 
-pub use grid_sample::{grid_sample, GridSampleOptions, Padding};
+pub use grid_sample::{grid_sample, taps, GridSampleOptions, Padding, SampleFloat, Taps};
 pub use keypoints::*;
 pub use mask::*;
 pub use perspective::*;

@@ -7,160 +7,29 @@
 //! half to even and passes no gradient to the grid (as PyTorch).
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
+use xpoint_geometry::warp::{taps, GridSampleOptions, Interpolation};
 
 use super::util::{ensure_cpu_f32, f32_slice, to_f32_vec};
 use crate::{Error, Result};
 
-/// Interpolation of [`grid_sample`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum GridSampleMode {
-    /// Bilinear interpolation of the four neighbours.
-    Bilinear,
-    /// The nearest pixel (round half to even).
-    Nearest,
-}
-
-/// What [`grid_sample`] reads outside the input.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum GridSamplePadding {
-    /// Zero outside.
-    Zeros,
-    /// Coordinates clamped to the border pixels.
-    Border,
-    /// Coordinates reflected about the borders, then clamped.
-    Reflection,
-}
-
 #[derive(Clone, Copy, Debug)]
 struct GridSample {
-    mode: GridSampleMode,
-    padding: GridSamplePadding,
-    align_corners: bool,
+    opts: GridSampleOptions,
     /// N, C, H, W of the input and Ho, Wo of the grid.
     dims: (usize, usize, usize, usize, usize, usize),
 }
 
-/// Clamps to `[0, size-1]`; the gradient is zero where clamped (PyTorch's convention).
-fn clip(x: f32, size: usize) -> (f32, f32) {
-    let hi = size as f32 - 1.0;
-    if x <= 0.0 {
-        (0.0, 0.0)
-    } else if x >= hi {
-        (hi, 0.0)
-    } else {
-        (x, 1.0)
-    }
-}
-
-/// Reflects about `[twice_low/2, twice_high/2]`, returning the coordinate and `d out / d in`.
-fn reflect(x: f32, twice_low: f32, twice_high: f32) -> (f32, f32) {
-    if twice_low == twice_high {
-        return (0.0, 0.0);
-    }
-    let min = twice_low / 2.0;
-    let span = (twice_high - twice_low) / 2.0;
-    let shifted = x - min;
-    let sign = if shifted < 0.0 { -1.0 } else { 1.0 };
-    let a = shifted.abs();
-    let extra = a % span;
-    let flips = (a / span).floor();
-    if flips % 2.0 == 0.0 {
-        (extra + min, sign)
-    } else {
-        (span - extra + min, -sign)
-    }
-}
-
 impl GridSample {
-    /// Pixel coordinate along an axis of `size` for normalised `coord`, and its derivative.
-    fn source(&self, coord: f32, size: usize) -> (f32, f32) {
-        let s = size as f32;
-        let (x, d) = if self.align_corners {
-            ((coord + 1.0) / 2.0 * (s - 1.0), (s - 1.0) / 2.0)
-        } else {
-            (((coord + 1.0) * s - 1.0) / 2.0, s / 2.0)
-        };
-        match self.padding {
-            GridSamplePadding::Zeros => (x, d),
-            GridSamplePadding::Border => {
-                let (c, dc) = clip(x, size);
-                (c, d * dc)
-            }
-            GridSamplePadding::Reflection => {
-                let (r, dr) = if self.align_corners {
-                    reflect(x, 0.0, 2.0 * (s - 1.0))
-                } else {
-                    reflect(x, -1.0, 2.0 * s - 1.0)
-                };
-                let (c, dc) = clip(r, size);
-                (c, d * dr * dc)
-            }
-        }
-    }
-
-    /// The (up to four) taps read for one grid point: plane offsets, weights and the weights'
-    /// derivatives along x and y, plus the chain factors `d src / d grid` for x and y.
-    fn taps(&self, gx: f32, gy: f32, h: usize, w: usize) -> Taps {
-        let (x, mx) = self.source(gx, w);
-        let (y, my) = self.source(gy, h);
-        let mut t = Taps {
-            idx: [None; 4],
-            wt: [0.0; 4],
-            dx: [0.0; 4],
-            dy: [0.0; 4],
-            mx,
-            my,
-        };
-        if !x.is_finite() || !y.is_finite() {
-            return t;
-        }
-        let inside = |xi: f32, yi: f32| xi >= 0.0 && yi >= 0.0 && xi < w as f32 && yi < h as f32;
-        match self.mode {
-            GridSampleMode::Nearest => {
-                let (xi, yi) = (x.round_ties_even(), y.round_ties_even());
-                if inside(xi, yi) {
-                    t.idx[0] = Some(yi as usize * w + xi as usize);
-                    t.wt[0] = 1.0;
-                }
-            }
-            GridSampleMode::Bilinear => {
-                let (x0, y0) = (x.floor(), y.floor());
-                let (tx, ty) = (x - x0, y - y0);
-                let corners = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)];
-                for (k, (ox, oy)) in corners.into_iter().enumerate() {
-                    let (xi, yi) = (x0 + ox, y0 + oy);
-                    let wx = if ox == 0.0 { 1.0 - tx } else { tx };
-                    let wy = if oy == 0.0 { 1.0 - ty } else { ty };
-                    let sx = if ox == 0.0 { -1.0 } else { 1.0 };
-                    let sy = if oy == 0.0 { -1.0 } else { 1.0 };
-                    if inside(xi, yi) {
-                        t.idx[k] = Some(yi as usize * w + xi as usize);
-                        t.wt[k] = wx * wy;
-                        t.dx[k] = sx * wy;
-                        t.dy[k] = sy * wx;
-                    }
-                }
-            }
-        }
-        t
-    }
-
     fn forward(&self, input: &[f32], grid: &[f32]) -> Vec<f32> {
         let (n, c, h, w, ho, wo) = self.dims;
         let mut out = vec![0f32; n * c * ho * wo];
         for b in 0..n {
             for p in 0..ho * wo {
                 let g = (b * ho * wo + p) * 2;
-                let t = self.taps(grid[g], grid[g + 1], h, w);
+                let t = taps(grid[g], grid[g + 1], w, h, self.opts);
                 for ch in 0..c {
                     let plane = &input[(b * c + ch) * h * w..(b * c + ch + 1) * h * w];
-                    let mut v = 0.0;
-                    for k in 0..4 {
-                        if let Some(i) = t.idx[k] {
-                            v += t.wt[k] * plane[i];
-                        }
-                    }
-                    out[(b * c + ch) * ho * wo + p] = v;
+                    out[(b * c + ch) * ho * wo + p] = t.apply(|i| plane[i]);
                 }
             }
         }
@@ -174,36 +43,26 @@ impl GridSample {
         for b in 0..n {
             for p in 0..ho * wo {
                 let g = (b * ho * wo + p) * 2;
-                let t = self.taps(grid[g], grid[g + 1], h, w);
+                let t = taps(grid[g], grid[g + 1], w, h, self.opts);
                 let (mut sx, mut sy) = (0.0f32, 0.0f32);
                 for ch in 0..c {
                     let base = (b * c + ch) * h * w;
                     let go = grad[(b * c + ch) * ho * wo + p];
-                    for k in 0..4 {
-                        if let Some(i) = t.idx[k] {
-                            gin[base + i] += t.wt[k] * go;
-                            sx += t.dx[k] * input[base + i] * go;
-                            sy += t.dy[k] * input[base + i] * go;
-                        }
+                    for k in 0..t.len {
+                        let i = base + t.idx[k];
+                        gin[i] += t.weight[k] * go;
+                        sx += t.dweight_dx[k] * input[i] * go;
+                        sy += t.dweight_dy[k] * input[i] * go;
                     }
                 }
-                if self.mode == GridSampleMode::Bilinear {
-                    ggrid[g] = sx * t.mx;
-                    ggrid[g + 1] = sy * t.my;
+                if self.opts.mode == Interpolation::Bilinear {
+                    ggrid[g] = sx * t.dsource_dgrid.0;
+                    ggrid[g + 1] = sy * t.dsource_dgrid.1;
                 }
             }
         }
         (gin, ggrid)
     }
-}
-
-struct Taps {
-    idx: [Option<usize>; 4],
-    wt: [f32; 4],
-    dx: [f32; 4],
-    dy: [f32; 4],
-    mx: f32,
-    my: f32,
 }
 
 impl CustomOp2 for GridSample {
@@ -242,14 +101,9 @@ impl CustomOp2 for GridSample {
 }
 
 /// Samples `input` (`N×C×H×W`) at `grid` (`N×Ho×Wo×2`, normalised `(x, y)`), as PyTorch's
-/// `F.grid_sample`. Differentiable with respect to both. f32 on the CPU.
-pub fn grid_sample(
-    input: &Tensor,
-    grid: &Tensor,
-    mode: GridSampleMode,
-    padding: GridSamplePadding,
-    align_corners: bool,
-) -> Result<Tensor> {
+/// `F.grid_sample`, by the sampling rule of [`xpoint_geometry::warp::taps`]. Differentiable
+/// with respect to both. f32 on the CPU.
+pub fn grid_sample(input: &Tensor, grid: &Tensor, opts: GridSampleOptions) -> Result<Tensor> {
     ensure_cpu_f32(input, "grid_sample input")?;
     ensure_cpu_f32(grid, "grid_sample grid")?;
     let (n, c, h, w) = input.dims4().map_err(|_| Error::SizeMismatch {
@@ -262,9 +116,7 @@ pub fn grid_sample(
         });
     }
     let op = GridSample {
-        mode,
-        padding,
-        align_corners,
+        opts,
         dims: (n, c, h, w, gd[1], gd[2]),
     };
     Ok(input.contiguous()?.apply_op2(&grid.contiguous()?, op)?)
@@ -276,6 +128,15 @@ mod tests {
     use crate::ops::gradcheck::check_gradient;
     use candle_core::{Device, Var};
     use xpoint_core::testutil::shared_dir;
+    use xpoint_geometry::warp::Padding;
+
+    fn opts(mode: Interpolation, padding: Padding, align_corners: bool) -> GridSampleOptions {
+        GridSampleOptions {
+            mode,
+            padding,
+            align_corners,
+        }
+    }
 
     /// Reads a `.npy` fixture as an f32 tensor of its shape.
     fn npy_tensor(path: std::path::PathBuf) -> Tensor {
@@ -286,7 +147,7 @@ mod tests {
 
     #[test]
     fn agrees_with_the_plain_buffer_implementation() {
-        use xpoint_geometry::warp::{self, GridSampleOptions, Interpolation, Padding};
+        use xpoint_geometry::warp;
         // A small LCG keeps the data deterministic without a dev-dependency.
         let mut state = 12345u64;
         let mut next = move || {
@@ -306,39 +167,27 @@ mod tests {
             Tensor::from_vec(input.clone(), ishape.to_vec(), &Device::Cpu).unwrap(),
             Tensor::from_vec(grid.clone(), gshape.to_vec(), &Device::Cpu).unwrap(),
         );
-        let modes = [
-            (GridSampleMode::Bilinear, Interpolation::Bilinear),
-            (GridSampleMode::Nearest, Interpolation::Nearest),
-        ];
-        let pads = [
-            (GridSamplePadding::Zeros, Padding::Zeros),
-            (GridSamplePadding::Border, Padding::Border),
-            (GridSamplePadding::Reflection, Padding::Reflection),
-        ];
-        for (tm, wm) in modes {
-            for (tp, wp) in pads {
+        for mode in [Interpolation::Bilinear, Interpolation::Nearest] {
+            for padding in [Padding::Zeros, Padding::Border, Padding::Reflection] {
                 for ac in [false, true] {
-                    let t: Vec<f32> = grid_sample(&ti, &tg, tm, tp, ac)
+                    let opts = GridSampleOptions {
+                        mode,
+                        padding,
+                        align_corners: ac,
+                    };
+                    let t: Vec<f32> = grid_sample(&ti, &tg, opts)
                         .unwrap()
                         .flatten_all()
                         .unwrap()
                         .to_vec1()
                         .unwrap();
-                    let opts = GridSampleOptions {
-                        mode: wm,
-                        padding: wp,
-                        align_corners: ac,
-                    };
                     let w = warp::grid_sample(&input, ishape, &grid, gshape, opts).unwrap();
                     let max = t
                         .iter()
                         .zip(&w)
                         .map(|(a, b)| (a - b).abs())
                         .fold(0.0f32, f32::max);
-                    assert!(
-                        max <= 1e-6,
-                        "{tm:?} {tp:?} align_corners={ac}: max abs diff {max}"
-                    );
+                    assert!(max <= 1e-6, "{opts:?}: max abs diff {max}");
                 }
             }
         }
@@ -353,18 +202,18 @@ mod tests {
         let input = npy_tensor(dir.join("gs_input.npy"));
         let grid = npy_tensor(dir.join("gs_grid.npy"));
         for (mode, mname) in [
-            (GridSampleMode::Bilinear, "bilinear"),
-            (GridSampleMode::Nearest, "nearest"),
+            (Interpolation::Bilinear, "bilinear"),
+            (Interpolation::Nearest, "nearest"),
         ] {
             for ac in [true, false] {
                 for (pad, pname) in [
-                    (GridSamplePadding::Zeros, "zeros"),
-                    (GridSamplePadding::Border, "border"),
-                    (GridSamplePadding::Reflection, "reflection"),
+                    (Padding::Zeros, "zeros"),
+                    (Padding::Border, "border"),
+                    (Padding::Reflection, "reflection"),
                 ] {
                     let file = format!("gs_{mname}_ac{}_{pname}.npy", u8::from(ac));
                     let want = npy_tensor(dir.join(&file));
-                    let got = grid_sample(&input, &grid, mode, pad, ac).unwrap();
+                    let got = grid_sample(&input, &grid, opts(mode, pad, ac)).unwrap();
                     let diff: f32 = (got - want)
                         .unwrap()
                         .abs()
@@ -373,7 +222,7 @@ mod tests {
                         .unwrap()
                         .to_scalar()
                         .unwrap();
-                    let tol = if mode == GridSampleMode::Nearest {
+                    let tol = if mode == Interpolation::Nearest {
                         0.0
                     } else {
                         1e-5
@@ -389,16 +238,12 @@ mod tests {
         let input = crate::ops::seeded_normal(1, 0f32, 1., (2, 3, 5, 6)).unwrap();
         // Keep grid points away from pixel boundaries so that the bilinear kinks do not fall
         // inside the finite-difference step.
-        for pad in [
-            GridSamplePadding::Zeros,
-            GridSamplePadding::Border,
-            GridSamplePadding::Reflection,
-        ] {
+        for pad in [Padding::Zeros, Padding::Border, Padding::Reflection] {
             for ac in [true, false] {
                 let grid = kink_free_grid(ac, 6, 5);
                 let g = grid.clone();
                 check_gradient(
-                    |x| grid_sample(x, &g, GridSampleMode::Bilinear, pad, ac),
+                    |x| grid_sample(x, &g, opts(Interpolation::Bilinear, pad, ac)),
                     &input,
                     1e-2,
                     1e-3,
@@ -406,7 +251,7 @@ mod tests {
                 .unwrap();
                 let i = input.clone();
                 check_gradient(
-                    |gr| grid_sample(&i, gr, GridSampleMode::Bilinear, pad, ac),
+                    |gr| grid_sample(&i, gr, opts(Interpolation::Bilinear, pad, ac)),
                     &grid,
                     1e-3,
                     3e-2,
@@ -448,9 +293,7 @@ mod tests {
         let y = grid_sample(
             &input,
             grid.as_tensor(),
-            GridSampleMode::Nearest,
-            GridSamplePadding::Zeros,
-            true,
+            opts(Interpolation::Nearest, Padding::Zeros, true),
         )
         .unwrap();
         let g = y.sum_all().unwrap().backward().unwrap();

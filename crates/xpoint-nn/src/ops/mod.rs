@@ -37,7 +37,7 @@ pub use bias::add_bias;
 pub use conv::conv2d;
 pub use conv_block::{conv_block_eval, Post};
 pub use eval::F32View;
-pub use grid_sample::{grid_sample, GridSampleMode, GridSamplePadding};
+pub use grid_sample::grid_sample;
 pub use layer_norm::{layer_norm, layer_norm2d};
 pub use layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
 pub use linear_op::linear;

@@ -1,7 +1,12 @@
 //! PyTorch's `grid_sample` on plain buffers (no tensors), for the reference-compatible tensor
-//! warper (fidelity §1.4) and anything else that needs the same sampling rule.
+//! warper (fidelity §1.4), and its sampling rule ([`taps`]), which the network layer's
+//! differentiable `grid_sample` evaluates too.
+
+mod taps;
 
 use rayon::prelude::*;
+
+pub use taps::{taps, SampleFloat, Taps};
 
 use crate::warp::Interpolation;
 use crate::{Error, Result};
@@ -99,117 +104,6 @@ fn check_len(what: &str, len: usize, shape: &[usize]) -> Result<()> {
     Ok(())
 }
 
-/// The source pixels (row-major indices `y·W + x`) and weights for one sample; taps that read
-/// zero padding are left out.
-#[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct Taps {
-    idx: [usize; 4],
-    weight: [f64; 4],
-    len: usize,
-}
-
-impl Taps {
-    fn push(&mut self, i: usize, w: f64) {
-        self.idx[self.len] = i;
-        self.weight[self.len] = w;
-        self.len += 1;
-    }
-
-    /// The weighted sum of `value(index)` over the taps.
-    pub(crate) fn apply(&self, value: impl Fn(usize) -> f32) -> f64 {
-        (0..self.len)
-            .map(|k| self.weight[k] * f64::from(value(self.idx[k])))
-            .sum()
-    }
-}
-
-/// The taps for the normalised grid point `(gx, gy)` on a `width × height` input.
-pub(crate) fn taps(gx: f64, gy: f64, width: usize, height: usize, opts: GridSampleOptions) -> Taps {
-    let mut t = Taps::default();
-    let x = source_index(gx, width, opts);
-    let y = source_index(gy, height, opts);
-    if !x.is_finite() || !y.is_finite() {
-        return t;
-    }
-    let inside =
-        |xi: i64, yi: i64| (0..width as i64).contains(&xi) && (0..height as i64).contains(&yi);
-    match opts.mode {
-        Interpolation::Nearest => {
-            let (xi, yi) = (to_index(x.round_ties_even()), to_index(y.round_ties_even()));
-            if inside(xi, yi) {
-                t.push(yi as usize * width + xi as usize, 1.0);
-            }
-        }
-        Interpolation::Bilinear => {
-            let (x0, y0) = (x.floor(), y.floor());
-            let (fx, fy) = (x - x0, y - y0);
-            let (xi, yi) = (to_index(x0), to_index(y0));
-            let corners = [
-                (xi, yi, (1.0 - fx) * (1.0 - fy)),
-                (xi.saturating_add(1), yi, fx * (1.0 - fy)),
-                (xi, yi.saturating_add(1), (1.0 - fx) * fy),
-                (xi.saturating_add(1), yi.saturating_add(1), fx * fy),
-            ];
-            for (cx, cy, w) in corners {
-                if inside(cx, cy) {
-                    t.push(cy as usize * width + cx as usize, w);
-                }
-            }
-        }
-    }
-    t
-}
-
-/// Saturating float → index conversion; out-of-range values stay out of range.
-fn to_index(v: f64) -> i64 {
-    v as i64
-}
-
-/// Grid coordinate → source pixel coordinate, with the padding rule applied (PyTorch's
-/// `grid_sampler_compute_source_index`).
-fn source_index(g: f64, size: usize, opts: GridSampleOptions) -> f64 {
-    let s = size as f64;
-    let x = if opts.align_corners {
-        (g + 1.0) / 2.0 * (s - 1.0)
-    } else {
-        ((g + 1.0) * s - 1.0) / 2.0
-    };
-    match opts.padding {
-        Padding::Zeros => x,
-        Padding::Border => clip(x, s),
-        Padding::Reflection => {
-            let r = if opts.align_corners {
-                reflect(x, 0.0, 2.0 * (s - 1.0))
-            } else {
-                reflect(x, -1.0, 2.0 * s - 1.0)
-            };
-            clip(r, s)
-        }
-    }
-}
-
-fn clip(x: f64, size: f64) -> f64 {
-    x.clamp(0.0, size - 1.0)
-}
-
-/// Reflects `x` into `[twice_low / 2, twice_high / 2]` (bounds doubled so half-pixel bounds
-/// stay integers, as in PyTorch).
-fn reflect(x: f64, twice_low: f64, twice_high: f64) -> f64 {
-    if twice_low == twice_high {
-        return 0.0;
-    }
-    let min = twice_low / 2.0;
-    let span = (twice_high - twice_low) / 2.0;
-    let d = (x - min).abs();
-    let extra = d % span;
-    let flips = (d / span).floor();
-    if flips % 2.0 == 0.0 {
-        extra + min
-    } else {
-        span - extra + min
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -299,10 +193,12 @@ mod tests {
 
     #[test]
     fn reflection_folds_about_the_bounds() {
-        assert_eq!(reflect(-0.75, -1.0, 9.0), -0.25);
-        assert_eq!(reflect(4.75, -1.0, 9.0), 4.25);
-        assert_eq!(reflect(7.0, 0.0, 8.0), 1.0);
-        assert_eq!(reflect(3.0, 0.0, 0.0), 0.0);
+        use taps::reflect;
+        assert_eq!(reflect(-0.75f64, -1.0, 9.0), (-0.25, -1.0));
+        assert_eq!(reflect(4.75f64, -1.0, 9.0), (4.25, -1.0));
+        assert_eq!(reflect(7.0f64, 0.0, 8.0), (1.0, -1.0));
+        assert_eq!(reflect(2.5f32, 0.0, 8.0), (2.5, 1.0));
+        assert_eq!(reflect(3.0f64, 0.0, 0.0), (0.0, 0.0));
     }
 
     #[test]
