@@ -2,4 +2,4 @@
 infer:
   detector: { type: rift2, python_compat: true }
   matcher: { type: mnn, metric: l2 }
-  rejector: { type: magsac, threshold: 2.0 }
+  rejector: { type: magsac, threshold: 2.0, plausible: null }

@@ -4,4 +4,4 @@
 infer:
   detector: { type: rift2, python_compat: true }
   matcher: { type: mnn, metric: l2, cross_check: true }
-  rejector: { type: magsac, threshold: 2.0 }
+  rejector: { type: magsac, threshold: 2.0, plausible: null }

@@ -15,4 +15,4 @@ train: { lr: 1.0e-4, batch_size: 16, epochs: 3000 }
 infer:
   detector: { type: learned, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
-  rejector: { type: magsac, threshold: 2.0 }
+  rejector: { type: magsac, threshold: 2.0, plausible: null }

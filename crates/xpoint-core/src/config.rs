@@ -24,6 +24,13 @@ pub struct InferConfig {
     /// Fewest inliers for an estimate to count as a registration; below it `H` is null.
     #[serde(default = "defaults::min_inliers")]
     pub min_inliers: usize,
+    /// Working size: images with more pixels are detected at a reduced scale (or refused when
+    /// `downscale` is off); the homography is still reported in full-resolution pixels.
+    #[serde(default = "defaults::max_pixels")]
+    pub max_pixels: usize,
+    /// Whether images above `max_pixels` are shrunk (`true`) or refused.
+    #[serde(default = "defaults::yes")]
+    pub downscale: bool,
     /// Guided matching after the first estimate (absent: off).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guided: Option<crate::guided::GuidedConfig>,
@@ -52,6 +59,7 @@ impl InferConfig {
             )?;
             at(&format!("infer.pool.{i}.matcher"), b.matcher.validate(ctx))?;
         }
+        at("infer.max_pixels", check_max_pixels(self.max_pixels))?;
         if self.min_inliers < 4 {
             return Err(keyed(
                 Error::invalid(
@@ -65,6 +73,18 @@ impl InferConfig {
         at("infer.matcher", self.matcher.validate(ctx))?;
         at("infer.rejector", self.rejector.validate(ctx))
     }
+}
+
+/// Checks a working size (`infer.max_pixels`): at least a 64×64 image.
+pub fn check_max_pixels(max_pixels: usize) -> Result<()> {
+    if max_pixels < 64 * 64 {
+        return Err(Error::invalid(
+            "max_pixels",
+            max_pixels,
+            "must be at least 4096 (a 64×64 image)",
+        ));
+    }
+    Ok(())
 }
 
 /// The `type` a component config is registered under (its tag when written as YAML).
@@ -109,6 +129,10 @@ pub mod defaults {
     /// Fewest inliers for a registration.
     pub fn min_inliers() -> usize {
         crate::pipeline::DEFAULT_MIN_INLIERS
+    }
+    /// Working size of registration in pixels (4 Mpx): larger images are shrunk to it.
+    pub fn max_pixels() -> usize {
+        crate::pipeline::DEFAULT_MAX_PIXELS
     }
     /// `true`, for flags that default on.
     pub fn yes() -> bool {

@@ -5,6 +5,7 @@
 mod dlt;
 mod four_point;
 pub mod metrics;
+mod plausible;
 mod refine;
 mod sampler;
 mod sampler_params;
@@ -13,6 +14,7 @@ mod warp_range;
 
 pub use dlt::*;
 pub use four_point::*;
+pub use plausible::{bounding_box, Implausible, Plausibility};
 pub use refine::*;
 pub use sampler::*;
 pub use sampler_params::{CornerHomographyParams, HomographyParams};

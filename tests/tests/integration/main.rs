@@ -4,4 +4,5 @@ mod ablation;
 mod checkpoint;
 mod config;
 mod model;
+mod pipeline;
 mod plugin;

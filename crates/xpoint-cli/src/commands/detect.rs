@@ -21,6 +21,8 @@ pub struct Args {
     /// Weights (safetensors) of the learned pipeline, for a config with a `model` section.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub size: super::SizeArgs,
 }
 
 #[derive(Serialize)]
@@ -37,14 +39,16 @@ struct Output<'a> {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
     super::apply_weights(&mut cfg, args.weights.as_deref())?;
+    args.size.apply(&mut cfg.infer)?;
     let detector = cfg.build_detector(&ctx)?;
-    let image = Image::load(&args.image)?;
-    let features = detector.detect(&image)?;
+    let loaded = Image::load_within(&args.image, cfg.infer.max_pixels, cfg.infer.downscale)?;
+    let mut features = detector.detect(&loaded.image)?;
+    features.to_full_resolution(loaded.factors());
     let descriptors = features.descriptors.as_ref();
     let out = Output {
         image: args.image.display().to_string(),
-        width: image.width(),
-        height: image.height(),
+        width: loaded.full_width,
+        height: loaded.full_height,
         keypoints: &features.keypoints,
         descriptor_dim: descriptors.map(|d| d.dim()),
         descriptors: descriptors.map(|d| (0..d.len()).map(|i| d.row(i)).collect()),

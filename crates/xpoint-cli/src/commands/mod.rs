@@ -32,6 +32,33 @@ pub fn apply_weights(cfg: &mut ExperimentConfig, weights: Option<&Path>) -> anyh
     Ok(())
 }
 
+/// The working-size flags of the commands that read images for registration.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SizeArgs {
+    /// Working size in pixels: larger images are detected shrunk to it and results reported
+    /// in full-resolution pixels (default: the config's `infer.max_pixels`, 4000000).
+    #[arg(long)]
+    pub max_pixels: Option<usize>,
+    /// Refuse images above the working size instead of shrinking them.
+    #[arg(long)]
+    pub no_downscale: bool,
+}
+
+impl SizeArgs {
+    /// Overrides the config's `infer.max_pixels` and `infer.downscale` where given, and
+    /// checks the working size (commands that build only a detector skip `infer`'s checks).
+    pub fn apply(&self, infer: &mut xpoint_core::InferConfig) -> anyhow::Result<()> {
+        if let Some(n) = self.max_pixels {
+            infer.max_pixels = n;
+        }
+        if self.no_downscale {
+            infer.downscale = false;
+        }
+        xpoint_core::config::check_max_pixels(infer.max_pixels)
+            .with_context(|| format!("--max-pixels or infer.max_pixels = {}", infer.max_pixels))
+    }
+}
+
 /// `--modalities A B` as the two folder names, checked to be two.
 pub fn modalities(given: Option<&[String]>) -> anyhow::Result<Option<[&str; 2]>> {
     match given {

@@ -28,6 +28,8 @@ pub struct Args {
     /// Side of the checkerboard tiles in pixels.
     #[arg(long, default_value_t = 64)]
     pub tile: usize,
+    #[command(flatten)]
+    pub size: super::SizeArgs,
 }
 
 #[derive(Serialize)]
@@ -41,6 +43,12 @@ struct Report {
     #[serde(skip_serializing_if = "Option::is_none")]
     reason: Option<String>,
     images: [String; 2],
+    /// Full-resolution sizes `[width, height]` of A and B.
+    sizes: [[usize; 2]; 2],
+    /// Sizes the images were registered at, when one was above the working size (the
+    /// pictures are drawn at these).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    registered_at: Option<[[usize; 2]; 2]>,
     timings_ms: Timings,
 }
 
@@ -48,18 +56,25 @@ struct Report {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
     super::apply_weights(&mut cfg, args.weights.as_deref())?;
+    args.size.apply(&mut cfg.infer)?;
     let pipeline = cfg.build_pipeline(&ctx)?;
+    let (max_pixels, downscale) = (cfg.infer.max_pixels, cfg.infer.downscale);
     // The detector's size-dependent state (RIFT2's filter bank) needs only the sizes in the
     // headers: it is built while both images decode. A header that cannot be read is left for
     // the load to report, and a huge size waits for the decode to confirm it, so that a
     // corrupt header never makes a giant bank.
     const EARLY_MAX_PIXELS: usize = 1 << 24;
     let ((a, b), prepared) = rayon::join(
-        || rayon::join(|| Image::load(&args.a), || Image::load(&args.b)),
+        || {
+            rayon::join(
+                || Image::load_within(&args.a, max_pixels, downscale),
+                || Image::load_within(&args.b, max_pixels, downscale),
+            )
+        },
         || -> Result<()> {
             for path in [&args.a, &args.b] {
                 match Image::dimensions(path) {
-                    Ok((w, h)) if w.saturating_mul(h) <= EARLY_MAX_PIXELS => {
+                    Ok((w, h)) if w.saturating_mul(h) <= EARLY_MAX_PIXELS.min(max_pixels) => {
                         pipeline.detector.prepare(w, h)?
                     }
                     _ => {}
@@ -70,17 +85,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     );
     let (a, b) = (a?, b?);
     prepared?;
-    let reg = pipeline.register(&a, &b)?;
+    let reg = pipeline.register(&a.image, &b.image)?;
+    let full_h = if a.is_reduced() || b.is_reduced() {
+        let mut full = reg.clone();
+        full.to_full_resolution(a.factors(), b.factors())?;
+        full.homography().map(|h| h.to_rows())
+    } else {
+        reg.homography().map(|h| h.to_rows())
+    };
+    let size = |s: &xpoint_core::image::Scaled| [s.full_width, s.full_height];
+    let at = |s: &xpoint_core::image::Scaled| [s.image.width(), s.image.height()];
     std::fs::create_dir_all(&args.out).map_err(|e| xpoint_core::Error::io(&args.out, e))?;
     let report = Report {
-        h: reg.homography().map(|h| h.to_rows()),
+        h: full_h,
         matches: reg.matches.len(),
         inliers: reg.estimate.num_inliers(),
         keypoints: [reg.first.len(), reg.second.len()],
         reason: reg.estimate.reason.clone(),
         images: [args.a.display().to_string(), args.b.display().to_string()],
+        sizes: [size(&a), size(&b)],
+        registered_at: (a.is_reduced() || b.is_reduced()).then(|| [at(&a), at(&b)]),
         timings_ms: reg.timings.clone(),
     };
+    let (a, b) = (a.image, b.image);
     // The reports and the three pictures are independent: written at the same time.
     let (written, (drawn, overlays)) = rayon::join(
         || -> Result<()> {

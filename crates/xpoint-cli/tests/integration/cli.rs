@@ -75,14 +75,14 @@ fn read_h(path: &Path) -> Homography {
     Homography::from_rows([[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]]).unwrap()
 }
 
-fn h_from_json(path: &Path) -> Option<Homography> {
+pub(crate) fn h_from_json(path: &Path) -> Option<Homography> {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
     let rows: Option<[[f64; 3]; 3]> = serde_json::from_value(v["H"].clone()).unwrap();
     rows.map(|r| Homography::from_rows(r).unwrap())
 }
 
 /// A rotation of 8°, a scale of 0.95, a shift and a mild perspective about the image centre.
-fn known_warp() -> Homography {
+pub(crate) fn known_warp() -> Homography {
     Homography::from_rows([
         [9.52587801e-01, -1.43097379e-01, 7.05276104e+01],
         [1.40989363e-01, 9.33214956e-01, -3.94708324e+01],
@@ -93,7 +93,7 @@ fn known_warp() -> Homography {
 
 /// Writes `visible.png` warped by `h` into `dir`, optionally cropped at its origin (a crop at
 /// the origin leaves the homography unchanged).
-fn warped_visible(dir: &Path, h: &Homography, crop: Option<(usize, usize)>) -> PathBuf {
+pub(crate) fn warped_visible(dir: &Path, h: &Homography, crop: Option<(usize, usize)>) -> PathBuf {
     let src = Image::load(root().join("data/thermal-optical/visible.png")).unwrap();
     let (w, hgt) = crop.unwrap_or((src.width(), src.height()));
     let warped = warp_perspective(
@@ -275,7 +275,7 @@ fn bad_inputs_give_clear_errors_without_panics() {
     std::fs::write(&huge, &bytes).unwrap();
     assert_eq!(Image::dimensions(&huge).unwrap(), (60000, 60000));
     let o = xpoint(&["register", s(&huge), s(&good), "--out", s(&out)]);
-    assert_clear_failure(&o, &["huge.png"]);
+    assert_clear_failure(&o, &["huge.png", "60000x60000", "decoder's limit"]);
     // Blank image: no keypoints, so no homography; the JSON still says why.
     let blank = dir.path().join("blank.png");
     Image::filled(320, 256, 0.5)

@@ -7,5 +7,6 @@ mod benchmark;
 mod cli;
 mod convert;
 mod eval;
+mod large;
 mod learned;
 mod train;

@@ -10,6 +10,7 @@ use crate::config::InferConfig;
 use crate::guided::{guided_matches, GuidedConfig};
 
 mod pool;
+mod scale;
 
 use crate::registry::BuildContext;
 use crate::traits::{Detector, Estimate, Matcher, Rejector};
@@ -20,6 +21,11 @@ use pool::{pooled_points, Part};
 /// Fewest inliers for an estimate to count as a registration. A model resting on its minimal
 /// sample plus a few chance agreements is what a failed registration looks like.
 pub const DEFAULT_MIN_INLIERS: usize = 8;
+
+/// Working size of registration in pixels (4 Mpx, 2000×2000). Above it detection gains little
+/// precision and costs memory in proportion: the default pipeline peaks at about 350 bytes a
+/// pixel, 1.4 GB here (docs/performance.md).
+pub const DEFAULT_MAX_PIXELS: usize = 4_000_000;
 
 /// A built pipeline: detector, matcher and outlier rejector.
 #[derive(Debug)]
@@ -36,6 +42,10 @@ pub struct Pipeline {
     pub guided: Option<GuidedConfig>,
     /// Extra detector/matcher branches whose matches are pooled with the main one's.
     pub pool: Vec<(Box<dyn Detector>, Box<dyn Matcher>)>,
+    /// Working size: larger images are shrunk (or refused, see `downscale`).
+    pub max_pixels: usize,
+    /// Whether images above `max_pixels` are shrunk (true) or refused.
+    pub downscale: bool,
 }
 
 /// Wall time of each stage in milliseconds.
@@ -85,7 +95,16 @@ impl Pipeline {
             min_inliers: DEFAULT_MIN_INLIERS,
             guided: None,
             pool: Vec::new(),
+            max_pixels: DEFAULT_MAX_PIXELS,
+            downscale: true,
         }
+    }
+
+    /// Sets the working size and whether larger images are shrunk or refused.
+    pub fn with_max_pixels(mut self, max_pixels: usize, downscale: bool) -> Self {
+        self.max_pixels = max_pixels;
+        self.downscale = downscale;
+        self
     }
 
     /// Adds a branch whose matches are pooled with the main branch's before estimation.
@@ -139,7 +158,8 @@ impl Pipeline {
         }
         Ok(pipeline
             .with_min_inliers(infer.min_inliers)
-            .with_guided(infer.guided.clone()))
+            .with_guided(infer.guided.clone())
+            .with_max_pixels(infer.max_pixels, infer.downscale))
     }
 
     /// Detects keypoints in both images (through the detector's [`Detector::detect_pair`]).
@@ -148,13 +168,23 @@ impl Pipeline {
     }
 
     /// Registers `first` onto `second`. Images may differ in size. "No homography" is a value
-    /// in the returned estimate, with its reason.
+    /// in the returned estimate, with its reason. Images above the working size are
+    /// registered shrunk (see [`Pipeline::max_pixels`]); the result is in their own pixels.
     pub fn register(&self, first: &Image, second: &Image) -> Result<Registration> {
         for (name, img) in [("first", first), ("second", second)] {
             if !img.is_finite() {
                 return Err(Error::NonFinite(format!("{name} image")));
             }
         }
+        let fits = |img: &Image| img.width().saturating_mul(img.height()) <= self.max_pixels;
+        if fits(first) && fits(second) {
+            return self.register_fitting(first, second);
+        }
+        self.register_shrunk(first, second)
+    }
+
+    /// [`Pipeline::register`] for images within the working size.
+    fn register_fitting(&self, first: &Image, second: &Image) -> Result<Registration> {
         let t0 = Instant::now();
         let (fa, fb) = self.detect_pair(first, second)?;
         if self.pool.is_empty() {

@@ -9,12 +9,14 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, RejectorConfig};
 use xpoint_core::{Error, Estimate, Homography, Point, Rejector, Result};
-use xpoint_geometry::dlt_weighted;
+use xpoint_geometry::{dlt_weighted, Plausibility};
 
 use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq, MagsacLoss, RESIDUAL_DOF};
-use super::{adaptive_iterations, check_input, check_settings, REASON_DEGENERATE};
+use super::{
+    adaptive_iterations, check_input, check_settings, plausible, region, REASON_DEGENERATE,
+};
 
 /// Config of [`MagsacRejector`] (`type: magsac`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -35,6 +37,9 @@ pub struct MagsacConfig {
     /// Upper end `σ_max` of the noise scale marginalised over, px; the loss saturates at
     /// `3.64·σ_max`. Default (`null`): 3 × `threshold`.
     pub sigma_max: Option<f64>,
+    /// Plausibility test of every model over the extent of the first image's points (see
+    /// [`Plausibility`]); implausible models never win. `null` turns it off (as OpenCV).
+    pub plausible: Option<Plausibility>,
 }
 
 impl Default for MagsacConfig {
@@ -46,6 +51,7 @@ impl Default for MagsacConfig {
             seed: 0,
             irls_iterations: 10,
             sigma_max: None,
+            plausible: Some(Plausibility::default()),
         }
     }
 }
@@ -60,6 +66,9 @@ impl MagsacConfig {
                 self.irls_iterations,
                 "must be at most 1000",
             ));
+        }
+        if let Some(p) = &self.plausible {
+            p.check()?;
         }
         if let Some(s) = self.sigma_max {
             if !(s.is_finite() && s > 0.0) {
@@ -123,6 +132,20 @@ impl MagsacRejector {
         &self.config
     }
 
+    /// `polished` when it passes the plausibility test, else the model it started from.
+    fn keep_plausible(
+        &self,
+        polished: Hypothesis,
+        start: Hypothesis,
+        area: (f64, f64, f64, f64),
+    ) -> Hypothesis {
+        if plausible(self.config.plausible.as_ref(), &polished.0, area) {
+            polished
+        } else {
+            start
+        }
+    }
+
     fn inlier_count(&self, h: &Homography, src: &[Point], dst: &[Point]) -> usize {
         let t2 = self.config.threshold * self.config.threshold;
         let e = entries(h);
@@ -182,10 +205,16 @@ impl MagsacRejector {
         buf: &mut Buffers,
     ) -> Estimate {
         let Some(found) = best else {
-            return Estimate::none(src.len(), iterations, REASON_DEGENERATE);
+            let reason = if self.config.plausible.is_some() {
+                super::REASON_IMPLAUSIBLE_OR_DEGENERATE
+            } else {
+                REASON_DEGENERATE
+            };
+            return Estimate::none(src.len(), iterations, reason);
         };
         let rounds = self.config.irls_iterations * FINAL_POLISH_FACTOR;
-        let (h, _) = self.polish(found, src, dst, rounds, buf);
+        let polished = self.polish(found, src, dst, rounds, buf);
+        let (h, _) = self.keep_plausible(polished, found, region(src));
         let t2 = self.config.threshold * self.config.threshold;
         let e = entries(&h);
         let inliers = src
@@ -262,6 +291,7 @@ impl Rejector for MagsacRejector {
         // their draw order exactly as a sequential scan would (see `take_in_order`), so the
         // result does not depend on the thread count. The sampler's sequence does not depend
         // on the results, and a batch never runs past the current iteration limit.
+        let area = region(src);
         let mut size = FIRST_BATCH;
         let mut batch: Vec<Option<[usize; 4]>> = Vec::new();
         'scan: while iterations < limit {
@@ -277,6 +307,9 @@ impl Rejector for MagsacRejector {
             let score = |idx: &Option<[usize; 4]>| {
                 let idx = idx.as_ref()?;
                 let h = solve_four(&idx.map(|i| src[i]), &idx.map(|i| dst[i]))?;
+                if !plausible(self.config.plausible.as_ref(), &h, area) {
+                    return None;
+                }
                 let quality = self.loss.score(&h, src, dst, stale)?;
                 Some((h, quality))
             };
@@ -301,6 +334,7 @@ impl Rejector for MagsacRejector {
                     continue;
                 };
                 let polished = self.polish(h, src, dst, rounds, &mut buf);
+                let polished = self.keep_plausible(polished, h, area);
                 let count = self.inlier_count(&polished.0, src, dst);
                 limit = adaptive_iterations(count, n, self.config.confidence, cap).max(iterations);
                 best = Some(polished);

@@ -4,12 +4,15 @@
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, RejectorConfig};
 use xpoint_core::{Estimate, Homography, Point, Rejector, Result};
-use xpoint_geometry::{dlt, refine_lm};
+use xpoint_geometry::{dlt, refine_lm, Plausibility};
 
 use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq};
-use super::{adaptive_iterations, check_input, check_settings, gather, REASON_DEGENERATE};
+use super::{
+    adaptive_iterations, check_input, check_settings, gather, plausible, region, REASON_DEGENERATE,
+    REASON_IMPLAUSIBLE_OR_DEGENERATE,
+};
 
 /// Config of [`RansacRejector`] (`type: ransac`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,6 +28,9 @@ pub struct RansacConfig {
     pub seed: u64,
     /// Refine the inlier refit by Levenberg–Marquardt on the reprojection error (default true).
     pub refine: bool,
+    /// Plausibility test of every model over the extent of the first image's points (see
+    /// [`Plausibility`]); implausible models never win. `null` turns it off (as OpenCV).
+    pub plausible: Option<Plausibility>,
 }
 
 impl Default for RansacConfig {
@@ -35,6 +41,7 @@ impl Default for RansacConfig {
             max_iterations: 10_000,
             seed: 0,
             refine: true,
+            plausible: Some(Plausibility::default()),
         }
     }
 }
@@ -45,7 +52,8 @@ xpoint_core::component! {
     example: "type: ransac\nthreshold: 3.0\nconfidence: 0.9999\nmax_iterations: 10000\nseed: 0\nrefine: true\n",
     impl RejectorConfig for RansacConfig {
         fn validate(&self, _ctx: &BuildContext) -> Result<()> {
-            check_settings(self.threshold, self.confidence, self.max_iterations)
+            check_settings(self.threshold, self.confidence, self.max_iterations)?;
+            self.plausible.as_ref().map_or(Ok(()), Plausibility::check)
         }
 
         fn build(&self, _ctx: &BuildContext) -> Result<Box<dyn Rejector>> {
@@ -158,12 +166,17 @@ impl Rejector for RansacRejector {
         let mut best: Option<(Homography, Support)> = None;
         let mut limit = self.config.max_iterations;
         let mut iterations = 0;
+        let area = region(src);
+        let test = self.config.plausible.as_ref();
         while iterations < limit {
             iterations += 1;
             let Some(idx) = sampler.sample() else { break };
             let Some(h) = solve_four(&idx.map(|i| src[i]), &idx.map(|i| dst[i])) else {
                 continue;
             };
+            if !plausible(test, &h, area) {
+                continue;
+            }
             let s = self.support(&h, src, dst);
             if best.as_ref().is_none_or(|(_, b)| s.beats(b)) {
                 limit = adaptive_iterations(
@@ -176,9 +189,19 @@ impl Rejector for RansacRejector {
             }
         }
         let Some((h, _)) = best else {
-            return Ok(Estimate::none(n, iterations, REASON_DEGENERATE));
+            let reason = if test.is_some() {
+                REASON_IMPLAUSIBLE_OR_DEGENERATE
+            } else {
+                REASON_DEGENERATE
+            };
+            return Ok(Estimate::none(n, iterations, reason));
         };
-        let h = self.refit(h, src, dst);
+        let refit = self.refit(h, src, dst);
+        let h = if plausible(test, &refit, area) {
+            refit
+        } else {
+            h
+        };
         Ok(Estimate {
             homography: Some(h),
             inliers: self.mask(&h, src, dst),

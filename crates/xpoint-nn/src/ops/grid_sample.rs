@@ -127,7 +127,6 @@ mod tests {
     use super::*;
     use crate::ops::gradcheck::check_gradient;
     use candle_core::{Device, Var};
-    use xpoint_core::testutil::shared_dir;
     use xpoint_geometry::warp::Padding;
 
     fn opts(mode: Interpolation, padding: Padding, align_corners: bool) -> GridSampleOptions {
@@ -138,13 +137,8 @@ mod tests {
         }
     }
 
-    /// Reads a `.npy` fixture as an f32 tensor of its shape.
-    fn npy_tensor(path: std::path::PathBuf) -> Tensor {
-        let a = xpoint_core::testutil::read_npy(&path);
-        let data: Vec<f32> = a.data.iter().map(|&v| v as f32).collect();
-        Tensor::from_vec(data, a.shape, &Device::Cpu).unwrap()
-    }
-
+    /// The PyTorch fixtures are checked on the buffer version (`xpoint_geometry::warp`), which
+    /// evaluates the same sampling rule in f64; this holds the op to it.
     #[test]
     fn agrees_with_the_plain_buffer_implementation() {
         use xpoint_geometry::warp;
@@ -188,46 +182,6 @@ mod tests {
                         .map(|(a, b)| (a - b).abs())
                         .fold(0.0f32, f32::max);
                     assert!(max <= 1e-6, "{opts:?}: max abs diff {max}");
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn matches_pytorch_fixtures() {
-        let Some(dir) = shared_dir("grid_sample fixtures") else {
-            return;
-        };
-        let dir = dir.join("fixtures").join("warp");
-        let input = npy_tensor(dir.join("gs_input.npy"));
-        let grid = npy_tensor(dir.join("gs_grid.npy"));
-        for (mode, mname) in [
-            (Interpolation::Bilinear, "bilinear"),
-            (Interpolation::Nearest, "nearest"),
-        ] {
-            for ac in [true, false] {
-                for (pad, pname) in [
-                    (Padding::Zeros, "zeros"),
-                    (Padding::Border, "border"),
-                    (Padding::Reflection, "reflection"),
-                ] {
-                    let file = format!("gs_{mname}_ac{}_{pname}.npy", u8::from(ac));
-                    let want = npy_tensor(dir.join(&file));
-                    let got = grid_sample(&input, &grid, opts(mode, pad, ac)).unwrap();
-                    let diff: f32 = (got - want)
-                        .unwrap()
-                        .abs()
-                        .unwrap()
-                        .max_all()
-                        .unwrap()
-                        .to_scalar()
-                        .unwrap();
-                    let tol = if mode == Interpolation::Nearest {
-                        0.0
-                    } else {
-                        1e-5
-                    };
-                    assert!(diff <= tol, "{file}: max |Δ| {diff}");
                 }
             }
         }

@@ -15,17 +15,22 @@ fn sequential(r: &MagsacRejector, src: &[Point], dst: &[Point]) -> Estimate {
     let mut best: Option<(Homography, f64)> = None;
     let mut limit = cap;
     let mut iterations = 0;
+    let area = region(src);
     while iterations < limit {
         iterations += 1;
         let Some(idx) = sampler.sample() else { break };
         let Some(h) = solve_four(&idx.map(|i| src[i]), &idx.map(|i| dst[i])) else {
             continue;
         };
+        if !plausible(r.config.plausible.as_ref(), &h, area) {
+            continue;
+        }
         let bound = best.as_ref().map_or(f64::INFINITY, |b| b.1);
         let Some(quality) = r.loss.score(&h, src, dst, bound) else {
             continue;
         };
         let polished = r.polish((h, quality), src, dst, rounds, &mut buf);
+        let polished = r.keep_plausible(polished, (h, quality), area);
         let count = r.inlier_count(&polished.0, src, dst);
         limit = adaptive_iterations(count, n, r.config.confidence, cap).max(iterations);
         best = Some(polished);

@@ -3,9 +3,16 @@
 
 use std::path::Path;
 
-use image::{DynamicImage, ImageEncoder, ImageReader};
+use image::ImageEncoder;
 
 use crate::{io::write_atomic_with, Error, Result};
+
+mod area;
+mod load;
+
+pub use area::fit_within;
+use load::{decode, from_dynamic, open};
+pub use load::{Scaled, MAX_DECODE_PIXELS};
 
 /// Gray weights of OpenCV's `BGR2GRAY` (ITU-R BT.601), which the reference uses.
 const GRAY_WEIGHTS: [f32; 3] = [0.299, 0.587, 0.114];
@@ -66,21 +73,7 @@ impl Image {
     /// Loads a file keeping its colour: gray stays gray, colour becomes RGB (alpha dropped).
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let img = decode(path)?;
-        let gray = matches!(
-            img,
-            DynamicImage::ImageLuma8(_)
-                | DynamicImage::ImageLuma16(_)
-                | DynamicImage::ImageLumaA8(_)
-                | DynamicImage::ImageLumaA16(_)
-        );
-        let (w, h) = (img.width() as usize, img.height() as usize);
-        let out = if gray {
-            Image::new(w, h, 1, img.to_luma32f().into_raw())
-        } else {
-            Image::new(w, h, 3, img.to_rgb32f().into_raw())
-        };
-        out.map_err(|e| Error::image(path, e.to_string()))
+        from_dynamic(path, &decode(path)?)
     }
 
     /// The `(width, height)` of an image file, from its header alone.
@@ -236,35 +229,6 @@ pub fn save_png_u8(
         .map_err(|e| std::io::Error::other(format!("cannot encode PNG: {e}")))?;
         std::io::Write::flush(&mut out)
     })
-}
-
-/// A reader of a file in a recognised format, positioned at its start.
-fn open(path: &Path) -> Result<ImageReader<std::io::BufReader<std::fs::File>>> {
-    if !path.exists() {
-        return Err(Error::image(path, "file not found"));
-    }
-    let reader = ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    if reader.format().is_none() {
-        return Err(Error::image(
-            path,
-            "unsupported or unrecognised image format (expected PNG, JPEG, BMP or TIFF)",
-        ));
-    }
-    Ok(reader)
-}
-
-fn decode(path: &Path) -> Result<DynamicImage> {
-    let reader = open(path)?;
-    // Decoders may panic on adversarial input in rare cases; never let that reach the user.
-    let decoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode()));
-    match decoded {
-        Ok(Ok(img)) => Ok(img),
-        Ok(Err(e)) => Err(Error::image(path, format!("cannot decode: {e}"))),
-        Err(_) => Err(Error::image(path, "decoder failed on a corrupt file")),
-    }
 }
 
 #[cfg(test)]
