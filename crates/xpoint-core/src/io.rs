@@ -1,19 +1,38 @@
 //! Atomic file output: write to a temporary file beside the target, then rename.
 //!
 //! A run killed at any moment leaves either the old file or the new one, never a torn file.
+//! Temporary names are unique per process and per write, so concurrent writers of one target
+//! (two processes on one `--out`, or two threads) never share a temporary file: the last
+//! rename wins whole. The folder is synced after the rename, so the new name survives a crash.
 
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::{Error, Result};
+
+/// Writes started by this process, numbering their temporary files.
+static WRITES: AtomicU64 = AtomicU64::new(0);
 
 fn temp_path(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+    let n = WRITES.fetch_add(1, Ordering::Relaxed);
+    path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
+}
+
+/// Makes a rename in `path`'s folder durable (a no-op where folders cannot be opened).
+fn sync_parent(path: &Path) {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
 }
 
 /// Writes `bytes` to `path` atomically, creating parent folders.
@@ -41,6 +60,7 @@ pub fn write_atomic_with(
         let _ = fs::remove_file(&tmp);
         return Err(Error::io(path, e));
     }
+    sync_parent(path);
     Ok(())
 }
 
@@ -66,6 +86,8 @@ pub fn write_atomic_to_path(
     });
     if result.is_err() {
         let _ = fs::remove_file(&tmp);
+    } else {
+        sync_parent(path);
     }
     result
 }
@@ -94,6 +116,32 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1, "temporary file left behind: {names:?}");
+    }
+
+    #[test]
+    fn concurrent_writers_never_tear_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("shared.json");
+        // Each write is 64 KiB of one letter: a shared temporary file would mix letters or
+        // make a rename fail.
+        std::thread::scope(|scope| {
+            for t in 0..8u8 {
+                let p = &p;
+                scope.spawn(move || {
+                    for _ in 0..25 {
+                        write_atomic(p, &vec![b'a' + t; 1 << 16]).unwrap();
+                    }
+                });
+            }
+        });
+        let bytes = fs::read(&p).unwrap();
+        assert_eq!(bytes.len(), 1 << 16);
+        assert!(bytes.iter().all(|&b| b == bytes[0]), "torn file");
+        assert_eq!(
+            fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "temporary files left"
+        );
     }
 
     #[test]

@@ -47,6 +47,30 @@ impl Scaled {
         )
     }
 
+    /// `image` within `max_pixels`: itself, shrunk by pixel area when `downscale` is set, or
+    /// refused with an error that names it as `what` (a copy is made either way).
+    pub fn fit(image: &Image, what: &str, max_pixels: usize, downscale: bool) -> Result<Scaled> {
+        let n = image.width().saturating_mul(image.height());
+        if n <= max_pixels {
+            return Ok(Scaled::unchanged(image.clone()));
+        }
+        if !downscale {
+            return Err(Error::invalid(
+                "image size",
+                format!("{}x{} ({what})", image.width(), image.height()),
+                format!(
+                    "above the working limit of {max_pixels} pixels (infer.max_pixels) with \
+                     downscaling off"
+                ),
+            ));
+        }
+        Ok(Scaled {
+            image: image.shrunk_within(max_pixels),
+            full_width: image.width(),
+            full_height: image.height(),
+        })
+    }
+
     /// Whether the image was shrunk.
     pub fn is_reduced(&self) -> bool {
         self.image.width() != self.full_width || self.image.height() != self.full_height

@@ -11,29 +11,9 @@ impl Pipeline {
     /// Shrinks whichever image exceeds the working size (or refuses it), registers, and maps
     /// the result back.
     pub(super) fn register_shrunk(&self, first: &Image, second: &Image) -> Result<Registration> {
-        let fit = |name: &str, img: &Image| -> Result<Scaled> {
-            let n = img.width().saturating_mul(img.height());
-            if n <= self.max_pixels {
-                return Ok(Scaled::unchanged(img.clone()));
-            }
-            if !self.downscale {
-                return Err(Error::invalid(
-                    "image size",
-                    format!("{}x{} ({name} image)", img.width(), img.height()),
-                    format!(
-                        "above the working limit of {} pixels (infer.max_pixels) with \
-                         downscaling off",
-                        self.max_pixels
-                    ),
-                ));
-            }
-            Ok(Scaled {
-                image: img.shrunk_within(self.max_pixels),
-                full_width: img.width(),
-                full_height: img.height(),
-            })
-        };
-        let (a, b) = (fit("first", first)?, fit("second", second)?);
+        let (max, down) = (self.max_pixels, self.downscale);
+        let a = Scaled::fit(first, "first image", max, down)?;
+        let b = Scaled::fit(second, "second image", max, down)?;
         let mut reg = self.register_fitting(&a.image, &b.image)?;
         reg.to_full_resolution(a.factors(), b.factors())?;
         Ok(reg)
