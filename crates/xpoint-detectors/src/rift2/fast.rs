@@ -82,6 +82,35 @@ fn corner_score(map: &[u8], w: usize, x: usize, y: usize) -> i32 {
     dark.max(bright) - 1
 }
 
+/// Sub-pixel offset `(dx, dy)` of the corner at `(x, y)`: the peak of the quadratic through the
+/// FAST scores of its 3×3 neighbourhood. `(0, 0)` where the fit has no maximum, moves by more
+/// than half a pixel, or the neighbourhood's circles leave the map.
+pub fn subpixel_offset(map: &[u8], w: usize, h: usize, x: usize, y: usize) -> (f64, f64) {
+    if x < 4 || y < 4 || x + 4 >= w || y + 4 >= h {
+        return (0.0, 0.0);
+    }
+    let s = |dx: isize, dy: isize| {
+        let (px, py) = ((x as isize + dx) as usize, (y as isize + dy) as usize);
+        f64::from(corner_score(map, w, px, py))
+    };
+    let c = s(0, 0);
+    let (gx, gy) = ((s(1, 0) - s(-1, 0)) / 2.0, (s(0, 1) - s(0, -1)) / 2.0);
+    let dxx = s(1, 0) + s(-1, 0) - 2.0 * c;
+    let dyy = s(0, 1) + s(0, -1) - 2.0 * c;
+    let dxy = (s(1, 1) - s(1, -1) - s(-1, 1) + s(-1, -1)) / 4.0;
+    let det = dxx * dyy - dxy * dxy;
+    if dxx >= 0.0 || det <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let ox = -(dyy * gx - dxy * gy) / det;
+    let oy = -(dxx * gy - dxy * gx) / det;
+    if ox.abs() > 0.5 || oy.abs() > 0.5 {
+        (0.0, 0.0)
+    } else {
+        (ox, oy)
+    }
+}
+
 /// A quick rejection used by OpenCV too: a 9-arc must contain one of each opposite pair
 /// among the 4 compass pixels, so at least 2 adjacent compass pixels must pass.
 fn may_be_corner(map: &[u8], w: usize, x: usize, y: usize, t: i32) -> bool {
@@ -200,6 +229,62 @@ mod tests {
             let neg: [i32; 16] = std::array::from_fn(|k| -d[k]);
             prop_assert_eq!(best_arcs(&d), (naive_best_arc(&d), naive_best_arc(&neg)));
         }
+    }
+
+    #[test]
+    fn subpixel_offset_follows_the_scores() {
+        // A bright 12×12 block on a dark ground, brightest at its top-left corner (20, 20),
+        // darkening inwards and blurred (a uniform sharp block gives equal scores, which strict
+        // suppression removes): FAST fires at the corner; the refined position is off the
+        // pixel by less than half a pixel, and the transposed image gives the transposed offset.
+        let (w, h) = (48usize, 48usize);
+        let block = |x0: usize, y0: usize| {
+            let mut m = vec![10u32; w * h];
+            for y in y0..y0 + 12 {
+                for x in x0..x0 + 12 {
+                    m[y * w + x] = (200 - (x - x0) - 6 * (y - y0)) as u32;
+                }
+            }
+            // Two 3×3 box blurs, as optics would soften the edges.
+            for _ in 0..2 {
+                let src = m.clone();
+                for y in 1..h - 1 {
+                    for x in 1..w - 1 {
+                        let mut acc = 0;
+                        for (dx, dy) in (0..9).map(|k| (k % 3, k / 3)) {
+                            acc += src[(y + dy - 1) * w + x + dx - 1];
+                        }
+                        m[y * w + x] = acc / 9;
+                    }
+                }
+            }
+            m.into_iter().map(|v| v as u8).collect::<Vec<u8>>()
+        };
+        let m = block(20, 20);
+        let corners = fast_9_16(&m, w, h, 1, true);
+        let c = corners
+            .iter()
+            .find(|c| c.x.abs_diff(20) <= 1 && c.y.abs_diff(20) <= 1)
+            .unwrap_or_else(|| panic!("no corner at the block's corner: {corners:?}"));
+        let (dx, dy) = subpixel_offset(&m, w, h, c.x, c.y);
+        assert!(dx.abs() <= 0.5 && dy.abs() <= 0.5, "{dx} {dy}");
+        assert!(
+            dx != 0.0 || dy != 0.0,
+            "the scores' peak is off the pixel here"
+        );
+        let mut t = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                t[x * w + y] = m[y * w + x];
+            }
+        }
+        let (tx, ty) = subpixel_offset(&t, w, h, c.y, c.x);
+        assert!((tx - dy).abs() < 1e-12 && (ty - dx).abs() < 1e-12);
+        // No circle may leave the map.
+        assert_eq!(subpixel_offset(&m, w, h, 3, 20), (0.0, 0.0));
+        assert_eq!(subpixel_offset(&m, w, h, 20, h - 4), (0.0, 0.0));
+        // A flat map has no maximum.
+        assert_eq!(subpixel_offset(&vec![9u8; w * h], w, h, 20, 20), (0.0, 0.0));
     }
 
     #[test]

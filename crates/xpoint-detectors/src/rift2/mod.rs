@@ -73,6 +73,9 @@ pub struct Rift2Config {
     pub fast_threshold: u8,
     /// Reproduce the Python port's quirks instead of the MATLAB original (false).
     pub python_compat: bool,
+    /// Report keypoints at the sub-pixel peak of their FAST scores (descriptors stay at the
+    /// integer pixel) instead of the integer corner (false).
+    pub subpixel: bool,
 }
 
 impl Default for Rift2Config {
@@ -93,6 +96,7 @@ impl Default for Rift2Config {
             ori_peak_ratio: 0.8,
             fast_threshold: 1,
             python_compat: false,
+            subpixel: false,
         }
     }
 }
@@ -368,7 +372,16 @@ impl Rift2Detector {
         let mut keypoints = Vec::with_capacity(oriented.len());
         for ((c, a), row) in oriented.iter().zip(&rows) {
             desc.push(row)?;
-            let mut kp = Keypoint::new(c.x as f32, c.y as f32, c.score as f32);
+            let (dx, dy) = if cfg.subpixel {
+                fast::subpixel_offset(&maps.pc_u8, w, h, c.x, c.y)
+            } else {
+                (0.0, 0.0)
+            };
+            let mut kp = Keypoint::new(
+                (c.x as f64 + dx) as f32,
+                (c.y as f64 + dy) as f32,
+                c.score as f32,
+            );
             kp.angle = Some(*a as f32);
             keypoints.push(kp);
         }

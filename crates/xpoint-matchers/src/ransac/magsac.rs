@@ -9,13 +9,13 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, RejectorConfig};
 use xpoint_core::{Error, Estimate, Homography, Point, Rejector, Result};
-use xpoint_geometry::{dlt_weighted, Plausibility};
+use xpoint_geometry::{dlt_weighted, refine_lm, Plausibility};
 
 use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq, MagsacLoss, RESIDUAL_DOF};
 use super::{
-    adaptive_iterations, check_input, check_settings, plausible, region, REASON_DEGENERATE,
+    adaptive_iterations, check_input, check_settings, gather, plausible, region, REASON_DEGENERATE,
 };
 
 /// Config of [`MagsacRejector`] (`type: magsac`).
@@ -40,6 +40,9 @@ pub struct MagsacConfig {
     /// Plausibility test of every model over the extent of the first image's points (see
     /// [`Plausibility`]); implausible models never win. `null` turns it off (as OpenCV).
     pub plausible: Option<Plausibility>,
+    /// Refine the final model by Levenberg–Marquardt on the forward reprojection error of its
+    /// inliers, kept when it is plausible and loses no inlier (default false).
+    pub refine: bool,
 }
 
 impl Default for MagsacConfig {
@@ -52,6 +55,7 @@ impl Default for MagsacConfig {
             irls_iterations: 10,
             sigma_max: None,
             plausible: Some(Plausibility::default()),
+            refine: false,
         }
     }
 }
@@ -116,6 +120,9 @@ pub struct MagsacRejector {
 /// fixture set (with `σ_max = threshold` they differ by up to 0.4 px and are less accurate).
 pub const DEFAULT_SIGMA_MAX_PER_THRESHOLD: f64 = 3.0;
 
+/// Levenberg–Marquardt iterations of the optional final refinement.
+const REFINE_ITERATIONS: usize = 20;
+
 /// The final polish runs this many times the per-hypothesis reweighting rounds.
 const FINAL_POLISH_FACTOR: usize = 3;
 
@@ -144,6 +151,16 @@ impl MagsacRejector {
         } else {
             start
         }
+    }
+
+    /// Pairs whose forward reprojection error is below the threshold.
+    fn mask(&self, h: &Homography, src: &[Point], dst: &[Point]) -> Vec<bool> {
+        let t2 = self.config.threshold * self.config.threshold;
+        let e = entries(h);
+        src.iter()
+            .zip(dst)
+            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
+            .collect()
     }
 
     fn inlier_count(&self, h: &Homography, src: &[Point], dst: &[Point]) -> usize {
@@ -214,14 +231,19 @@ impl MagsacRejector {
         };
         let rounds = self.config.irls_iterations * FINAL_POLISH_FACTOR;
         let polished = self.polish(found, src, dst, rounds, buf);
-        let (h, _) = self.keep_plausible(polished, found, region(src));
-        let t2 = self.config.threshold * self.config.threshold;
-        let e = entries(&h);
-        let inliers = src
-            .iter()
-            .zip(dst)
-            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
-            .collect();
+        let area = region(src);
+        let (mut h, _) = self.keep_plausible(polished, found, area);
+        let mut inliers = self.mask(&h, src, dst);
+        if self.config.refine {
+            let (s, d) = gather(src, dst, &inliers);
+            if let Ok(r) = refine_lm(&h, &s, &d, REFINE_ITERATIONS) {
+                let mask = self.mask(&r, src, dst);
+                let kept = mask.iter().filter(|&&m| m).count();
+                if kept >= s.len() && plausible(self.config.plausible.as_ref(), &r, area) {
+                    (h, inliers) = (r, mask);
+                }
+            }
+        }
         Estimate {
             homography: Some(h),
             inliers,

@@ -99,3 +99,40 @@ fn batched_scan_equals_the_sequential_scan() {
     // Most of the cases found a model, so the comparison covered the polished results.
     assert!(checked > 30, "{checked}");
 }
+
+#[test]
+fn refinement_never_raises_the_inliers_reprojection_error() {
+    let mut improved = 0;
+    for seed in 0..5 {
+        let (src, dst) = pairs(seed, 400, 0.6);
+        let run = |refine| {
+            MagsacRejector::new(MagsacConfig {
+                refine,
+                ..MagsacConfig::default()
+            })
+            .unwrap()
+            .estimate(&src, &dst)
+            .unwrap()
+        };
+        let (plain, refined) = (run(false), run(true));
+        let cost = |h: &Homography| -> f64 {
+            let e = entries(h);
+            plain
+                .inliers
+                .iter()
+                .zip(src.iter().zip(&dst))
+                .filter(|(m, _)| **m)
+                .map(|(_, (p, q))| residual_sq(&e, *p, *q))
+                .sum()
+        };
+        let (a, b) = (
+            cost(plain.homography.as_ref().unwrap()),
+            cost(refined.homography.as_ref().unwrap()),
+        );
+        assert!(b <= a, "seed {seed}: {b} > {a}");
+        assert!(refined.num_inliers() >= plain.num_inliers());
+        improved += usize::from(b < a);
+    }
+    // The σ-weighted polish is not the least-squares optimum on the inliers, so LM gains.
+    assert!(improved >= 3, "{improved}");
+}
