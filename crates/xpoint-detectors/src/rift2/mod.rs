@@ -28,6 +28,7 @@ pub mod orientation;
 mod pc_combine;
 mod pc_pixels;
 pub mod phase_congruency;
+mod spread;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -76,6 +77,10 @@ pub struct Rift2Config {
     /// Report keypoints at the sub-pixel peak of their FAST scores (descriptors stay at the
     /// integer pixel) instead of the integer corner (false).
     pub subpixel: bool,
+    /// Spread the keypoint budget over a grid of this many cells per side: each cell first
+    /// keeps its strongest corners up to an equal share of `npt`, then the strongest of the
+    /// rest fill the budget. `null` keeps the strongest `npt` anywhere (the reference).
+    pub spread_cells: Option<usize>,
 }
 
 impl Default for Rift2Config {
@@ -97,6 +102,7 @@ impl Default for Rift2Config {
             fast_threshold: 1,
             python_compat: false,
             subpixel: false,
+            spread_cells: None,
         }
     }
 }
@@ -112,6 +118,14 @@ fn check_f64(key: &str, v: f64, ok: bool, reason: &str) -> Result<()> {
 impl Rift2Config {
     /// Checks every value's range.
     pub fn check(&self) -> Result<()> {
+        if let Some(n) = self.spread_cells {
+            xpoint_core::ensure_valid!(
+                (1..=64).contains(&n),
+                "spread_cells",
+                n,
+                "must be in 1..=64"
+            );
+        }
         xpoint_core::ensure_valid!(
             (2..=16).contains(&self.nscale),
             "nscale",
@@ -299,8 +313,13 @@ pub fn fast_keypoints(maps: &Rift2Maps, cfg: &Rift2Config) -> Vec<FastCorner> {
         true,
     );
     c.sort_by_key(|k| std::cmp::Reverse(k.score));
-    c.truncate(cfg.npt);
-    c
+    match cfg.spread_cells {
+        Some(n) if c.len() > cfg.npt => spread::spread(c, cfg.npt, n, maps.width, maps.height),
+        _ => {
+            c.truncate(cfg.npt);
+            c
+        }
+    }
 }
 
 /// The RIFT2 detector and descriptor.
