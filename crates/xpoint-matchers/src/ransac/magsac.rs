@@ -15,7 +15,8 @@ use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq, MagsacLoss, RESIDUAL_DOF};
 use super::{
-    adaptive_iterations, check_input, check_settings, gather, plausible, region, REASON_DEGENERATE,
+    adaptive_iterations, check_input, check_settings, gather, inlier_mask, plausible, region,
+    REASON_DEGENERATE,
 };
 
 /// Config of [`MagsacRejector`] (`type: magsac`).
@@ -153,16 +154,6 @@ impl MagsacRejector {
         }
     }
 
-    /// Pairs whose forward reprojection error is below the threshold.
-    fn mask(&self, h: &Homography, src: &[Point], dst: &[Point]) -> Vec<bool> {
-        let t2 = self.config.threshold * self.config.threshold;
-        let e = entries(h);
-        src.iter()
-            .zip(dst)
-            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
-            .collect()
-    }
-
     fn inlier_count(&self, h: &Homography, src: &[Point], dst: &[Point]) -> usize {
         let t2 = self.config.threshold * self.config.threshold;
         let e = entries(h);
@@ -233,11 +224,11 @@ impl MagsacRejector {
         let polished = self.polish(found, src, dst, rounds, buf);
         let area = region(src);
         let (mut h, _) = self.keep_plausible(polished, found, area);
-        let mut inliers = self.mask(&h, src, dst);
+        let mut inliers = inlier_mask(&h, src, dst, self.config.threshold);
         if self.config.refine {
             let (s, d) = gather(src, dst, &inliers);
             if let Ok(r) = refine_lm(&h, &s, &d, REFINE_ITERATIONS) {
-                let mask = self.mask(&r, src, dst);
+                let mask = inlier_mask(&r, src, dst, self.config.threshold);
                 let kept = mask.iter().filter(|&&m| m).count();
                 if kept >= s.len() && plausible(self.config.plausible.as_ref(), &r, area) {
                     (h, inliers) = (r, mask);

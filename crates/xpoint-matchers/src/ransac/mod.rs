@@ -43,6 +43,21 @@ pub(crate) fn plausible(
     test.is_none_or(|p| p.test(h, region).is_ok())
 }
 
+/// Pairs whose forward reprojection error under `h` is below `threshold` pixels.
+pub(crate) fn inlier_mask(
+    h: &Homography,
+    src: &[Point],
+    dst: &[Point],
+    threshold: f64,
+) -> Vec<bool> {
+    let t2 = threshold * threshold;
+    let e = scoring::entries(h);
+    src.iter()
+        .zip(dst)
+        .map(|(p, q)| scoring::residual_sq(&e, *p, *q) < t2)
+        .collect()
+}
+
 /// Validates the input; `Ok(Some(estimate))` is the "too few points" answer.
 pub(crate) fn check_input(src: &[Point], dst: &[Point]) -> Result<Option<Estimate>> {
     check_correspondences(src, dst, 0)?;

@@ -10,8 +10,8 @@ use super::minimal::solve_four;
 use super::sampler::UniformSampler;
 use super::scoring::{entries, residual_sq};
 use super::{
-    adaptive_iterations, check_input, check_settings, gather, plausible, region, REASON_DEGENERATE,
-    REASON_IMPLAUSIBLE_OR_DEGENERATE,
+    adaptive_iterations, check_input, check_settings, gather, inlier_mask, plausible, region,
+    REASON_DEGENERATE, REASON_IMPLAUSIBLE_OR_DEGENERATE,
 };
 
 /// Config of [`RansacRejector`] (`type: ransac`).
@@ -117,19 +117,10 @@ impl RansacRejector {
         s
     }
 
-    fn mask(&self, h: &Homography, src: &[Point], dst: &[Point]) -> Vec<bool> {
-        let t2 = self.config.threshold * self.config.threshold;
-        let e = entries(h);
-        src.iter()
-            .zip(dst)
-            .map(|(p, q)| residual_sq(&e, *p, *q) < t2)
-            .collect()
-    }
-
     /// Least squares on the inliers, repeated while the support grows.
     fn refit(&self, mut h: Homography, src: &[Point], dst: &[Point]) -> Homography {
         let mut support = self.support(&h, src, dst);
-        let mut mask = self.mask(&h, src, dst);
+        let mut mask = inlier_mask(&h, src, dst, self.config.threshold);
         for _ in 0..REFIT_ROUNDS {
             let (s, d) = gather(src, dst, &mask);
             let Ok(mut candidate) = dlt(&s, &d) else {
@@ -146,7 +137,7 @@ impl RansacRejector {
             }
             h = candidate;
             support = cs;
-            let next = self.mask(&h, src, dst);
+            let next = inlier_mask(&h, src, dst, self.config.threshold);
             if next == mask {
                 break;
             }
@@ -204,7 +195,7 @@ impl Rejector for RansacRejector {
         };
         Ok(Estimate {
             homography: Some(h),
-            inliers: self.mask(&h, src, dst),
+            inliers: inlier_mask(&h, src, dst, self.config.threshold),
             iterations,
             reason: None,
         })
