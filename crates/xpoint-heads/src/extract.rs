@@ -136,11 +136,7 @@ pub fn sample_descriptors(
         .collect();
     let grid = Tensor::from_vec(grid, (1, 1, keypoints.len(), 2), desc.device())?;
     let input = desc.to_dtype(DType::F32)?.unsqueeze(0)?;
-    let opts = GridSampleOptions {
-        mode: Interpolation::Bilinear,
-        padding: Padding::Zeros,
-        align_corners: true,
-    };
+    let opts = GridSampleOptions::new(Interpolation::Bilinear, Padding::Zeros, true);
     let s = grid_sample(&input, &grid, opts)?;
     let s = s.squeeze(0)?.squeeze(1)?.t()?;
     l2_normalize(&s, 1, 1e-12)

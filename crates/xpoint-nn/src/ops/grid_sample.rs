@@ -129,14 +129,6 @@ mod tests {
     use candle_core::{Device, Var};
     use xpoint_geometry::warp::Padding;
 
-    fn opts(mode: Interpolation, padding: Padding, align_corners: bool) -> GridSampleOptions {
-        GridSampleOptions {
-            mode,
-            padding,
-            align_corners,
-        }
-    }
-
     /// The PyTorch fixtures are checked on the buffer version (`xpoint_geometry::warp`), which
     /// evaluates the same sampling rule in f64; this holds the op to it.
     #[test]
@@ -164,11 +156,7 @@ mod tests {
         for mode in [Interpolation::Bilinear, Interpolation::Nearest] {
             for padding in [Padding::Zeros, Padding::Border, Padding::Reflection] {
                 for ac in [false, true] {
-                    let opts = GridSampleOptions {
-                        mode,
-                        padding,
-                        align_corners: ac,
-                    };
+                    let opts = GridSampleOptions::new(mode, padding, ac);
                     let t: Vec<f32> = grid_sample(&ti, &tg, opts)
                         .unwrap()
                         .flatten_all()
@@ -197,7 +185,13 @@ mod tests {
                 let grid = kink_free_grid(ac, 6, 5);
                 let g = grid.clone();
                 check_gradient(
-                    |x| grid_sample(x, &g, opts(Interpolation::Bilinear, pad, ac)),
+                    |x| {
+                        grid_sample(
+                            x,
+                            &g,
+                            GridSampleOptions::new(Interpolation::Bilinear, pad, ac),
+                        )
+                    },
                     &input,
                     1e-2,
                     1e-3,
@@ -205,7 +199,13 @@ mod tests {
                 .unwrap();
                 let i = input.clone();
                 check_gradient(
-                    |gr| grid_sample(&i, gr, opts(Interpolation::Bilinear, pad, ac)),
+                    |gr| {
+                        grid_sample(
+                            &i,
+                            gr,
+                            GridSampleOptions::new(Interpolation::Bilinear, pad, ac),
+                        )
+                    },
                     &grid,
                     1e-3,
                     3e-2,
@@ -247,7 +247,7 @@ mod tests {
         let y = grid_sample(
             &input,
             grid.as_tensor(),
-            opts(Interpolation::Nearest, Padding::Zeros, true),
+            GridSampleOptions::new(Interpolation::Nearest, Padding::Zeros, true),
         )
         .unwrap();
         let g = y.sum_all().unwrap().backward().unwrap();

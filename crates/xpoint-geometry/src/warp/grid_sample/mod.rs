@@ -34,6 +34,17 @@ pub struct GridSampleOptions {
     pub align_corners: bool,
 }
 
+impl GridSampleOptions {
+    /// The rule of these three settings.
+    pub const fn new(mode: Interpolation, padding: Padding, align_corners: bool) -> Self {
+        GridSampleOptions {
+            mode,
+            padding,
+            align_corners,
+        }
+    }
+}
+
 /// Samples `input` (shape `[N, C, H, W]`, row-major) at `grid` (shape `[N, Ho, Wo, 2]`, last
 /// axis `(x, y)` normalised to `[−1, 1]`), returning `[N, C, Ho, Wo]` with PyTorch's
 /// `torch.nn.functional.grid_sample` semantics (4-D case).
@@ -110,14 +121,6 @@ mod tests {
     use xpoint_core::testutil::read_npy as read_fixture;
     use xpoint_core::testutil::shared_dir;
 
-    fn opts(mode: Interpolation, padding: Padding, align_corners: bool) -> GridSampleOptions {
-        GridSampleOptions {
-            mode,
-            padding,
-            align_corners,
-        }
-    }
-
     #[test]
     fn matches_pytorch_fixtures() {
         let Some(shared) = shared_dir("grid_sample::matches_pytorch_fixtures") else {
@@ -146,7 +149,7 @@ mod tests {
                         shape(&input.shape),
                         &g,
                         shape(&grid.shape),
-                        opts(mode, pad, ac == 1),
+                        GridSampleOptions::new(mode, pad, ac == 1),
                     )
                     .unwrap();
                     assert_eq!(got.len(), want.data.len());
@@ -180,7 +183,7 @@ mod tests {
                 [1, 1, 1, 2],
                 &grid,
                 [1, 1, 2, 2],
-                opts(Interpolation::Bilinear, p, ac),
+                GridSampleOptions::new(Interpolation::Bilinear, p, ac),
             )
             .unwrap()
         };
@@ -203,7 +206,7 @@ mod tests {
 
     #[test]
     fn bad_shapes_are_errors() {
-        let o = opts(Interpolation::Nearest, Padding::Zeros, false);
+        let o = GridSampleOptions::new(Interpolation::Nearest, Padding::Zeros, false);
         assert!(grid_sample(&[0.0; 4], [1, 1, 2, 2], &[0.0; 2], [1, 1, 1, 2], o).is_ok());
         assert!(grid_sample(&[0.0; 3], [1, 1, 2, 2], &[0.0; 2], [1, 1, 1, 2], o).is_err());
         assert!(grid_sample(&[0.0; 4], [1, 1, 2, 2], &[0.0; 2], [2, 1, 1, 2], o).is_err());
