@@ -4,6 +4,9 @@
 //! Temporary names are unique per process and per write, so concurrent writers of one target
 //! (two processes on one `--out`, or two threads) never share a temporary file: the last
 //! rename wins whole. The folder is synced after the rename, so the new name survives a crash.
+//! A writer killed mid-write leaves its temporary file behind; the next successful write of
+//! the same target removes the temporaries of writers whose process is gone, so a rerun that
+//! rewrites its outputs also clears what a killed run left.
 
 use std::fs;
 use std::io::Write;
@@ -22,6 +25,51 @@ fn temp_path(path: &Path) -> PathBuf {
         .unwrap_or_default();
     let n = WRITES.fetch_add(1, Ordering::Relaxed);
     path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
+}
+
+/// Removes the temporary files of `path` (`.NAME.PID.N.tmp`) whose writer process is gone:
+/// what a killed run left. Live writers' files, this process's included, are kept.
+fn remove_stale_temporaries(path: &Path) {
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+        return;
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    let prefix = format!(".{name}.");
+    for entry in entries.flatten() {
+        let file_name = entry.file_name();
+        let Some(rest) = file_name
+            .to_str()
+            .and_then(|n| n.strip_prefix(&prefix))
+            .and_then(|n| n.strip_suffix(".tmp"))
+        else {
+            continue;
+        };
+        // `PID.N` exactly: a longer target name that starts like this one does not parse.
+        let ids = rest
+            .split_once('.')
+            .and_then(|(pid, n)| Some((pid.parse::<u32>().ok()?, n.parse::<u64>().ok()?)));
+        if let Some((pid, _)) = ids {
+            if pid != std::process::id() && process_gone(pid) {
+                let _ = fs::remove_file(entry.path());
+            }
+        }
+    }
+}
+
+/// Whether process `pid` has ended (Linux: no `/proc/PID`); elsewhere it cannot be told, so
+/// nothing is treated as gone.
+fn process_gone(pid: u32) -> bool {
+    if cfg!(target_os = "linux") {
+        Path::new("/proc/self").exists() && !Path::new("/proc").join(pid.to_string()).exists()
+    } else {
+        false
+    }
 }
 
 /// Makes a rename in `path`'s folder durable (a no-op where folders cannot be opened).
@@ -61,6 +109,7 @@ pub fn write_atomic_with(
         return Err(Error::io(path, e));
     }
     sync_parent(path);
+    remove_stale_temporaries(path);
     Ok(())
 }
 
@@ -88,6 +137,7 @@ pub fn write_atomic_to_path(
         let _ = fs::remove_file(&tmp);
     } else {
         sync_parent(path);
+        remove_stale_temporaries(path);
     }
     result
 }
@@ -160,6 +210,25 @@ mod tests {
         assert!(err.is_err());
         assert_eq!(fs::read(&p).unwrap(), b"new");
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_write_clears_what_killed_writers_left() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("out.json");
+        // A process id that no live process has: beyond Linux's pid_max.
+        let dead = dir.path().join(".out.json.4294967295.0.tmp");
+        let mine = dir
+            .path()
+            .join(format!(".out.json.{}.99.tmp", std::process::id()));
+        let other = dir.path().join(".out.json.x.4294967295.0.tmp");
+        for f in [&dead, &mine, &other] {
+            fs::write(f, b"torn").unwrap();
+        }
+        write_atomic(&p, b"new").unwrap();
+        assert_eq!(dead.exists(), !cfg!(target_os = "linux"));
+        assert!(mine.exists() && other.exists());
+        assert_eq!(fs::read(&p).unwrap(), b"new");
     }
 
     #[test]

@@ -3,12 +3,19 @@
 //! [`crate::registry`], whose config traits build these. The network slots' traits (encoder and
 //! heads) live in `xpoint-nn`, since they speak in tensors.
 
-use crate::{Features, Homography, Image, Matches, Point, Result};
+use crate::{Features, Homography, Image, Keypoint, Matches, Point, Result};
 
 /// A classical keypoint detector (SURF, RIFT2, …): pseudo-label source and a pipeline on its own.
 pub trait Detector: Send + Sync + std::fmt::Debug {
     /// Detects keypoints (with scores, and descriptors where the detector describes).
     fn detect(&self, image: &Image) -> Result<Features>;
+
+    /// The keypoints [`detect`](Self::detect) finds (the same ones, in the same order),
+    /// without descriptors: homographic adaptation needs only positions, and a detector that
+    /// can skip its description overrides this. The default detects and drops the descriptors.
+    fn keypoints(&self, image: &Image) -> Result<Vec<Keypoint>> {
+        Ok(self.detect(image)?.keypoints)
+    }
 
     /// Builds what depends only on the image size (filter banks, FFT plans), so that images of
     /// one size detected at the same time share one build. The default does nothing.

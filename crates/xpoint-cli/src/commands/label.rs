@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use xpoint_train::data::open_pairs;
+use xpoint_train::data::open_pairs_with;
 use xpoint_train::labels::{header_for, label_dataset, HomographicAdaptation};
 use xpoint_train::ExperimentConfig;
 
@@ -18,7 +18,8 @@ pub struct Args {
     /// The aligned pairs: a folder with one subfolder per modality, or an HDF5 file.
     #[arg(long)]
     pub data: PathBuf,
-    /// The label file (JSON lines); an existing one is resumed, skipping pairs already done.
+    /// The label file: JSON lines, or the reference's HDF5 layout for `.h5`/`.hdf5`; an
+    /// existing one is resumed, skipping pairs already done.
     #[arg(long)]
     pub out: PathBuf,
     /// The two modality subfolders, first then second (default: optical,thermal or vis,ir …).
@@ -43,7 +44,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .as_ref()
         .with_context(|| format!("{} has no `labels` section", args.config.display()))?;
     let modalities = super::modalities(args.modalities.as_deref())?;
-    let all = open_pairs(&args.data, modalities)?;
+    let all = open_pairs_with(
+        &args.data,
+        modalities,
+        &cfg.data.clone().unwrap_or_default(),
+    )?;
     let subset = super::without_excluded(all.as_ref(), args.exclude.as_deref())?;
     let dataset: &dyn xpoint_train::data::PairDataset = &subset;
     let adaptation = HomographicAdaptation::from_config(labels, &cfg.context(&ctx)?)?;

@@ -7,12 +7,12 @@ use std::process::ExitCode;
 use anyhow::Context;
 use xpoint_core::Image;
 use xpoint_train::data::open_pairs;
-use xpoint_train::labels::{read_reference_labels, LabelSet};
+use xpoint_train::labels::{read_labels, recorded_modalities};
 
 /// Arguments of `xpoint show-labels`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The label file written by `xpoint label`, or the reference's label HDF5.
+    /// The label file written by `xpoint label`, or one in the reference's label HDF5 layout.
     #[arg(long)]
     pub labels: PathBuf,
     /// The dataset the labels were made from.
@@ -30,16 +30,7 @@ const COLOURS: [[f32; 3]; 2] = [[0.1, 0.95, 0.2], [1.0, 0.25, 0.9]];
 
 /// Draws and writes the picture.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let is_h5 = args
-        .labels
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "h5" | "hdf5"));
-    let set = if is_h5 {
-        read_reference_labels(&args.labels)?
-    } else {
-        LabelSet::read(&args.labels)?
-    };
+    let set = read_labels(&args.labels)?;
     let labels = set.get(&args.pair).with_context(|| {
         format!(
             "{} has no labels for pair {:?}",
@@ -47,8 +38,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             args.pair
         )
     })?;
-    let [m0, m1] = &set.header().modalities;
-    let dataset = open_pairs(&args.data, Some([m0.as_str(), m1.as_str()]))?;
+    let dataset = open_pairs(&args.data, recorded_modalities(&args.labels, &set))?;
     let pair = dataset.load(&args.pair)?;
     // The reference's label files do not store the size (0 × 0).
     let known = labels.width > 0;

@@ -9,9 +9,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use xpoint_model::XPointModel;
-use xpoint_train::data::open_pairs;
-use xpoint_train::labels::LabelSet;
-use xpoint_train::train::{TrainOptions, Trainer};
+use xpoint_train::data::open_pairs_with;
+use xpoint_train::labels::{read_labels, recorded_modalities};
+use xpoint_train::train::{available_memory, TrainOptions, Trainer};
 
 /// Arguments of `xpoint train`.
 #[derive(Debug, clap::Args)]
@@ -19,7 +19,8 @@ pub struct Args {
     /// Experiment config with a `model` section (and optionally `train`).
     #[arg(long)]
     pub config: PathBuf,
-    /// The label file written by `xpoint label`.
+    /// The label file written by `xpoint label` (JSON lines or `.h5`), or one in the
+    /// reference's label HDF5 layout (the reference's or MultiPoint's export).
     #[arg(long)]
     pub labels: PathBuf,
     /// The aligned pairs: a folder with one subfolder per modality, or an HDF5 file.
@@ -31,7 +32,8 @@ pub struct Args {
     /// Continue from the newest checkpoint in `--out`.
     #[arg(long)]
     pub resume: bool,
-    /// Start from these weights (safetensors or a reference `.pth`); ignored on `--resume`.
+    /// Start from these weights (safetensors or a reference `.pth`); ignored when `--resume`
+    /// finds a checkpoint.
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Total optimiser steps of the run (overrides `train.steps` and `train.epochs`).
@@ -61,24 +63,49 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     train.validate().context("train section")?;
     cfg.train = Some(train.clone());
-    let labels = LabelSet::read(&args.labels)?;
-    let m = &labels.header().modalities;
-    // The label file names the modality folders its `first`/`second` sets belong to.
-    let dataset = if args.data.is_dir() {
-        open_pairs(&args.data, Some([m[0].as_str(), m[1].as_str()]))?
-    } else {
-        open_pairs(&args.data, None)?
+    let labels = read_labels(&args.labels)?;
+    // The label file names the modalities its `first`/`second` sets belong to: the folders,
+    // or HDF5's `thermal` or `thermal_raw`; labels of a folder may train on an HDF5 file with
+    // the same names, and the reference's label files record none.
+    let modalities = match recorded_modalities(&args.labels, &labels) {
+        Some(m) if args.data.is_dir() || matches!(m, ["optical", "thermal" | "thermal_raw"]) => {
+            Some(m)
+        }
+        _ => None,
     };
+    let data_cfg = cfg.data.clone().unwrap_or_default();
+    let dataset = open_pairs_with(&args.data, modalities, &data_cfg).with_context(|| {
+        format!(
+            "--data {} for --labels {}",
+            args.data.display(),
+            args.labels.display()
+        )
+    })?;
     let subset = super::without_excluded(dataset.as_ref(), args.exclude.as_deref())?;
-    if let (Some(w), false) = (&args.init, args.resume) {
+    // `--init` is the start of the run until it has a checkpoint: a run killed before its
+    // first one and resumed starts from the same weights.
+    let from_checkpoint =
+        args.resume && !xpoint_train::train::checkpoint::list(&args.out)?.is_empty();
+    if let (Some(w), false) = (&args.init, from_checkpoint) {
         model
             .load_weights(w)
             .with_context(|| format!("--init {}", w.display()))?;
     }
+    let mut trainer = Trainer::new(&model, &train, &subset, &labels)
+        .with_context(|| format!("--labels {}", args.labels.display()))?;
+    // Refused before anything is written: a step too big for the machine's memory.
+    let model_cfg = cfg.model.as_ref().context("no `model` section")?;
+    let estimate = trainer.check_memory(model_cfg, available_memory())?;
+    if let (Some(e), false) = (estimate, args.quiet) {
+        eprintln!(
+            "memory: about {:.1} GB per training step ({} parameters)",
+            e.total_bytes / 1e9,
+            e.parameters
+        );
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     cfg.save_resolved(args.out.join("config.yaml"))?;
-    let mut trainer = Trainer::new(&model, &train, &subset, &labels)?;
     let interrupt = super::interrupt_flag();
     let opts = TrainOptions {
         out: args.out.clone(),

@@ -20,6 +20,7 @@
 //! the labels are built from the u8 map and OpenCV's FAST, and MATLAB's float-map
 //! `detectFASTFeatures` has no documented exact semantics to reproduce.
 
+mod anms;
 pub mod descriptor;
 pub mod fast;
 mod fast_rows;
@@ -81,6 +82,15 @@ pub struct Rift2Config {
     /// keeps its strongest corners up to an equal share of `npt`, then the strongest of the
     /// rest fill the budget. `null` keeps the strongest `npt` anywhere (the reference).
     pub spread_cells: Option<usize>,
+    /// Keep the `npt` corners of largest suppression radius instead of the strongest
+    /// (adaptive non-maximal suppression): the radius is the distance to the nearest corner
+    /// whose score times this factor (in `(0, 1]`, 0.9 in the original) exceeds the corner's.
+    /// `null` (the reference) keeps the strongest; exclusive with `spread_cells`.
+    pub anms: Option<f64>,
+    /// Quantise the input as the reference's classical-detector wrapper does, truncating
+    /// `image · 255` (in f32) to 8 bits, instead of rounding (false), which gives an image
+    /// loaded from an 8-bit file its original levels back.
+    pub truncate_input: bool,
 }
 
 impl Default for Rift2Config {
@@ -103,6 +113,8 @@ impl Default for Rift2Config {
             python_compat: false,
             subpixel: false,
             spread_cells: None,
+            anms: None,
+            truncate_input: false,
         }
     }
 }
@@ -118,6 +130,16 @@ fn check_f64(key: &str, v: f64, ok: bool, reason: &str) -> Result<()> {
 impl Rift2Config {
     /// Checks every value's range.
     pub fn check(&self) -> Result<()> {
+        if let Some(r) = self.anms {
+            check_f64("anms", r, r > 0.0 && r <= 1.0, "must be in (0, 1]")?;
+            if self.spread_cells.is_some() {
+                return Err(Error::invalid(
+                    "anms",
+                    r,
+                    "cannot be combined with spread_cells: choose one way to spread the budget",
+                ));
+            }
+        }
         if let Some(n) = self.spread_cells {
             xpoint_core::ensure_valid!(
                 (1..=64).contains(&n),
@@ -241,10 +263,16 @@ pub struct Rift2Maps {
 }
 
 /// Gray levels 0..255 of `image`, row-major: gray inputs give `round(v · 255)` (exact for 8-bit
-/// files); RGB inputs are quantised to 8 bits and converted with OpenCV's fixed-point
+/// files), or with `truncate` the reference's `trunc(v · 255)` in f32; RGB inputs are quantised to 8 bits and converted with OpenCV's fixed-point
 /// `BGR2GRAY` (weights 4899, 9617, 1868 over 2¹⁴, rounded), as the reference's `cvtColor` does.
-pub fn gray_levels(image: &Image) -> Vec<f64> {
-    let q = |v: f32| (f64::from(v).clamp(0.0, 1.0) * 255.0).round();
+pub fn gray_levels(image: &Image, truncate: bool) -> Vec<f64> {
+    let q = |v: f32| {
+        if truncate {
+            f64::from((v.clamp(0.0, 1.0) * 255.0) as u8)
+        } else {
+            (f64::from(v).clamp(0.0, 1.0) * 255.0).round()
+        }
+    };
     if image.channels() == 3 {
         image
             .data()
@@ -262,7 +290,7 @@ pub fn gray_levels(image: &Image) -> Vec<f64> {
 /// Phase congruency maps of `image`; `None` for a constant image (no structure at all).
 pub fn compute_maps(image: &Image, cfg: &Rift2Config) -> Option<Rift2Maps> {
     let (w, h) = (image.width(), image.height());
-    let gray = gray_levels(image);
+    let gray = gray_levels(image, cfg.truncate_input);
     let (lo, hi) = min_max(&gray);
     if hi <= lo {
         return None;
@@ -313,8 +341,9 @@ pub fn fast_keypoints(maps: &Rift2Maps, cfg: &Rift2Config) -> Vec<FastCorner> {
         true,
     );
     c.sort_by_key(|k| std::cmp::Reverse(k.score));
-    match cfg.spread_cells {
-        Some(n) if c.len() > cfg.npt => spread::spread(c, cfg.npt, n, maps.width, maps.height),
+    match (cfg.spread_cells, cfg.anms) {
+        (Some(n), _) if c.len() > cfg.npt => spread::spread(c, cfg.npt, n, maps.width, maps.height),
+        (_, Some(r)) => anms::anms(c, cfg.npt, r, maps.width, maps.height),
         _ => {
             c.truncate(cfg.npt);
             c
@@ -351,8 +380,9 @@ impl Rift2Detector {
         }
     }
 
-    /// Orientation and description, given the maps of the image.
-    pub fn describe_maps(&self, maps: &Rift2Maps) -> Result<Features> {
+    /// The FAST corners that fit a description window, each with its orientation peaks (a
+    /// corner with several is repeated, one with none is dropped).
+    fn oriented_corners(&self, maps: &Rift2Maps) -> Vec<(FastCorner, f64)> {
         let cfg = &self.cfg;
         let (w, h) = (maps.width, maps.height);
         let r = cfg.patch_size / 2;
@@ -360,7 +390,7 @@ impl Rift2Detector {
             .into_iter()
             .filter(|c| orientation::fits(c.x, c.y, w, h, r, cfg.python_compat))
             .collect();
-        let oriented: Vec<(FastCorner, f64)> = if cfg.orientation {
+        if cfg.orientation {
             let grads = orientation::gradients(&maps.pc_max, w, h, cfg.python_compat);
             let weights = orientation::window_weights(r, !cfg.python_compat);
             let points: Vec<(usize, usize)> = corners.iter().map(|c| (c.x, c.y)).collect();
@@ -373,7 +403,39 @@ impl Rift2Detector {
                 .collect()
         } else {
             corners.iter().map(|c| (*c, 0.0)).collect()
+        }
+    }
+
+    /// The keypoint of an oriented corner.
+    fn keypoint_of(&self, maps: &Rift2Maps, c: &FastCorner, angle: f64) -> Keypoint {
+        let (dx, dy) = if self.cfg.subpixel {
+            fast::subpixel_offset(&maps.pc_u8, maps.width, maps.height, c.x, c.y)
+        } else {
+            (0.0, 0.0)
         };
+        let mut kp = Keypoint::new(
+            (c.x as f64 + dx) as f32,
+            (c.y as f64 + dy) as f32,
+            c.score as f32,
+        );
+        kp.angle = Some(angle as f32);
+        kp
+    }
+
+    /// The keypoints of [`describe_maps`](Self::describe_maps), without the description.
+    pub fn keypoints_of_maps(&self, maps: &Rift2Maps) -> Vec<Keypoint> {
+        self.oriented_corners(maps)
+            .iter()
+            .map(|(c, a)| self.keypoint_of(maps, c, *a))
+            .collect()
+    }
+
+    /// Orientation and description, given the maps of the image.
+    pub fn describe_maps(&self, maps: &Rift2Maps) -> Result<Features> {
+        let cfg = &self.cfg;
+        let (w, h) = (maps.width, maps.height);
+        let r = cfg.patch_size / 2;
+        let oriented = self.oriented_corners(maps);
         let describer = Describer::new(DescParams {
             radius: r,
             grid: cfg.grid,
@@ -391,18 +453,7 @@ impl Rift2Detector {
         let mut keypoints = Vec::with_capacity(oriented.len());
         for ((c, a), row) in oriented.iter().zip(&rows) {
             desc.push(row)?;
-            let (dx, dy) = if cfg.subpixel {
-                fast::subpixel_offset(&maps.pc_u8, w, h, c.x, c.y)
-            } else {
-                (0.0, 0.0)
-            };
-            let mut kp = Keypoint::new(
-                (c.x as f64 + dx) as f32,
-                (c.y as f64 + dy) as f32,
-                c.score as f32,
-            );
-            kp.angle = Some(*a as f32);
-            keypoints.push(kp);
+            keypoints.push(self.keypoint_of(maps, c, *a));
         }
         Features::new(keypoints, Some(desc))
     }
@@ -434,6 +485,13 @@ impl Detector for Rift2Detector {
     fn detect(&self, image: &Image) -> Result<Features> {
         check_finite(image)?;
         self.features_of(compute_maps(image, &self.cfg).as_ref())
+    }
+
+    fn keypoints(&self, image: &Image) -> Result<Vec<Keypoint>> {
+        check_finite(image)?;
+        Ok(compute_maps(image, &self.cfg)
+            .map(|maps| self.keypoints_of_maps(&maps))
+            .unwrap_or_default())
     }
 }
 

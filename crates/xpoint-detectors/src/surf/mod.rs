@@ -17,15 +17,18 @@ mod hessian;
 mod integral;
 mod orientation;
 mod prob;
+mod window;
+mod window_avx512;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DetectorConfig};
 use xpoint_core::{Descriptors, Detector, Error, Features, Image, Keypoint, Result};
 
-use descriptor::{Describer, GrayView};
+use descriptor::Describer;
 use integral::{round_i, Integral};
 use orientation::OrientationSampler;
+use window::GrayView;
 
 pub use prob::{detections_to_prob_map, smoothing_kernel, smoothing_sigma};
 
@@ -229,6 +232,29 @@ impl SurfDetector {
         width: usize,
         height: usize,
     ) -> Result<(Vec<SurfKeypoint>, Descriptors)> {
+        let (keypoints, data) = self.run_u8(gray, width, height, true)?;
+        Ok((keypoints, Descriptors::new(self.describer.dim(), data)?))
+    }
+
+    /// The keypoints of [`detect_u8`](Self::detect_u8) (the same ones, in the same order),
+    /// without describing them: what homographic adaptation needs.
+    pub fn keypoints_u8(
+        &self,
+        gray: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<Vec<SurfKeypoint>> {
+        Ok(self.run_u8(gray, width, height, false)?.0)
+    }
+
+    /// Keypoints, and their descriptors' rows concatenated when `describe` is set.
+    fn run_u8(
+        &self,
+        gray: &[u8],
+        width: usize,
+        height: usize,
+        describe: bool,
+    ) -> Result<(Vec<SurfKeypoint>, Vec<f32>)> {
         if width.checked_mul(height) != Some(gray.len()) {
             return Err(Error::SizeMismatch {
                 what: format!(
@@ -238,25 +264,21 @@ impl SurfDetector {
                 ),
             });
         }
-        let dim = self.describer.dim();
         if width == 0 || height == 0 {
-            return Ok((Vec::new(), Descriptors::empty(dim)));
+            return Ok((Vec::new(), Vec::new()));
         }
         let ii = Integral::new(gray, width, height);
         let cfg = &self.config;
         let layers = hessian::build_layers(&ii, cfg.n_octaves, cfg.n_octave_layers);
-        let view = GrayView {
-            data: gray,
-            width,
-            height,
-        };
-        let mut found = self.extract(&ii, &layers, &view, cfg.hessian_threshold);
+        let buf = window::padded(gray);
+        let view = GrayView::new(&buf, width, height);
+        let mut found = self.extract(&ii, &layers, &view, cfg.hessian_threshold, describe);
         if let Some(t) = cfg.fallback_threshold {
             if found.len() < cfg.min_keypoints {
-                found = self.extract(&ii, &layers, &view, t);
+                found = self.extract(&ii, &layers, &view, t, describe);
             }
         }
-        let mut data = Vec::with_capacity(found.len() * dim);
+        let mut data = Vec::with_capacity(found.len() * found.first().map_or(0, |f| f.1.len()));
         let keypoints = found
             .into_iter()
             .map(|(k, d)| {
@@ -264,15 +286,18 @@ impl SurfDetector {
                 k
             })
             .collect();
-        Ok((keypoints, Descriptors::new(dim, data)?))
+        Ok((keypoints, data))
     }
 
+    /// Keypoints found at `threshold`, strongest first, each with its descriptor (empty
+    /// unless `describe`). A keypoint whose orientation cannot be sampled is dropped either way.
     fn extract(
         &self,
         ii: &Integral,
         layers: &[hessian::Layer],
         view: &GrayView<'_>,
         threshold: f64,
+        describe: bool,
     ) -> Vec<(SurfKeypoint, Vec<f32>)> {
         let cfg = &self.config;
         let raw =
@@ -291,7 +316,11 @@ impl SurfDetector {
                 } else {
                     Some(self.sampler.orientation(ii, k.x, k.y, k.size)?)
                 };
-                let desc = self.describer.describe(view, k.x, k.y, k.size, angle);
+                let desc = if describe {
+                    self.describer.describe(view, k.x, k.y, k.size, angle)
+                } else {
+                    Vec::new()
+                };
                 let kp = SurfKeypoint {
                     x: k.x,
                     y: k.y,
@@ -321,21 +350,34 @@ pub fn image_to_u8(image: &Image) -> Vec<u8> {
         .collect()
 }
 
-impl Detector for SurfDetector {
-    fn detect(&self, image: &Image) -> Result<Features> {
+impl SurfDetector {
+    /// The 8-bit input of an image, as the config asks.
+    fn gray_of(&self, image: &Image) -> Result<Vec<u8>> {
         if !image.is_finite() {
             return Err(Error::NonFinite("SURF input image".into()));
         }
-        let gray = if self.config.truncate_input {
+        Ok(if self.config.truncate_input {
             image.to_u8_truncated()
         } else {
             image_to_u8(image)
-        };
+        })
+    }
+}
+
+impl Detector for SurfDetector {
+    fn detect(&self, image: &Image) -> Result<Features> {
+        let gray = self.gray_of(image)?;
         let (kps, desc) = self.detect_u8(&gray, image.width(), image.height())?;
         Features::new(
             kps.iter().map(SurfKeypoint::to_keypoint).collect(),
             Some(desc),
         )
+    }
+
+    fn keypoints(&self, image: &Image) -> Result<Vec<Keypoint>> {
+        let gray = self.gray_of(image)?;
+        let kps = self.keypoints_u8(&gray, image.width(), image.height())?;
+        Ok(kps.iter().map(SurfKeypoint::to_keypoint).collect())
     }
 }
 

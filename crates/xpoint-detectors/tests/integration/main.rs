@@ -2,6 +2,7 @@
 
 mod surf_common;
 
+mod keypoints_only;
 mod rift2_parity;
 mod rift2_unit;
 mod surf_invariance;

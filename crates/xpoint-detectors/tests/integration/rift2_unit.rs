@@ -294,3 +294,81 @@ fn rift2_detect_pair_equals_two_detections() {
     assert!(det.detect_pair(&thermal, &nan).is_err());
     assert!(det.detect_pair(&nan, &thermal).is_err());
 }
+
+/// `truncate_input` quantises as the reference's wrapper (`trunc(v · 255)` in f32); both modes
+/// give 8-bit levels back exactly, and differ on fractional levels (16-bit or resampled input).
+#[test]
+fn rift2_truncated_input_follows_the_reference() {
+    use xpoint_detectors::rift2::gray_levels;
+    let levels: Vec<f32> = (0..=255u32).map(|k| k as f32 / 255.0).collect();
+    let img = Image::from_gray(256, 1, levels.clone()).unwrap();
+    let rounded = gray_levels(&img, false);
+    let truncated = gray_levels(&img, true);
+    assert!(rounded.iter().enumerate().all(|(k, &v)| v == k as f64));
+    let expect: Vec<f64> = img.to_u8_truncated().into_iter().map(f64::from).collect();
+    assert_eq!(truncated, expect);
+    assert_eq!(truncated, rounded);
+    let frac = Image::from_gray(3, 1, vec![0.7 / 255.0, 100.6 / 255.0, 1.0]).unwrap();
+    assert_eq!(gray_levels(&frac, true), vec![0.0, 100.0, 255.0]);
+    assert_eq!(gray_levels(&frac, false), vec![1.0, 101.0, 255.0]);
+    // The switch reaches detection: a mid-gray ramp with fractional levels detects otherwise.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let thermal = Image::load(root.join("data/thermal-optical/thermal.png")).unwrap();
+    let half = Image::from_gray(
+        thermal.width(),
+        thermal.height(),
+        thermal
+            .to_gray()
+            .data()
+            .iter()
+            .map(|v| v * 0.5 + 0.25)
+            .collect(),
+    )
+    .unwrap();
+    let det = |t| {
+        Rift2Detector::new(Rift2Config {
+            truncate_input: t,
+            ..Rift2Config::default()
+        })
+        .unwrap()
+        .detect(&half)
+        .unwrap()
+    };
+    assert_ne!(det(true), det(false));
+}
+
+/// ANMS takes a factor in (0, 1] and excludes the grid spread; errors name the key.
+#[test]
+fn rift2_anms_is_validated() {
+    for bad in [0.0, 1.5, f64::NAN] {
+        let e = Rift2Detector::new(Rift2Config {
+            anms: Some(bad),
+            ..Rift2Config::default()
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("anms"), "{e}");
+    }
+    let e = Rift2Detector::new(Rift2Config {
+        anms: Some(0.9),
+        spread_cells: Some(2),
+        ..Rift2Config::default()
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("spread_cells"), "{e}");
+    // With a budget below the corner count, ANMS keeps `npt` corners, not the strongest.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let img = Image::load(root.join("data/thermal-optical/thermal.png")).unwrap();
+    let det = |anms| {
+        Rift2Detector::new(Rift2Config {
+            anms,
+            npt: 200,
+            ..Rift2Config::default()
+        })
+        .unwrap()
+        .keypoints(&img)
+        .unwrap()
+    };
+    let (plain, spread) = (det(None), det(Some(0.9)));
+    assert!(spread.len() > 100 && plain.len() > 100);
+    assert_ne!(plain, spread);
+}

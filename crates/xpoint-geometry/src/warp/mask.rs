@@ -170,9 +170,10 @@ fn erode_line(src: &[u8], out: &mut [u8], radius: usize, outside_valid: bool) {
         zeros.push(last + usize::from(v == 0));
     }
     for (i, o) in out.iter_mut().enumerate() {
-        let clipped = i < radius || i + radius >= n;
+        // Saturating: a radius from a file may be near usize::MAX (it then erodes all).
+        let clipped = i < radius || i.saturating_add(radius) >= n;
         let lo = i.saturating_sub(radius);
-        let hi = (i + radius + 1).min(n);
+        let hi = i.saturating_add(radius).saturating_add(1).min(n);
         let ok = zeros[hi] == zeros[lo] && (outside_valid || !clipped);
         *o = u8::from(ok);
     }

@@ -63,13 +63,17 @@ pub(super) fn read_pth(path: &Path) -> Result<Checkpoint> {
     }
     let pkl_name = format!("{prefix}data.pkl");
     let pkl = read_member(&mut zip, path, &pkl_name)?;
-    let mut stack = Stack::empty();
-    stack
-        .read_loop(&mut &pkl[..])
-        .map_err(|e| Error::checkpoint(path, &pkl_name, e))?;
-    let obj = stack
-        .finalize()
-        .map_err(|e| Error::checkpoint(path, &pkl_name, e))?;
+    // candle's unpickler panics on some corrupt streams (a LONG1 of more than 8 bytes
+    // overflows a shift); never let that reach the user.
+    let unpickled = std::panic::catch_unwind(|| {
+        let mut stack = Stack::empty();
+        stack.read_loop(&mut &pkl[..])?;
+        stack.finalize()
+    });
+    let obj = match unpickled {
+        Ok(r) => r.map_err(|e| Error::checkpoint(path, &pkl_name, e))?,
+        Err(_) => return Err(Error::checkpoint(path, &pkl_name, "corrupt pickle stream")),
+    };
     let (root, entries) = find_state_dict(obj).map_err(|e| Error::checkpoint(path, "", e))?;
 
     let mut storages = Storages {

@@ -84,6 +84,9 @@ pub(super) fn run_row(
             let train_cfg = cfg.train.clone().unwrap_or_default();
             let mut trainer =
                 Trainer::new(&model, &train_cfg, env.train, &labels).map_err(in_row)?;
+            trainer
+                .check_memory(model_cfg, crate::train::available_memory())
+                .map_err(in_row)?;
             let total = trainer.total_steps();
             log(&format!("training {total} steps -> {}", run_dir.display()));
             let opts = TrainOptions {

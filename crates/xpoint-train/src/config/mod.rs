@@ -5,6 +5,7 @@
 //! with key-path tracking → `validate` of every component. Errors name the file, the key path
 //! and, for an unknown `type`, the registered choices.
 
+mod data;
 mod train;
 
 use std::path::{Path, PathBuf};
@@ -12,6 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use serde_yaml_ng::{Mapping, Value};
 
+pub use data::DataConfig;
 pub use train::{LrScheduleConfig, PhotometricConfig, TrainConfig};
 use xpoint_core::config::{
     component_type, in_file, keyed, overlay, parse_document, with_key, InferConfig,
@@ -45,6 +47,9 @@ pub const DEFAULTS_YAML: &str = include_str!("defaults.yaml");
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExperimentConfig {
+    /// How datasets are read (defaults when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<DataConfig>,
     /// Stage A: pseudo labels by homographic adaptation of a base detector.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub labels: Option<LabelsConfig>,

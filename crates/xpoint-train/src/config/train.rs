@@ -33,6 +33,17 @@ pub struct TrainConfig {
     pub crop: [usize; 2],
     /// Random same/cross-spectrum pairs (false, as shipped; the paper says true).
     pub random_pairs: bool,
+    /// The reference's `single_image` mode: each sample is made from one image of the pair,
+    /// the first or second modality's at random, with its labels, in both slots (then one
+    /// slot is warped as usual); false pairs the two spectra (as shipped).
+    pub single_image: bool,
+    /// Upscale a pair with a side under this many pixels (bilinear, labels scaled with it)
+    /// so that both sides reach it, before the crop: the reference does this for ReDFeat
+    /// datasets, to its crop height (fidelity §6.1); 0 = off, a short image is padded.
+    pub upscale_to: usize,
+    /// With `upscale_to`: the reference's mix-up of label axes when scaling (fidelity §9
+    /// item 18); false scales each axis by its own factor.
+    pub upscale_mixed_axes: bool,
     /// Warp one random slot of each pair (true).
     pub homographic: bool,
     /// Parameters of the training homographies; keys left out take the shipped values.
@@ -71,6 +82,15 @@ pub struct TrainConfig {
     pub freeze_encoder_steps: usize,
     /// Seed of data order, crops, augmentation and the validation split.
     pub seed: u64,
+    /// Refuse to start when a step's estimated peak memory exceeds the machine's available
+    /// memory (true). Written out only when false: it protects the machine and changes no
+    /// result, so it stays out of the resolved config that keys cached results.
+    #[serde(skip_serializing_if = "is_true")]
+    pub memory_check: bool,
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
 }
 
 impl Default for TrainConfig {
@@ -87,6 +107,9 @@ impl Default for TrainConfig {
             warmup_steps: 0,
             crop: [256, 256],
             random_pairs: false,
+            single_image: false,
+            upscale_to: 0,
+            upscale_mixed_axes: false,
             homographic: true,
             homographies: train_homographies(),
             border_reflect: true,
@@ -103,6 +126,7 @@ impl Default for TrainConfig {
             keep_checkpoints: 3,
             freeze_encoder_steps: 0,
             seed: 0,
+            memory_check: true,
         }
     }
 }
@@ -130,6 +154,13 @@ impl TrainConfig {
                 "weight_decay",
                 self.weight_decay,
                 "must be >= 0",
+            ));
+        }
+        if self.single_image && self.random_pairs {
+            return Err(Error::invalid(
+                "random_pairs",
+                true,
+                "has no effect with single_image (both slots hold one image)",
             ));
         }
         if !(0.0..1.0).contains(&self.validation_fraction) {

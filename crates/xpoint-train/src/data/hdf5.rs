@@ -1,6 +1,9 @@
 //! The reference's HDF5 datasets: one top-level group per pair holding 2-D datasets `optical`
-//! and `thermal` (floats in `[0, 1]`, used as stored); a group without `thermal` uses its
-//! optical image for both slots.
+//! and `thermal` (floats in `[0, 1]`, used as stored, any numeric type converted to f32), and
+//! optionally `thermal_raw`, read instead of `thermal` with `data.raw_thermal` (the second
+//! modality is then named `thermal_raw`). A group with neither uses its optical image for both
+//! slots; one with only the other of the two is an error, where the reference raises a
+//! `KeyError` at load time.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -18,7 +21,12 @@ pub struct Hdf5Pairs {
     // The HDF5 library serialises calls anyway; the lock keeps the handle's use simple.
     file: Mutex<h5::File>,
     names: Vec<String>,
+    /// `thermal` or `thermal_raw`.
+    thermal: &'static str,
 }
+
+/// The thermal dataset read with `raw_thermal` off and on.
+const THERMAL: [&str; 2] = ["thermal", "thermal_raw"];
 
 fn h5err(path: &Path, member: &str, e: h5::Error) -> Error {
     Error::msg(format!("{}:{member}: {e}", path.display()))
@@ -35,9 +43,19 @@ fn shape_2d(path: &Path, member: &str, ds: &h5::Dataset) -> Result<(usize, usize
 }
 
 impl Hdf5Pairs {
-    /// Opens and checks `path`.
+    /// Opens and checks `path`, reading `thermal`.
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
+        Self::open_with(path, false)
+    }
+
+    /// Opens and checks `path`, reading `thermal_raw` instead of `thermal` when `raw_thermal`.
+    pub fn open_with(path: impl AsRef<Path>, raw_thermal: bool) -> Result<Self> {
         let path = path.as_ref();
+        let [thermal, other] = if raw_thermal {
+            [THERMAL[1], THERMAL[0]]
+        } else {
+            THERMAL
+        };
         let file = h5::File::open(path).map_err(|e| h5err(path, "/", e))?;
         let mut names = file.member_names().map_err(|e| h5err(path, "/", e))?;
         names.sort();
@@ -46,9 +64,20 @@ impl Hdf5Pairs {
             let opt = format!("/{name}/optical");
             let o = group.dataset("optical").map_err(|e| h5err(path, &opt, e))?;
             let so = shape_2d(path, &opt, &o)?;
-            if group.link_exists("thermal") {
-                let th = format!("/{name}/thermal");
-                let t = group.dataset("thermal").map_err(|e| h5err(path, &th, e))?;
+            if !group.link_exists(thermal) && group.link_exists(other) {
+                let how = if raw_thermal {
+                    "data.raw_thermal is set"
+                } else {
+                    "set data.raw_thermal to read it"
+                };
+                return Err(Error::msg(format!(
+                    "{}:/{name} has `{other}` but no `{thermal}` ({how})",
+                    path.display()
+                )));
+            }
+            if group.link_exists(thermal) {
+                let th = format!("/{name}/{thermal}");
+                let t = group.dataset(thermal).map_err(|e| h5err(path, &th, e))?;
                 let st = shape_2d(path, &th, &t)?;
                 if so != st {
                     return Err(Error::SizeMismatch {
@@ -68,6 +97,7 @@ impl Hdf5Pairs {
             path: path.to_path_buf(),
             file: Mutex::new(file),
             names,
+            thermal,
         })
     }
 
@@ -113,7 +143,7 @@ impl PairDataset for Hdf5Pairs {
     }
 
     fn modalities(&self) -> [String; 2] {
-        ["optical".into(), "thermal".into()]
+        ["optical".into(), self.thermal.into()]
     }
 
     fn load(&self, name: &str) -> Result<ImagePair> {
@@ -129,8 +159,8 @@ impl PairDataset for Hdf5Pairs {
             .map_err(|_| Error::msg(format!("{}: reader poisoned", self.path.display())))?;
         let first = self.read(&file, name, "optical")?;
         let group = file.group(name).map_err(|e| h5err(&self.path, name, e))?;
-        let second = if group.link_exists("thermal") {
-            self.read(&file, name, "thermal")?
+        let second = if group.link_exists(self.thermal) {
+            self.read(&file, name, self.thermal)?
         } else {
             first.clone()
         };

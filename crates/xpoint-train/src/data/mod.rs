@@ -10,6 +10,8 @@ use std::path::Path;
 
 use xpoint_core::{Image, Result};
 
+use crate::config::DataConfig;
+
 pub use folder::{FolderPairs, KNOWN_MODALITIES};
 #[cfg(feature = "hdf5")]
 pub use hdf5::Hdf5Pairs;
@@ -44,34 +46,48 @@ pub fn open_pairs(
     path: impl AsRef<Path>,
     modalities: Option<[&str; 2]>,
 ) -> Result<Box<dyn PairDataset>> {
+    open_pairs_with(path, modalities, &DataConfig::default())
+}
+
+/// [`open_pairs`] with the `data` section's settings. For HDF5, `modalities`
+/// `optical`/`thermal_raw` reads the raw thermal images as `data.raw_thermal` does (so that
+/// the modalities a label file records reopen the same images).
+pub fn open_pairs_with(
+    path: impl AsRef<Path>,
+    modalities: Option<[&str; 2]>,
+    data: &DataConfig,
+) -> Result<Box<dyn PairDataset>> {
     let path = path.as_ref();
     let is_h5 = path.is_file()
         && path
             .extension()
             .and_then(|e| e.to_str())
             .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "h5" | "hdf5"));
-    if is_h5 {
-        if let Some(m) = modalities {
-            if m != ["optical", "thermal"] {
-                return Err(xpoint_core::Error::invalid(
-                    "modalities",
-                    m.join(","),
-                    "HDF5 datasets hold `optical` and `thermal`",
-                ));
-            }
-        }
-        open_hdf5(path)
-    } else {
-        Ok(Box::new(FolderPairs::open(path, modalities)?))
+    if !is_h5 {
+        return Ok(Box::new(FolderPairs::open(path, modalities)?));
     }
+    let raw = match modalities {
+        None => data.raw_thermal,
+        Some(["optical", "thermal_raw"]) => true,
+        Some(["optical", "thermal"]) if !data.raw_thermal => false,
+        Some(m) => {
+            let why = if m == ["optical", "thermal"] {
+                "data.raw_thermal is set: the second modality is `thermal_raw`"
+            } else {
+                "HDF5 datasets hold `optical` and `thermal` (or `thermal_raw`)"
+            };
+            return Err(xpoint_core::Error::invalid("modalities", m.join(","), why));
+        }
+    };
+    open_hdf5(path, raw)
 }
 
 #[cfg(feature = "hdf5")]
-fn open_hdf5(path: &Path) -> Result<Box<dyn PairDataset>> {
-    Ok(Box::new(Hdf5Pairs::open(path)?))
+fn open_hdf5(path: &Path, raw_thermal: bool) -> Result<Box<dyn PairDataset>> {
+    Ok(Box::new(Hdf5Pairs::open_with(path, raw_thermal)?))
 }
 
 #[cfg(not(feature = "hdf5"))]
-fn open_hdf5(path: &Path) -> Result<Box<dyn PairDataset>> {
+fn open_hdf5(path: &Path, _raw_thermal: bool) -> Result<Box<dyn PairDataset>> {
     Err(crate::no_hdf5(path))
 }

@@ -38,6 +38,10 @@ pub struct EvalOptions {
 /// report. With a cache, pairs already in it are skipped and each new result is appended as
 /// it finishes, so a killed run loses at most the pair in flight. `on_pair` sees every pair
 /// evaluated in this run (index, pair, registration), for example to draw it.
+///
+/// Memory: one pair in flight (its images, crops and masks and the pipeline's working set on
+/// them; the pipeline parallelises within the pair), dropped before the next is loaded; what
+/// is kept across pairs is one small [`PairResult`] row each, which the report needs.
 pub fn evaluate(
     pipeline: &Pipeline,
     dataset: &dyn PairDataset,

@@ -327,7 +327,8 @@ impl TestPair {
         let warp = |img: &Image| {
             warp_perspective(img, &h, w, hgt, Interpolation::Bilinear, Border::Reflect101)
         };
-        let warped_mask = valid_mask(w, hgt, &h, 2 * margin, true)?;
+        // Saturating: the margin comes from the file.
+        let warped_mask = valid_mask(w, hgt, &h, margin.saturating_mul(2), true)?;
         let full = Mask::filled(w, hgt, true)?;
         let id = Homography::identity();
         Ok(match self.warped {
@@ -354,7 +355,8 @@ impl TestPair {
 /// The `c` rectangle of `img`; errors when it does not fit (the dataset changed).
 fn crop(img: &Image, c: &Crop, name: &str) -> Result<Image> {
     let (w, h, ch) = (img.width(), img.height(), img.channels());
-    if c.x + c.width > w || c.y + c.height > h {
+    // Saturating: a crop from the file may overflow; it then does not fit either.
+    if c.x.saturating_add(c.width) > w || c.y.saturating_add(c.height) > h {
         return Err(Error::SizeMismatch {
             what: format!(
                 "pair {name}: crop {}x{} at ({}, {}) does not fit the {w}x{h} image (has the dataset changed?)",

@@ -276,16 +276,20 @@ impl HomographicAdaptation {
         // Every view has this size: build the detector's size-dependent state once, up front.
         self.detector.prepare(w, h)?;
         let (p1, p2) = rayon::join(|| self.detect(first), || self.detect(second));
-        let views: Vec<Result<(Combined, ProbMap)>> = homographies
-            .par_iter()
-            .map(|hom| self.view(first, second, hom))
-            .collect();
         let mut acc = Accumulator::new(self.rule.as_ref(), w, h);
         acc.add_identity(&p1?, &p2?)?;
-        // Summed in view order so that the floating-point result is schedule independent.
-        for view in views {
-            let (combined, valid) = view?;
-            acc.add(combined, &valid)?;
+        // Views run a chunk at a time, so that a pair holds at most one chunk of finished view
+        // maps rather than all of them, and are summed in view order, so that the
+        // floating-point result is schedule independent.
+        for chunk in homographies.chunks(views_in_flight()) {
+            let views: Vec<Result<(Combined, ProbMap)>> = chunk
+                .par_iter()
+                .map(|hom| self.view(first, second, hom))
+                .collect();
+            for view in views {
+                let (combined, valid) = view?;
+                acc.add(combined, &valid)?;
+            }
         }
         acc.finish(self.settings.min_count)
     }
@@ -332,8 +336,13 @@ impl HomographicAdaptation {
                 return Ok(map);
             }
         }
-        let f = self.detector.detect(image)?;
-        Ok(detections_to_prob_map(&f, image.width(), image.height()))
+        // Positions are all a view needs: the detector may skip its description.
+        let keypoints = self.detector.keypoints(image)?;
+        Ok(detections_to_prob_map(
+            &keypoints,
+            image.width(),
+            image.height(),
+        ))
     }
 
     /// One random view, combined and brought back, with its valid mask brought back.
@@ -384,4 +393,9 @@ impl HomographicAdaptation {
         };
         image_to_map(&out)
     }
+}
+
+/// Views of one pair computed at once: one per worker thread of the current pool.
+fn views_in_flight() -> usize {
+    rayon::current_num_threads().max(1)
 }

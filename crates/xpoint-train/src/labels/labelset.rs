@@ -18,9 +18,9 @@
 //!   that is killed leaves at most a torn last line without its newline: readers ignore it, and
 //!   a resumed run cuts it off before appending. A later duplicate of a name is ignored.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{File, OpenOptions};
-use std::io::Write;
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -121,17 +121,7 @@ impl LabelSet {
         let header_line = lines
             .next()
             .ok_or_else(|| bad(1, "empty file, no header".into()))?;
-        let header: LabelHeader =
-            serde_json::from_str(header_line).map_err(|e| bad(1, format!("bad header: {e}")))?;
-        if header.format != FORMAT || header.version != VERSION {
-            return Err(bad(
-                1,
-                format!(
-                    "not an {FORMAT} v{VERSION} file (format {:?}, version {})",
-                    header.format, header.version
-                ),
-            ));
-        }
+        let header = parse_header(header_line, path)?;
         let mut pairs = BTreeMap::new();
         for (i, line) in lines.enumerate() {
             if line.trim().is_empty() {
@@ -218,6 +208,70 @@ impl LabelSet {
     }
 }
 
+/// The header line parsed and checked for the format and version.
+fn parse_header(line: &str, path: &Path) -> Result<LabelHeader> {
+    let bad = |why: String| Error::msg(format!("label file {}:1: {why}", path.display()));
+    let header: LabelHeader =
+        serde_json::from_str(line).map_err(|e| bad(format!("bad header: {e}")))?;
+    if header.format != FORMAT || header.version != VERSION {
+        return Err(bad(format!(
+            "not an {FORMAT} v{VERSION} file (format {:?}, version {})",
+            header.format, header.version
+        )));
+    }
+    Ok(header)
+}
+
+/// What a resumed run needs of a label file: its header line, the names it holds and the
+/// byte length of its complete lines. Read a line at a time, keeping names only, so that
+/// resuming costs memory for the names, not for every pair's labels.
+struct Scan {
+    header_line: String,
+    names: BTreeSet<String>,
+    complete_len: u64,
+}
+
+fn scan(path: &Path) -> Result<Scan> {
+    /// A pair line, its name only (the labels are skipped, not stored).
+    #[derive(Deserialize)]
+    struct Named {
+        name: String,
+    }
+    let bad = |line: usize, why: String| {
+        Error::msg(format!("label file {}:{line}: {why}", path.display()))
+    };
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = BufReader::new(file);
+    let (mut header_line, mut names, mut complete_len) = (None, BTreeSet::new(), 0u64);
+    let mut line = Vec::new();
+    for no in 1.. {
+        line.clear();
+        let n = reader
+            .read_until(b'\n', &mut line)
+            .map_err(|e| Error::io(path, e))?;
+        if n == 0 || line.last() != Some(&b'\n') {
+            // The end, or a torn last line from a kill: ignored.
+            break;
+        }
+        complete_len += n as u64;
+        let text = std::str::from_utf8(&line).map_err(|e| bad(no, format!("not UTF-8: {e}")))?;
+        let text = text.trim_end_matches(['\n', '\r']);
+        if no == 1 {
+            parse_header(text, path)?;
+            header_line = Some(text.to_string());
+        } else if !text.trim().is_empty() {
+            let p: Named = serde_json::from_str(text).map_err(|e| bad(no, e.to_string()))?;
+            names.insert(p.name);
+        }
+    }
+    let header_line = header_line.ok_or_else(|| bad(1, "empty file, no header".into()))?;
+    Ok(Scan {
+        header_line,
+        names,
+        complete_len,
+    })
+}
+
 /// Appends pairs to a label file, creating it or resuming it.
 #[derive(Debug)]
 pub struct LabelWriter {
@@ -228,15 +282,15 @@ pub struct LabelWriter {
 impl LabelWriter {
     /// Opens `path` for `header`: a new file is created atomically with the header line; an
     /// existing one must have the same header text, its torn last line (if any) is cut off,
-    /// and its labels are returned so that those pairs can be skipped.
-    pub fn open(path: impl AsRef<Path>, header: &LabelHeader) -> Result<(Self, LabelSet)> {
+    /// and the names of its pairs are returned so that those pairs can be skipped.
+    pub fn open(path: impl AsRef<Path>, header: &LabelHeader) -> Result<(Self, BTreeSet<String>)> {
         let path = path.as_ref();
         let line = serde_json::to_string(header)
             .map_err(|e| Error::msg(format!("cannot encode label header: {e}")))?;
         if !path.exists() {
             xpoint_core::io::write_atomic(path, format!("{line}\n").as_bytes())?;
         }
-        let existing = LabelSet::read(path)?;
+        let existing = scan(path)?;
         if existing.header_line != line {
             return Err(Error::msg(format!(
                 "label file {} was made with other settings or modalities; \
@@ -259,7 +313,7 @@ impl LabelWriter {
                 path: path.to_path_buf(),
                 file,
             },
-            existing,
+            existing.names,
         ))
     }
 

@@ -2,14 +2,14 @@
 
 use serde::{Deserialize, Serialize};
 use xpoint_core::traits::ProbMap;
-use xpoint_core::{Error, Features, Image, Result};
+use xpoint_core::{Error, Image, Keypoint, Result};
 
 /// The binary map of `ClassicDetectors`: 1 at each keypoint rounded half to even (NumPy's
 /// `round`), 0 elsewhere. Keypoints that round outside the image, or are not finite, are
 /// dropped; duplicates collapse onto one pixel.
-pub fn detections_to_prob_map(features: &Features, width: usize, height: usize) -> ProbMap {
+pub fn detections_to_prob_map(keypoints: &[Keypoint], width: usize, height: usize) -> ProbMap {
     let mut map = ProbMap::zeros(width, height);
-    for kp in &features.keypoints {
+    for kp in keypoints {
         let (x, y) = (
             f64::from(kp.x).round_ties_even(),
             f64::from(kp.y).round_ties_even(),
@@ -147,7 +147,7 @@ pub fn window_sum(map: &ProbMap, size: usize) -> ProbMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use xpoint_core::Keypoint;
+    use xpoint_core::Features;
 
     #[test]
     fn keypoints_round_half_to_even() {
@@ -157,7 +157,7 @@ mod tests {
             None,
         )
         .unwrap();
-        let m = detections_to_prob_map(&f, 10, 4);
+        let m = detections_to_prob_map(&f.keypoints, 10, 4);
         let ones: Vec<usize> = (0..40).filter(|&i| m.data[i] == 1.0).collect();
         // (0.5,0.5)→(0,0); (1.5,2.5)→(2,2); (3.49,0)→(3,0); (−0.4,0)→(0,0); 9.6 → 10 dropped.
         assert_eq!(ones, vec![0, 3, 22]);

@@ -12,7 +12,8 @@ use rayon::prelude::*;
 use xpoint_core::{Error, Result};
 
 use super::adaptation::HomographicAdaptation;
-use super::labelset::{LabelHeader, LabelWriter};
+use super::labelset::LabelHeader;
+use super::output::LabelOutput;
 use crate::data::PairDataset;
 
 /// The random stream of one pair: derived from the run's seed and the pair's name only, so
@@ -49,10 +50,25 @@ pub struct LabelRunSummary {
     pub labelled: usize,
 }
 
+/// Pairs in flight per worker thread: two keep every thread busy while the last pairs of a
+/// chunk finish, and bound memory.
+pub const PAIRS_PER_THREAD: usize = 2;
+
+/// Pairs that [`label_dataset`] holds at once on the current rayon pool:
+/// [`PAIRS_PER_THREAD`] × threads.
+pub fn pairs_in_flight() -> usize {
+    PAIRS_PER_THREAD * rayon::current_num_threads().max(1)
+}
+
 /// Labels every pair of `dataset` not yet in `out`, appending one line per pair as each
-/// finishes (see [`super::labelset`] for the format). Runs on the current rayon pool; shows a
+/// finishes (see [`super::labelset`] for the format; an `.h5`/`.hdf5` `out` is the
+/// reference's layout, written as [`super::output`] describes). Runs on the current rayon pool; shows a
 /// progress bar on a terminal when `progress` is set. The first failing pair stops the run
 /// (pairs finished before stay in the file) and the error names it.
+///
+/// Memory is bounded by the pairs in flight, not by the dataset: pairs are taken a chunk of
+/// [`pairs_in_flight`] at a time, each written out and dropped as it finishes, and a resumed
+/// run reads only the names already in the file.
 pub fn label_dataset(
     dataset: &dyn PairDataset,
     adaptation: &HomographicAdaptation,
@@ -61,11 +77,12 @@ pub fn label_dataset(
     out: &Path,
     progress: bool,
 ) -> Result<LabelRunSummary> {
-    let (writer, existing) = LabelWriter::open(out, header)?;
+    let output = LabelOutput::new(out);
+    let (writer, existing) = output.open(header)?;
     let todo: Vec<&String> = dataset
         .names()
         .iter()
-        .filter(|n| !existing.contains(n))
+        .filter(|n| !existing.contains(n.as_str()))
         .collect();
     let total = dataset.names().len();
     let skipped = total - todo.len();
@@ -80,21 +97,26 @@ pub fn label_dataset(
     );
     bar.set_position(skipped as u64);
     let writer = Mutex::new(writer);
-    let result = todo.par_iter().try_for_each(|name| {
-        let pair = dataset.load(name)?;
-        let mut rng = pair_rng(seed, name);
-        let labels = adaptation
-            .label(name, &pair.first, &pair.second, &mut rng)
-            .map_err(|e| Error::msg(format!("pair {name}: {e}")))?;
-        writer
-            .lock()
-            .map_err(|_| Error::msg("label writer poisoned by an earlier failure"))?
-            .append(&labels)?;
-        bar.inc(1);
-        Ok::<(), Error>(())
+    // A chunk at a time: within one, a worker waiting on a pair's views may start another
+    // pair of the chunk (rayon's work stealing), but never one beyond it.
+    let result = todo.chunks(pairs_in_flight()).try_for_each(|chunk| {
+        chunk.par_iter().try_for_each(|name| {
+            let pair = dataset.load(name)?;
+            let mut rng = pair_rng(seed, name);
+            let labels = adaptation
+                .label(name, &pair.first, &pair.second, &mut rng)
+                .map_err(|e| Error::msg(format!("pair {name}: {e}")))?;
+            writer
+                .lock()
+                .map_err(|_| Error::msg("label writer poisoned by an earlier failure"))?
+                .append(&labels)?;
+            bar.inc(1);
+            Ok::<(), Error>(())
+        })
     });
     bar.finish_and_clear();
-    result?;
+    drop(writer);
+    output.finish(header, result)?;
     Ok(LabelRunSummary {
         total,
         skipped,

@@ -2,7 +2,8 @@
 //! (`weights.safetensors`), the optimiser moments (`optimizer.safetensors`) and the rest of the
 //! state (`state.json`: step, data position, RNG). A checkpoint is written into a temporary
 //! folder that is renamed into place, so a kill never leaves a half-written one; the newest
-//! `keep` are kept.
+//! `keep` are kept. Folders ending in `.tmp` are unfinished writes or removals of a killed run
+//! and are cleared by the next save.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -82,9 +83,7 @@ pub fn save(
 ) -> Result<PathBuf> {
     let dir = dir_of(run, state.step);
     let tmp = dir.with_extension("tmp");
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
+    remove_unfinished(&run.join("checkpoints"))?;
     std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     store.save(&tmp.join(WEIGHTS))?;
     let mut map = HashMap::new();
@@ -96,15 +95,41 @@ pub fn save(
     candle_core::safetensors::save(&map, &path)
         .map_err(|e| Error::msg(format!("{}: {e}", path.display())))?;
     xpoint_core::io::write_json_atomic(tmp.join(STATE), state)?;
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    // A checkpoint of this step (a resumed run saving its last step again) is moved aside
+    // whole before it is removed, never removed in place.
+    let replaced = dir.with_extension("replaced.tmp");
+    let had = dir.exists();
+    if had {
+        std::fs::rename(&dir, &replaced).map_err(|e| Error::io(&dir, e))?;
     }
     std::fs::rename(&tmp, &dir).map_err(|e| Error::io(&dir, e))?;
+    if had {
+        std::fs::remove_dir_all(&replaced).map_err(|e| Error::io(&replaced, e))?;
+    }
     let all = list(run)?;
     for (_, old) in all.iter().take(all.len().saturating_sub(keep.max(1))) {
-        std::fs::remove_dir_all(old).map_err(|e| Error::io(old, e))?;
+        // Renamed first, so that a kill in the middle of the removal leaves a folder that the
+        // next save clears rather than a complete-looking checkpoint with missing files.
+        let doomed = old.with_extension("tmp");
+        std::fs::rename(old, &doomed).map_err(|e| Error::io(old, e))?;
+        std::fs::remove_dir_all(&doomed).map_err(|e| Error::io(&doomed, e))?;
     }
     Ok(dir)
+}
+
+/// Removes the `*.tmp` folders in `root`: checkpoints that a killed run was writing or
+/// removing.
+fn remove_unfinished(root: &Path) -> Result<()> {
+    if !root.is_dir() {
+        return Ok(());
+    }
+    for e in std::fs::read_dir(root).map_err(|e| Error::io(root, e))? {
+        let p = e.map_err(|e| Error::io(root, e))?.path();
+        if p.extension().is_some_and(|x| x == "tmp") && p.is_dir() {
+            std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Complete checkpoints of a run, oldest first.

@@ -14,6 +14,7 @@ use xpoint_geometry::sample_homography;
 use xpoint_geometry::warp::{valid_mask, warp_perspective, Border, Interpolation, Mask};
 
 use super::augment::photometric;
+use super::upscale::upscale_pair;
 use crate::data::ImagePair;
 use crate::labels::PairLabels;
 
@@ -80,12 +81,16 @@ impl SampleBuilder {
         labels: &PairLabels,
         rng: &mut ChaCha8Rng,
     ) -> Result<Sample> {
+        check_labels(pair, labels)?;
+        let upscaled = match self.cfg.upscale_to {
+            0 => None,
+            n => upscale_pair(pair, labels, n, self.cfg.upscale_mixed_axes)?,
+        };
+        let (pair, labels) = match &upscaled {
+            Some((p, l)) => (p, l),
+            None => (pair, labels),
+        };
         let (iw, ih) = (pair.first.width(), pair.first.height());
-        if (pair.second.width(), pair.second.height()) != (iw, ih) {
-            return Err(Error::SizeMismatch {
-                what: format!("pair {}: the two images differ in size", pair.name),
-            });
-        }
         let (h, w) = self.crop_size();
         // Inclusive top-left range, as Python's `random.randint`.
         let y0 = rng.random_range(0..=ih.saturating_sub(h));
@@ -105,9 +110,13 @@ impl SampleBuilder {
             shift_points(&labels.first, x0, y0, w, h),
             shift_points(&labels.second, x0, y0, w, h),
         ];
-        // random_pairs: each slot independently takes the other spectrum with probability ½.
+        // single_image: both slots take one spectrum, chosen with probability ½; random_pairs:
+        // each slot independently takes the other spectrum with probability ½.
         let mut src = [0usize, 1];
-        if self.cfg.random_pairs {
+        if self.cfg.single_image {
+            let one = usize::from(!rng.random_bool(0.5));
+            src = [one, one];
+        } else if self.cfg.random_pairs {
             if rng.random_bool(0.5) {
                 src[0] = 1;
             }
@@ -117,7 +126,7 @@ impl SampleBuilder {
         }
         let mut images = src.map(|s| crops[s].clone());
         // The reference keeps slot 0's labels on slot 0 whatever image it holds (§9 item 19).
-        let mut points = if self.cfg.labels_stay_in_slot {
+        let mut points = if self.cfg.labels_stay_in_slot && !self.cfg.single_image {
             pts.clone()
         } else {
             src.map(|s| pts[s].clone())
@@ -170,6 +179,41 @@ impl SampleBuilder {
             hom_target,
         })
     }
+}
+
+/// The pair's images agree in size and its labels lie on them: labels that record a size
+/// (ours) must have been made on this size, and every label (the reference's record none) must
+/// be inside the image, so that labels of other images are an error rather than noise.
+fn check_labels(pair: &ImagePair, labels: &PairLabels) -> Result<()> {
+    let (iw, ih) = (pair.first.width(), pair.first.height());
+    if (pair.second.width(), pair.second.height()) != (iw, ih) {
+        return Err(Error::SizeMismatch {
+            what: format!("pair {}: the two images differ in size", pair.name),
+        });
+    }
+    if labels.width > 0 && (labels.width, labels.height) != (iw, ih) {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "pair {}: the images are {iw}x{ih} but its labels were made on {}x{}",
+                pair.name, labels.width, labels.height
+            ),
+        });
+    }
+    let outside = labels
+        .first
+        .iter()
+        .chain(&labels.second)
+        .find(|&&[x, y]| x as usize >= iw || y as usize >= ih);
+    if let Some([x, y]) = outside {
+        return Err(Error::SizeMismatch {
+            what: format!(
+                "pair {}: label (x {x}, y {y}) lies outside its {iw}x{ih} images \
+                 (labels of other images?)",
+                pair.name
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// The `w × h` window at `(x0, y0)`, zero beyond the image.

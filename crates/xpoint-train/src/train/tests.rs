@@ -160,3 +160,100 @@ fn crops_floor_to_the_input_multiple() {
     let unwarped = usize::from(s.homographies[0] != xpoint_core::Homography::identity());
     assert_eq!(s.valid[unwarped].count(), 90 * 50);
 }
+
+#[test]
+fn single_image_puts_one_spectrum_and_its_labels_in_both_slots() {
+    let (p, l) = pair(64, 64);
+    let cfg = TrainConfig {
+        crop: [64, 64],
+        single_image: true,
+        homographic: false,
+        ..Default::default()
+    };
+    let b = SampleBuilder::new(&cfg, 8, false).unwrap();
+    let mut seen = [false; 2];
+    for seed in 0..16 {
+        let s = b
+            .build(&p, &l, &mut ChaCha8Rng::seed_from_u64(seed))
+            .unwrap();
+        assert_eq!(s.is_first[0], s.is_first[1]);
+        let (img, pts) = if s.is_first[0] {
+            (&p.first, &l.first)
+        } else {
+            (&p.second, &l.second)
+        };
+        assert_eq!(s.images[0].data(), img.data());
+        assert_eq!(s.images[1].data(), img.data());
+        let mut want: Vec<(usize, usize)> =
+            pts.iter().map(|&[x, y]| (x as usize, y as usize)).collect();
+        want.sort_by_key(|&(x, y)| (y, x));
+        want.dedup();
+        assert_eq!(points_of(&s.keypoints[0], 64), want);
+        assert_eq!(s.keypoints[0], s.keypoints[1]);
+        seen[usize::from(s.is_first[0])] = true;
+    }
+    assert_eq!(seen, [true, true]);
+    let both = TrainConfig {
+        random_pairs: true,
+        ..cfg
+    };
+    assert!(SampleBuilder::new(&both, 8, false)
+        .unwrap_err()
+        .to_string()
+        .contains("random_pairs"));
+}
+
+#[test]
+fn labels_of_other_images_are_errors_naming_the_pair_and_sizes() {
+    let b = SampleBuilder::new(&TrainConfig::default(), 8, false).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let (p, mut l) = pair(100, 90);
+    l.width = 120;
+    let e = b.build(&p, &l, &mut rng).unwrap_err().to_string();
+    assert!(
+        e.contains("pair p") && e.contains("100x90") && e.contains("120x90"),
+        "{e}"
+    );
+    // The reference's labels record no size: each label must still be inside the image.
+    l.width = 0;
+    l.height = 0;
+    b.build(&p, &l, &mut rng).unwrap();
+    l.second.push([30, 95]);
+    let e = b.build(&p, &l, &mut rng).unwrap_err().to_string();
+    assert!(
+        e.contains("pair p") && e.contains("y 95") && e.contains("100x90"),
+        "{e}"
+    );
+}
+
+#[test]
+fn upscale_to_resizes_short_pairs_before_the_crop() {
+    let (p, l) = pair(40, 30);
+    let cfg = TrainConfig {
+        crop: [64, 64],
+        upscale_to: 64,
+        homographic: false,
+        ..Default::default()
+    };
+    let b = SampleBuilder::new(&cfg, 8, false).unwrap();
+    // 40 × 30 → 86 × 64 (one factor, 64 / 30, rounded up): the crop is all image.
+    let s = b.build(&p, &l, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+    assert_eq!(s.valid[0].count(), 64 * 64);
+    let (big, scaled) = super::upscale::upscale_pair(&p, &l, 64, false)
+        .unwrap()
+        .unwrap();
+    assert_eq!((big.first.width(), big.first.height()), (86, 64));
+    // The crop of the upscaled pair: find its offset from the image content.
+    let x0 = (0..=86 - 64)
+        .find(|&x0| (0..64).all(|x| s.images[0].get(x, 0, 0) == big.first.get(x0 + x, 0, 0)))
+        .unwrap();
+    let mut want: Vec<(usize, usize)> = scaled
+        .first
+        .iter()
+        .filter(|&&[x, _]| (x0..x0 + 64).contains(&(x as usize)))
+        .map(|&[x, y]| (x as usize - x0, y as usize))
+        .collect();
+    want.sort_by_key(|&(x, y)| (y, x));
+    want.dedup();
+    assert_eq!(points_of(&s.keypoints[0], 64), want);
+}

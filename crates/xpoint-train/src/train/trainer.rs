@@ -124,6 +124,19 @@ impl<'a> Trainer<'a> {
         })
     }
 
+    /// The memory check before the first step (see [`super::memory`]): the estimated peak of
+    /// a step of `model` (the config this trainer's model was built from), refused when it
+    /// exceeds `available` bytes; `None` when `train.memory_check` is off.
+    pub fn check_memory(
+        &self,
+        model: &xpoint_model::ModelConfig,
+        available: Option<u64>,
+    ) -> Result<Option<super::MemoryEstimate>> {
+        let parameters = self.vars.iter().map(|v| v.as_tensor().elem_count()).sum();
+        let crop = self.builder.crop_size();
+        super::memory::check_training_memory(model, parameters, &self.cfg, crop, available)
+    }
+
     /// Optimiser steps of the whole run.
     pub fn total_steps(&self) -> usize {
         self.cfg.steps.unwrap_or_else(|| {

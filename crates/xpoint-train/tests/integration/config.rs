@@ -53,3 +53,32 @@ fn bad_keys_are_rejected_with_their_name() {
     assert!(parse("nms_radius: 3\n").contains("nms_radius"));
     assert!(parse("homographies: 3\n").contains("mapping"));
 }
+
+#[test]
+fn the_data_section_and_the_dataset_keys_of_train_parse_and_validate() {
+    // The default `infer` section names a matcher.
+    use xpoint_matchers as _;
+    use xpoint_train::ExperimentConfig;
+    let cfg = ExperimentConfig::from_yaml_str(
+        "data: { raw_thermal: true }\ntrain: { single_image: true, upscale_to: 256 }\n",
+        "x.yaml",
+    )
+    .unwrap();
+    assert!(cfg.data.unwrap().raw_thermal);
+    let t = cfg.train.unwrap();
+    assert!(t.single_image && !t.upscale_mixed_axes && t.upscale_to == 256);
+    let e = ExperimentConfig::from_yaml_str("data: { raw_termal: true }\n", "x.yaml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("x.yaml") && e.contains("raw_termal"), "{e}");
+    let e = ExperimentConfig::from_yaml_str(
+        "train: { single_image: true, random_pairs: true }\n",
+        "x.yaml",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("random_pairs") && e.contains("single_image"),
+        "{e}"
+    );
+}

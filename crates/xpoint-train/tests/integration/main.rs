@@ -6,3 +6,4 @@ mod config;
 mod data;
 mod label_run;
 mod ordering;
+mod reference_hdf5;

@@ -94,7 +94,8 @@ fn example_path(dir: &Path, name: &str, what: &str) -> PathBuf {
 }
 
 /// The matches side by side and, with an estimate, the checkerboard of the second image and
-/// the first warped onto it.
+/// the first warped onto it. The matches picture is written last: a rerun takes its presence
+/// to mean the pair's pictures are complete, so a run killed between the two still redraws.
 fn draw_example(
     first: &Image,
     second: &Image,
@@ -102,6 +103,18 @@ fn draw_example(
     reg: &Registration,
     dir: &Path,
 ) -> Result<()> {
+    let board = example_path(dir, name, "checkerboard");
+    match reg.homography() {
+        Some(h) => {
+            let (w, hgt) = (second.width(), second.height());
+            let warped = viz::warp_into(first, h, w, hgt)?;
+            viz::checkerboard(second, &warped, 32)?.save_png(board)?;
+        }
+        None => {
+            // A board from an earlier run would contradict this one.
+            let _ = std::fs::remove_file(board);
+        }
+    }
     viz::draw_matches(
         first,
         second,
@@ -110,18 +123,5 @@ fn draw_example(
         &reg.matches,
         &reg.estimate.inliers,
     )?
-    .save_png(example_path(dir, name, "matches"))?;
-    let board = example_path(dir, name, "checkerboard");
-    match reg.homography() {
-        Some(h) => {
-            let (w, hgt) = (second.width(), second.height());
-            let warped = viz::warp_into(first, h, w, hgt)?;
-            viz::checkerboard(second, &warped, 32)?.save_png(board)
-        }
-        None => {
-            // A board from an earlier run would contradict this one.
-            let _ = std::fs::remove_file(board);
-            Ok(())
-        }
-    }
+    .save_png(example_path(dir, name, "matches"))
 }

@@ -5,6 +5,10 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+#[cfg(unix)]
+pub mod kill;
+pub mod pairs;
+
 /// Runs `xpoint` with `args`.
 pub fn xpoint(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_xpoint"))

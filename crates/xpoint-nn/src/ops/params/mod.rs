@@ -369,14 +369,11 @@ impl ParamStore {
             }
             map
         };
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(format!(".tmp-{}", std::process::id()));
-        let tmp = std::path::PathBuf::from(tmp);
-        candle_core::safetensors::save(&map, &tmp)
-            .map_err(|e| Error::msg(format!("{}: {e}", path.display())))?;
-        std::fs::rename(&tmp, path).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            Error::io(path, e)
+        // The shared atomic writer: a name unique per write, synced, and cleaned up after a
+        // killed save by the next save of the same file.
+        xpoint_core::io::write_atomic_to_path(path, |tmp| {
+            candle_core::safetensors::save(&map, tmp)
+                .map_err(|e| Error::msg(format!("{}: {e}", path.display())))
         })
     }
 }

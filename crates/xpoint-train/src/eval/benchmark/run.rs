@@ -216,6 +216,10 @@ pub struct LoadedPair<'a> {
 /// Registers and scores every pair of `bench`. With a cache, pairs already in it are not
 /// registered again and each new row is appended as it finishes. `on_pair` sees every pair
 /// registered in this run, for example to draw it.
+///
+/// Memory: one pair in flight (its two images and the pipeline's working set on them),
+/// dropped before the next is loaded; across pairs only the ground truths and one small
+/// [`BenchmarkRow`] each are kept.
 pub fn evaluate_benchmark(
     pipeline: &Pipeline,
     bench: &Benchmark,

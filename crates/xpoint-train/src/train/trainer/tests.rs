@@ -286,8 +286,14 @@ fn the_loss_decreases_on_a_tiny_roadscene_set() {
     let data = FolderPairs::open(root.join("data/roadscene/train"), None).unwrap();
     let names: Vec<String> = data.names()[..4].to_vec();
     let sub = Subset::new(&data, names.clone()).unwrap();
-    let first = data.load(&names[0]).unwrap().first;
-    let labels = synthetic_labels(&names, first.width(), first.height());
+    // Each pair's labels on its own size (RoadScene's images differ in size).
+    let pairs = names.iter().map(|n| {
+        let img = data.load(n).unwrap().first;
+        let one = synthetic_labels(std::slice::from_ref(n), img.width(), img.height());
+        one.get(n).unwrap().clone()
+    });
+    let header = LabelHeader::new(["a".into(), "b".into()], serde_json::Value::Null);
+    let labels = LabelSet::from_pairs(header, pairs).unwrap();
     let m = model(5);
     let cfg = TrainConfig {
         checkpoint_every: 100,
