@@ -56,35 +56,8 @@ fn steps_logged(run: &Path) -> Vec<u64> {
 
 /// Four roadscene pairs with synthetic labels and the tiny config in `dir`.
 fn setup(shared: &Path, dir: &Path) {
-    let src = shared.join("data/roadscene/train");
-    let mut names: Vec<String> = std::fs::read_dir(src.join("vis"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    names.truncate(4);
-    let mut lines = vec![
-        r#"{"format":"xpoint-labels","version":1,"modalities":["vis","ir"],"config":null}"#
-            .to_string(),
-    ];
-    for m in ["vis", "ir"] {
-        std::fs::create_dir_all(dir.join("data").join(m)).unwrap();
-        for n in &names {
-            std::fs::copy(src.join(m).join(n), dir.join("data").join(m).join(n)).unwrap();
-        }
-    }
-    for (k, n) in names.iter().enumerate() {
-        let img = image::open(src.join("vis").join(n)).unwrap();
-        let (w, h) = (img.width(), img.height());
-        let pts: Vec<[u32; 2]> = (0..80u32)
-            .map(|i| [(i * 37 + k as u32 * 5) % w, (i * 53 + k as u32 * 3) % h])
-            .collect();
-        let p = serde_json::to_string(&pts).unwrap();
-        lines.push(format!(
-            r#"{{"name":"{n}","width":{w},"height":{h},"shared":true,"first":{p},"second":{p}}}"#
-        ));
-    }
-    std::fs::write(dir.join("labels.jsonl"), lines.join("\n") + "\n").unwrap();
+    let names = crate::common::pairs::copy_pairs(shared, dir, 4);
+    crate::common::pairs::synthetic_labels(dir, &names);
     std::fs::write(dir.join("config.yaml"), CONFIG).unwrap();
 }
 
