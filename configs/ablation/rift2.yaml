@@ -5,3 +5,5 @@ infer:
   detector: { type: rift2, python_compat: true }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 2.0, plausible: null }
+# Measured as the reference benchmark measures (spec §7.5; docs/evaluation.md).
+eval: { protocol: reference }

@@ -13,3 +13,5 @@ infer:
   detector: { type: learned, detection_threshold: 0.015, nms_size: 8 }
   matcher: { type: mnn, metric: l2, cross_check: true }
   rejector: { type: magsac, threshold: 2.0, plausible: null }
+# Measured as the reference benchmark measures (spec §7.5; docs/evaluation.md).
+eval: { protocol: reference }

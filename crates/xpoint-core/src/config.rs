@@ -173,7 +173,37 @@ pub fn parse_document<T: DeserializeOwned>(
     serde_path_to_error::deserialize::<_, T>(merged).map_err(|e| {
         let key = e.path().to_string();
         let key = if key == "." { String::new() } else { key };
-        cfg_err(key, e.inner().to_string())
+        let reason = e.inner().to_string();
+        let reason = match extraction_hint(&reason) {
+            Some(hint) => format!("{reason}; {hint}"),
+            None => reason,
+        };
+        cfg_err(key, reason)
+    })
+}
+
+/// Keys of the learned detector's keypoint extraction (fidelity §7.1).
+const EXTRACTION_KEYS: [&str; 6] = [
+    "threshold",
+    "detection_threshold",
+    "nms",
+    "nms_size",
+    "nms_iou",
+    "top_k",
+];
+
+/// Why a keypoint-extraction key is refused where it was written: the reference's prediction
+/// settings (threshold, NMS) belong to the learned detector, and a classical detector's
+/// keypoints are final, except in the reference evaluation protocol.
+fn extraction_hint(reason: &str) -> Option<String> {
+    let field = reason.strip_prefix("unknown field `")?.split('`').next()?;
+    EXTRACTION_KEYS.contains(&field).then(|| {
+        format!(
+            "`{field}` is a setting of the learned detector (`infer.detector: {{ type: learned, \
+             detection_threshold: 0.015, nms_size: 8 }}`); a classical detector's keypoints are \
+             not thresholded or suppressed, except under `eval.protocol: reference`, which \
+             takes `eval.detection_threshold` and `eval.nms_size`"
+        )
     })
 }
 

@@ -28,7 +28,7 @@ pub use image::Image;
 pub use pipeline::{Pipeline, Registration, Timings};
 pub use registry::{BuildContext, ComponentInfo, ComponentKind};
 pub use traits::{Acceptance, Detector, Estimate, Matcher, Rejector};
-pub use types::{Descriptors, Features, Keypoint, Match, Matches, Point};
+pub use types::{Descriptors, Features, Keypoint, Match, Matches, Point, Spectrum};
 
 #[doc(hidden)]
 pub use inventory;

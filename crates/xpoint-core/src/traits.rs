@@ -3,7 +3,7 @@
 //! [`crate::registry`], whose config traits build these. The network slots' traits (encoder and
 //! heads) live in `xpoint-nn`, since they speak in tensors.
 
-use crate::{Features, Homography, Image, Keypoint, Matches, Point, Result};
+use crate::{Features, Homography, Image, Keypoint, Matches, Point, Result, Spectrum};
 
 /// A classical keypoint detector (SURF, RIFT2, …): pseudo-label source and a pipeline on its own.
 pub trait Detector: Send + Sync + std::fmt::Debug {
@@ -30,11 +30,54 @@ pub trait Detector: Send + Sync + std::fmt::Debug {
         Ok(None)
     }
 
-    /// Detects keypoints in two images (a registration's pair); the default runs both
-    /// detections at the same time. A detector may order the work differently, with the same
-    /// results as two [`detect`](Self::detect) calls.
+    /// For a detector with a [`probability_map`](Self::probability_map): one `Features` per map
+    /// that `derive` makes from it (keypoints by this detector's own threshold and NMS, with
+    /// descriptors sampled as [`detect`](Self::detect) samples them), all from one inference.
+    /// The reference's evaluation extracts from the map multiplied by a valid mask (fidelity
+    /// §7.1). Maps must keep the image's size. The default has no map and returns `None`.
+    fn detect_from_maps(
+        &self,
+        _image: &Image,
+        _derive: &dyn Fn(&ProbMap) -> Vec<ProbMap>,
+    ) -> Result<Option<Vec<Features>>> {
+        Ok(None)
+    }
+
+    /// The detection map this classical detector hands the reference's pipeline (label export,
+    /// and the reference evaluation protocol), for a detector that shapes it itself, such as
+    /// SURF's `prob_smoothing` (a Gaussian over the keypoint pixels, fidelity §3.1 step 4).
+    /// The default has none: callers draw the binary map of [`keypoints`](Self::keypoints).
+    fn detection_map(&self, _image: &Image) -> Result<Option<ProbMap>> {
+        Ok(None)
+    }
+
+    /// This detector bound to images of `spectrum`, for a detector that treats the spectra
+    /// apart (a learned network with an encoder per spectrum, `model.multispectral`); every
+    /// method of the returned detector then takes its images as that spectrum. The default,
+    /// `None`, means this detector treats every image alike.
+    fn for_spectrum(&self, _spectrum: Spectrum) -> Option<Box<dyn Detector>> {
+        None
+    }
+
+    /// Detects keypoints in two images (a registration's pair: the first optical, the second
+    /// thermal); the default runs both detections at the same time, each through
+    /// [`for_spectrum`](Self::for_spectrum) where the detector has one. A detector may order
+    /// the work differently, with the same results as those two detections.
     fn detect_pair(&self, first: &Image, second: &Image) -> Result<(Features, Features)> {
-        let (a, b) = rayon::join(|| self.detect(first), || self.detect(second));
+        let optical = self.for_spectrum(Spectrum::Optical);
+        let thermal = self.for_spectrum(Spectrum::Thermal);
+        let (a, b) = rayon::join(
+            || {
+                optical
+                    .as_deref()
+                    .map_or_else(|| self.detect(first), |d| d.detect(first))
+            },
+            || {
+                thermal
+                    .as_deref()
+                    .map_or_else(|| self.detect(second), |d| d.detect(second))
+            },
+        );
         Ok((a?, b?))
     }
 }

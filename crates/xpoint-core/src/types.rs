@@ -238,3 +238,26 @@ impl Matches {
         Ok((pa, pb))
     }
 }
+
+/// The spectrum an image was taken in. A pair's first image is optical and its second thermal
+/// (the dataset layout's first and second modality, `register A B`'s `A` and `B`); a network
+/// with an encoder per spectrum (`model.multispectral`) routes each image by it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Spectrum {
+    /// Visible light (the first image of a pair).
+    Optical,
+    /// Thermal infrared (the second image of a pair).
+    Thermal,
+}
+
+impl Spectrum {
+    /// The spectrum of a pair's slot: 0 optical, anything else thermal.
+    pub fn of_slot(slot: usize) -> Self {
+        if slot == 0 {
+            Spectrum::Optical
+        } else {
+            Spectrum::Thermal
+        }
+    }
+}

@@ -5,6 +5,10 @@
 //! `s·dy + dx` for the pixel at offset (dy, dx) of its cell, then the dustbin) → probabilities
 //! `B×H×W` (softmax over the classes, dustbin dropped, depth-to-space). Labels and valid masks
 //! are `B×H×W` with `H = s·Hc`.
+//!
+//! The loss: targets per cell (`assignment`), a per-cell loss (`loss`, see
+//! [`crate::detector_loss`]), cells valid only where all their pixels are, then per image the
+//! sum over valid cells divided by their number (at least 1), and the mean over the batch.
 
 use std::path::PathBuf;
 
@@ -18,6 +22,7 @@ use xpoint_nn::traits::InterestPointHead;
 use xpoint_nn::{depth_to_space, space_to_depth, Mode, ParamStore, Scope};
 
 use crate::conv_head::{ConvHead, ConvHeadLayout};
+use crate::detector_loss::{per_cell, validate_focal, DetectorLoss, DetectorLossSettings};
 
 /// How a cell with several keypoints becomes a target (fidelity §5.1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -48,6 +53,14 @@ pub struct Cell65HeadConfig {
     pub dustbin_weight: f64,
     /// Target construction for cells with several keypoints.
     pub assignment: Assignment,
+    /// The per-cell loss: `cross_entropy` (every shipped training config), `focal` or
+    /// `cross_entropy_focal_blended`. The reference's loss module defaults to its focal loss
+    /// with an assignment it cannot run; the shipped configs' cross-entropy is ours.
+    pub loss: DetectorLoss,
+    /// α of the focal loss, in (0, 1] (0.25).
+    pub focal_alpha: f64,
+    /// γ of the focal loss, >= 0 (2).
+    pub focal_gamma: f64,
     /// A safetensors checkpoint with the reference's names (`detector_head_convolutions.*`).
     pub weights: Option<PathBuf>,
 }
@@ -62,6 +75,9 @@ impl Default for Cell65HeadConfig {
             final_batch_norm: true,
             dustbin_weight: 0.025,
             assignment: Assignment::Soft,
+            loss: DetectorLoss::CrossEntropy,
+            focal_alpha: 0.25,
+            focal_gamma: 2.0,
             weights: None,
         }
     }
@@ -69,8 +85,8 @@ impl Default for Cell65HeadConfig {
 
 xpoint_core::component! {
     name: "cell65",
-    summary: "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard cross-entropy (fidelity §4.5, §5.1)",
-    example: "type: cell65\ndustbin_weight: 0.025\nassignment: soft\n",
+    summary: "SuperPoint interest-point head: 64 cell classes + dustbin, soft/hard targets, cross-entropy or focal loss (fidelity §4.5, §5.1)",
+    example: "type: cell65\ndustbin_weight: 0.025\nassignment: soft\nloss: cross_entropy\n",
     impl InterestPointHeadConfig for Cell65HeadConfig {
         fn validate(&self, _ctx: &BuildContext) -> Result<()> {
             if self.hidden == 0 {
@@ -83,7 +99,7 @@ xpoint_core::component! {
                     "must be finite and >= 0",
                 ));
             }
-            Ok(())
+            validate_focal(self.focal_alpha, self.focal_gamma)
         }
 
         fn build(&self, ctx: &BuildContext) -> Result<Box<dyn InterestPointHead>> {
@@ -105,7 +121,7 @@ xpoint_core::component! {
 pub struct Cell65Head {
     layers: ConvHead,
     cell: usize,
-    dustbin_weight: f64,
+    loss: DetectorLossSettings,
     assignment: Assignment,
     store: ParamStore,
 }
@@ -132,7 +148,12 @@ impl Cell65Head {
         Ok(Cell65Head {
             layers: ConvHead::new(scope, layout)?,
             cell,
-            dustbin_weight: cfg.dustbin_weight,
+            loss: DetectorLossSettings {
+                kind: cfg.loss,
+                dustbin_weight: cfg.dustbin_weight,
+                alpha: cfg.focal_alpha,
+                gamma: cfg.focal_gamma,
+            },
             assignment: cfg.assignment,
             store,
         })
@@ -223,13 +244,9 @@ impl InterestPointHead for Cell65Head {
             }
             Assignment::Hard => self.hard_targets(&labels, mode)?,
         };
-        let mut w = vec![1f32; k + 1];
-        w[k] = self.dustbin_weight as f32;
-        let w = Tensor::from_vec(w, (1, k + 1, 1, 1), logits.device())?;
-        let ce = (target.broadcast_mul(&w)? * log_softmax_dim1(&logits.to_dtype(DType::F32)?)?)?
-            .sum(1)?
-            .neg()?;
-        let per_image = (ce * &valid)?.sum((1, 2))?;
+        let logp = log_softmax_dim1(&logits.to_dtype(DType::F32)?)?;
+        let cells = per_cell(&self.loss, &logp, &target, &valid)?;
+        let per_image = (cells * &valid)?.sum((1, 2))?;
         let count = valid.sum((1, 2))?.maximum(1.0)?;
         Ok((per_image / count)?
             .sum_all()?

@@ -5,11 +5,13 @@
 mod conv_head;
 mod dense_hinge;
 pub mod descriptor;
+pub mod detector_loss;
 pub mod extract;
 pub mod homography;
 pub mod interest_point;
 
 pub use descriptor::{DenseDescriptorHead, DenseDescriptorHeadConfig};
+pub use detector_loss::DetectorLoss;
 pub use extract::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
 pub use homography::{CostVolumeHead, CostVolumeHeadConfig};
 pub use interest_point::{Assignment, Cell65Head, Cell65HeadConfig};

@@ -12,8 +12,15 @@ use xpoint_nn::{
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
-    /// The shared backbone.
+    /// The backbone: one shared by both spectra, or with `multispectral` the config of each
+    /// spectrum's own.
     pub encoder: Box<dyn EncoderConfig>,
+    /// One encoder per spectrum (`encoder_optical.*`, `encoder_thermal.*`), built from
+    /// `encoder` with parameters of their own, the heads shared. The reference module's
+    /// default is true; the shipped experiment, and this default, one shared encoder
+    /// (fidelity §4.1).
+    #[serde(default)]
+    pub multispectral: bool,
     /// The heads on top of it.
     pub heads: HeadsConfig,
     /// Let the homography loss train the encoder (the paper's stated intent). The reference

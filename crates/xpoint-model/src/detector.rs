@@ -3,6 +3,11 @@
 //! its dense map. It is a [`Detector`] like the classical ones, so matching, outlier
 //! rejection, `register` and evaluation need nothing else.
 //!
+//! A multispectral model's detector runs one image through the encoder of the spectrum it is
+//! bound to (optical unless bound otherwise by [`Detector::for_spectrum`]), so that a pair's
+//! [`Detector::detect_pair`] sends the first image through the optical encoder and the second
+//! through the thermal one.
+//!
 //! Shapes: image `H×W` → padded input `1×C×H'×W'` (`H'`, `W'` the next multiples of the
 //! encoder's input multiple, reflection padded at the bottom and right) → probabilities
 //! `H'×W'` cut back to `H×W` → keypoints `N` and descriptors `N×D`.
@@ -15,7 +20,7 @@ use candle_core::{Device, Tensor};
 use super::{extract_keypoints, sample_descriptors, ExtractConfig, ModelConfig, XPointModel};
 use xpoint_core::registry::BuildContext;
 use xpoint_core::traits::{Detector, ProbMap};
-use xpoint_core::{Descriptors, Error, Features, Image, Result};
+use xpoint_core::{Descriptors, Error, Features, Image, Result, Spectrum};
 use xpoint_nn::{reflection_pad2d, Mode};
 
 /// Keypoints and descriptors from the network (see the module docs).
@@ -23,12 +28,31 @@ use xpoint_nn::{reflection_pad2d, Mode};
 pub struct LearnedDetector {
     model: Arc<XPointModel>,
     extract: ExtractConfig,
+    /// The encoder images go through in a multispectral model.
+    spectrum: Spectrum,
 }
 
 impl LearnedDetector {
-    /// Wraps a model (with its weights loaded) and the extraction settings.
+    /// Wraps a model (with its weights loaded) and the extraction settings; images are taken
+    /// as optical.
     pub fn new(model: Arc<XPointModel>, extract: ExtractConfig) -> Self {
-        LearnedDetector { model, extract }
+        LearnedDetector {
+            model,
+            extract,
+            spectrum: Spectrum::Optical,
+        }
+    }
+
+    /// This detector taking its images as `spectrum` (which matters only to a multispectral
+    /// model).
+    pub fn with_spectrum(mut self, spectrum: Spectrum) -> Self {
+        self.spectrum = spectrum;
+        self
+    }
+
+    /// The spectrum this detector takes its images as.
+    pub fn spectrum(&self) -> Spectrum {
+        self.spectrum
     }
 
     /// Builds the network of `model`, loads `weights` into it, and extracts keypoints with
@@ -70,7 +94,7 @@ impl LearnedDetector {
         } else {
             x
         };
-        let out = self.model.forward_t(&x, Mode::Eval)?;
+        let out = self.model.forward_as(&x, &[self.spectrum], Mode::Eval)?;
         let prob = self.model.probabilities(&out.logits)?.squeeze(0)?;
         Ok((prob, out.descriptors.squeeze(0)?, hp, wp))
     }
@@ -87,6 +111,12 @@ fn check_finite(image: &Image) -> Result<()> {
 }
 
 impl Detector for LearnedDetector {
+    fn for_spectrum(&self, spectrum: Spectrum) -> Option<Box<dyn Detector>> {
+        self.model
+            .is_multispectral()
+            .then(|| Box::new(self.clone().with_spectrum(spectrum)) as Box<dyn Detector>)
+    }
+
     fn probability_map(&self, image: &Image) -> Result<Option<ProbMap>> {
         check_finite(image)?;
         let (w, h) = (image.width(), image.height());
@@ -104,8 +134,48 @@ impl Detector for LearnedDetector {
         let (w, h) = (image.width(), image.height());
         let (prob, desc, hp, wp) = self.infer(image)?;
         let prob = prob.narrow(0, 0, h)?.narrow(1, 0, w)?;
-        let keypoints = extract_keypoints(&prob, &self.extract)?;
-        let d = sample_descriptors(&desc, &keypoints, hp, wp)?;
+        self.features(&prob, &desc, hp, wp)
+    }
+
+    fn detect_from_maps(
+        &self,
+        image: &Image,
+        derive: &dyn Fn(&ProbMap) -> Vec<ProbMap>,
+    ) -> Result<Option<Vec<Features>>> {
+        check_finite(image)?;
+        let (w, h) = (image.width(), image.height());
+        let (prob, desc, hp, wp) = self.infer(image)?;
+        let prob = prob.narrow(0, 0, h)?.narrow(1, 0, w)?;
+        let map = ProbMap {
+            width: w,
+            height: h,
+            data: prob.flatten_all()?.to_vec1::<f32>()?,
+        };
+        derive(&map)
+            .into_iter()
+            .map(|m| {
+                if (m.width, m.height) != (w, h) || m.data.len() != w * h {
+                    return Err(Error::SizeMismatch {
+                        what: format!(
+                            "derived probability map {}x{} for a {w}x{h} image",
+                            m.width, m.height
+                        ),
+                    });
+                }
+                let p = Tensor::from_vec(m.data, (h, w), prob.device())?;
+                self.features(&p, &desc, hp, wp)
+            })
+            .collect::<Result<Vec<_>>>()
+            .map(Some)
+    }
+}
+
+impl LearnedDetector {
+    /// Keypoints of `prob` (`H×W`) by this detector's extraction, with their descriptors from
+    /// `desc` of the padded `hp × wp` input.
+    fn features(&self, prob: &Tensor, desc: &Tensor, hp: usize, wp: usize) -> Result<Features> {
+        let keypoints = extract_keypoints(prob, &self.extract)?;
+        let d = sample_descriptors(desc, &keypoints, hp, wp)?;
         let dim = d.dim(1)?;
         let data = d.flatten_all()?.to_vec1::<f32>()?;
         Features::new(keypoints, Some(Descriptors::new(dim, data)?))

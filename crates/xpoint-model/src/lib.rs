@@ -1,13 +1,16 @@
-//! xpoint-model: the XPoint network assembled from config (XPoint, arXiv 2411.07430, fidelity §4.1): one encoder,
-//! the interest-point and descriptor heads, and the optional homography head, all in one
-//! [`ParamStore`] under the reference's PyTorch names, so that its checkpoints load directly.
+//! xpoint-model: the XPoint network assembled from config (XPoint, arXiv 2411.07430, fidelity §4.1): one encoder
+//! (or one per spectrum, `model.multispectral`), the interest-point and descriptor heads, and
+//! the optional homography head, all in one [`ParamStore`] under the reference's PyTorch
+//! names, so that its checkpoints load directly.
 //!
-//! Shapes: images `B×C×H×W` (`H`, `W` multiples of [`Encoder::input_multiple`]) → features
-//! `B×F×H/s×W/s` → logits `B×(s²+1)×H/s×W/s` and descriptors `B×D×H/s×W/s`; the homography
-//! head maps a pair of feature maps to `B×8` corner displacements.
+//! Shapes: images `B×C×H×W` (`H`, `W` multiples of [`Encoder::input_multiple`]), each of one
+//! [`Spectrum`] → features `B×F×H/s×W/s` → logits `B×(s²+1)×H/s×W/s` and descriptors
+//! `B×D×H/s×W/s`; the homography head maps a pair of feature maps to `B×8` corner
+//! displacements.
 
 pub mod config;
 mod detector;
+mod encoders;
 mod learned;
 
 use std::path::Path;
@@ -16,11 +19,13 @@ use candle_core::Tensor;
 
 pub use config::{HeadsConfig, ModelConfig};
 pub use detector::LearnedDetector;
+pub use encoders::{OPTICAL_PREFIX, SHARED_PREFIX, THERMAL_PREFIX};
 pub use learned::{LearnedDetectorConfig, ModelSection};
 pub use xpoint_heads::extract::{box_nms, extract_keypoints, sample_descriptors, ExtractConfig};
 
+use encoders::Encoders;
 use xpoint_core::registry::BuildContext;
-use xpoint_core::{Error, Result};
+use xpoint_core::{Error, Result, Spectrum};
 use xpoint_nn::checkpoint::{import_into, read_checkpoint, ImportReport, KeyRule, KeyTable};
 use xpoint_nn::traits::{DescriptorHead, Encoder, HomographyHead, InterestPointHead};
 use xpoint_nn::{Mode, NetContext, ParamStore};
@@ -28,7 +33,6 @@ use xpoint_nn::{Mode, NetContext, ParamStore};
 // The sub-passes of a model's pass, each with randomness of its own (see `Mode::derive`).
 const STREAM_FIRST: u64 = 1;
 const STREAM_SECOND: u64 = 2;
-const STREAM_ENCODER: u64 = 3;
 const STREAM_INTEREST_POINT: u64 = 4;
 const STREAM_DESCRIPTOR: u64 = 5;
 const STREAM_HOMOGRAPHY: u64 = 6;
@@ -82,7 +86,7 @@ pub struct PairOutputs {
 #[derive(Debug)]
 pub struct XPointModel {
     store: ParamStore,
-    encoder: Box<dyn Encoder>,
+    encoders: Encoders,
     interest_point: Box<dyn InterestPointHead>,
     descriptor: Box<dyn DescriptorHead>,
     homography: Option<Box<dyn HomographyHead>>,
@@ -90,15 +94,15 @@ pub struct XPointModel {
 }
 
 impl XPointModel {
-    /// Builds the encoder, then the heads on its channels and stride, into one store (that of
-    /// `ctx.params()` when given, else a new one seeded from `ctx.seed`).
+    /// Builds the encoder(s), then the heads on their channels and stride, into one store
+    /// (that of `ctx.params()` when given, else a new one seeded from `ctx.seed`).
     pub fn build(cfg: &ModelConfig, ctx: &BuildContext) -> Result<Self> {
         let store = ctx.params().unwrap_or_else(|| ParamStore::new(ctx.seed));
         let mut ctx = ctx.clone();
         ctx.set_params(store.clone());
-        let encoder = cfg.encoder.checked_build(&ctx)?;
-        ctx.encoder_channels = Some(encoder.out_channels());
-        ctx.encoder_stride = Some(encoder.stride());
+        let encoders = Encoders::build(cfg, &ctx, &store)?;
+        ctx.encoder_channels = Some(encoders.first().out_channels());
+        ctx.encoder_stride = Some(encoders.first().stride());
         let interest_point = cfg.heads.interest_point.checked_build(&ctx)?;
         let descriptor = cfg.heads.descriptor.checked_build(&ctx)?;
         let homography = match &cfg.heads.homography {
@@ -107,7 +111,7 @@ impl XPointModel {
         };
         Ok(XPointModel {
             store,
-            encoder,
+            encoders,
             interest_point,
             descriptor,
             homography,
@@ -120,9 +124,29 @@ impl XPointModel {
         &self.store
     }
 
-    /// The encoder.
+    /// The encoder: the shared one, or a multispectral model's optical one (both are built
+    /// from one config, so their sizes agree).
     pub fn encoder(&self) -> &dyn Encoder {
-        self.encoder.as_ref()
+        self.encoders.first()
+    }
+
+    /// The encoder that images of `spectrum` go through.
+    pub fn encoder_for(&self, spectrum: Spectrum) -> &dyn Encoder {
+        self.encoders.get(spectrum)
+    }
+
+    /// Whether each spectrum has an encoder of its own (`model.multispectral`).
+    pub fn is_multispectral(&self) -> bool {
+        matches!(self.encoders, Encoders::PerSpectrum { .. })
+    }
+
+    /// Whether the store entry `name` belongs to an encoder (`encoder.*`, or
+    /// `encoder_optical.*` and `encoder_thermal.*`).
+    pub fn is_encoder_variable(&self, name: &str) -> bool {
+        self.encoders.prefixes().iter().any(|p| {
+            name.strip_prefix(p)
+                .is_some_and(|rest| rest.starts_with('.'))
+        })
     }
 
     /// The interest-point head (its loss included).
@@ -146,15 +170,7 @@ impl XPointModel {
         let ckpt = read_checkpoint(path)?;
         let report = import_into(&self.store, &ckpt, &KeyTable::preset("xpoint")?)?;
         if !report.missing.is_empty() {
-            return Err(Error::Checkpoint {
-                path: path.to_path_buf(),
-                key: report.missing[0].clone(),
-                reason: format!(
-                    "the model needs {} tensor(s) the checkpoint lacks ({})",
-                    report.missing.len(),
-                    report.missing.join(", ")
-                ),
-            });
+            return Err(incomplete(path, &report, self.is_multispectral()));
         }
         Ok(report)
     }
@@ -164,15 +180,29 @@ impl XPointModel {
         self.store.save(path)
     }
 
-    /// One spectrum's batch; `mode` selects batch statistics and drop path and gives their
-    /// randomness (the encoder and each head draw from their own streams). Gray (1-channel)
-    /// batches are repeated to the encoder's channels, as the reference feeds its RGB
-    /// encoders.
+    /// A batch through the shared encoder (a multispectral model needs each image's spectrum:
+    /// [`forward_as`](Self::forward_as)); `mode` selects batch statistics and drop path and
+    /// gives their randomness (the encoder and each head draw from their own streams).
     pub fn forward_t(&self, images: &Tensor, mode: Mode) -> Result<Outputs> {
+        if self.is_multispectral() {
+            return Err(Error::msg(
+                "a multispectral model needs the spectrum of each image (forward_as)",
+            ));
+        }
+        let b = images.dims().first().copied().unwrap_or(0);
+        self.forward_as(images, &vec![Spectrum::Optical; b], mode)
+    }
+
+    /// A batch whose image `i` is of `spectra[i]`, which picks its encoder in a multispectral
+    /// model (a mixed batch is split by spectrum for the encoders, and the heads see it
+    /// whole, as in the reference); a shared encoder takes every image alike. Gray
+    /// (1-channel) batches are repeated to the encoder's channels, as the reference feeds its
+    /// RGB encoders.
+    pub fn forward_as(&self, images: &Tensor, spectra: &[Spectrum], mode: Mode) -> Result<Outputs> {
         let (_, c, h, w) = images.dims4().map_err(|_| Error::SizeMismatch {
             what: format!("model input: expected B×C×H×W, got {:?}", images.dims()),
         })?;
-        let want = self.encoder.in_channels();
+        let want = self.encoder().in_channels();
         let repeated;
         let images = if c == 1 && want > 1 {
             repeated = images.repeat((1, want, 1, 1))?;
@@ -181,20 +211,18 @@ impl XPointModel {
             images
         };
         let c = images.dim(1)?;
-        let m = self.encoder.input_multiple();
+        let m = self.encoder().input_multiple();
         if c != want || h % m != 0 || w % m != 0 || h == 0 || w == 0 {
             return Err(Error::SizeMismatch {
                 what: format!(
                     "model input {:?}: the encoder needs {} channel(s) and a non-empty size \
                      that is a multiple of {m}",
                     images.dims(),
-                    self.encoder.in_channels()
+                    self.encoder().in_channels()
                 ),
             });
         }
-        let features = self
-            .encoder
-            .forward_t(images, mode.derive(STREAM_ENCODER))?;
+        let features = self.encoders.forward(images, spectra, mode)?;
         let logits = self
             .interest_point
             .forward_t(&features, mode.derive(STREAM_INTEREST_POINT))?;
@@ -208,11 +236,27 @@ impl XPointModel {
         })
     }
 
-    /// A batch of pairs. Each spectrum goes through the network on its own, so that batch-norm
-    /// statistics (and their running averages) are per spectrum, as in the reference (fidelity §9
-    /// item 26); the homography head sees both feature maps, detached unless
-    /// `hom_head_grad_to_encoder` is set (fidelity §9 item 2).
+    /// A batch of pairs, the first images optical and the second thermal. Each slot goes
+    /// through the network on its own, so that batch-norm statistics (and their running
+    /// averages) are per spectrum, as in the reference (fidelity §9 item 26); the homography
+    /// head sees both feature maps, detached unless `hom_head_grad_to_encoder` is set
+    /// (fidelity §9 item 2).
     pub fn forward_pair(&self, first: &Tensor, second: &Tensor, mode: Mode) -> Result<PairOutputs> {
+        let b = first.dims().first().copied().unwrap_or(0);
+        let (optical, thermal) = (vec![Spectrum::Optical; b], vec![Spectrum::Thermal; b]);
+        self.forward_pair_as(first, second, [&optical, &thermal], mode)
+    }
+
+    /// [`forward_pair`](Self::forward_pair) with the spectrum of each image of each slot
+    /// given (training with `random_pairs`, where either slot may hold either spectrum); see
+    /// [`forward_as`](Self::forward_as).
+    pub fn forward_pair_as(
+        &self,
+        first: &Tensor,
+        second: &Tensor,
+        spectra: [&[Spectrum]; 2],
+        mode: Mode,
+    ) -> Result<PairOutputs> {
         if first.dims() != second.dims() {
             return Err(Error::SizeMismatch {
                 what: format!(
@@ -222,8 +266,8 @@ impl XPointModel {
                 ),
             });
         }
-        let a = self.forward_t(first, mode.derive(STREAM_FIRST))?;
-        let b = self.forward_t(second, mode.derive(STREAM_SECOND))?;
+        let a = self.forward_as(first, spectra[0], mode.derive(STREAM_FIRST))?;
+        let b = self.forward_as(second, spectra[1], mode.derive(STREAM_SECOND))?;
         let homography = match &self.homography {
             Some(head) => {
                 let (fa, fb) = if self.hom_grad_to_encoder {
@@ -245,6 +289,58 @@ impl XPointModel {
     /// Full-resolution keypoint probabilities `B×H×W` of a batch (eval mode).
     pub fn probabilities(&self, logits: &Tensor) -> Result<Tensor> {
         self.interest_point.probabilities(logits)
+    }
+}
+
+/// The error of a checkpoint that lacks some of the model's tensors: what is missing and what
+/// is left over, by name, and the likely cause when one encoder layout meets the other.
+fn incomplete(path: &Path, report: &ImportReport, multispectral: bool) -> Error {
+    let list = |names: &[String]| {
+        const SHOWN: usize = 8;
+        let mut s = names
+            .iter()
+            .take(SHOWN)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ");
+        if names.len() > SHOWN {
+            s.push_str(&format!(", … and {} more", names.len() - SHOWN));
+        }
+        s
+    };
+    let mut reason = format!(
+        "the model needs {} tensor(s) the checkpoint lacks ({})",
+        report.missing.len(),
+        list(&report.missing)
+    );
+    if !report.unused.is_empty() {
+        reason.push_str(&format!(
+            "; the checkpoint has {} tensor(s) the model does not ({})",
+            report.unused.len(),
+            list(&report.unused)
+        ));
+    }
+    let has = |p: &str| {
+        report
+            .unused
+            .iter()
+            .any(|n| n.starts_with(&format!("{p}.")))
+    };
+    if multispectral && has(SHARED_PREFIX) {
+        reason.push_str(
+            "; the checkpoint holds one shared encoder (`encoder.*`): set \
+             `model.multispectral: false`",
+        );
+    } else if !multispectral && (has(OPTICAL_PREFIX) || has(THERMAL_PREFIX)) {
+        reason.push_str(
+            "; the checkpoint holds an encoder per spectrum (`encoder_optical.*`, \
+             `encoder_thermal.*`): set `model.multispectral: true`",
+        );
+    }
+    Error::Checkpoint {
+        path: path.to_path_buf(),
+        key: report.missing[0].clone(),
+        reason,
     }
 }
 

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde_yaml_ng::Value;
 use xpoint_train::ablation::{discover_rows, load_row, Preset, PAPER_ROWS};
+use xpoint_train::eval::EvalProtocol;
 use xpoint_train::ExperimentConfig;
 
 fn ablation_dir() -> PathBuf {
@@ -64,6 +65,9 @@ fn one_file_per_paper_row_with_the_rows_components() {
             hom,
         );
         assert_eq!(got, want, "row {stem}");
+        // Measured as the reference's benchmark measures (spec §7.5).
+        let protocol = cfg.eval.as_ref().map(|e| e.protocol);
+        assert_eq!(protocol, Some(EvalProtocol::Reference), "row {stem}");
         if let Some(labels) = &cfg.labels {
             // The shipped export settings (fidelity §2.2), common to every learned row.
             assert_eq!(labels.num_homographies, 10, "row {stem}");

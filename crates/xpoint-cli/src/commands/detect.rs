@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use serde::Serialize;
 
-use xpoint_core::{Image, Keypoint};
+use xpoint_core::{Image, Keypoint, Spectrum};
 
 /// Arguments of `xpoint detect`.
 #[derive(Debug, clap::Args)]
@@ -21,6 +21,10 @@ pub struct Args {
     /// Weights (safetensors) of the learned pipeline, for a config with a `model` section.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Take the image as thermal: a model with an encoder per spectrum
+    /// (`model.multispectral`) runs its thermal encoder (by default the optical one).
+    #[arg(long)]
+    pub thermal: bool,
     #[command(flatten)]
     pub size: super::SizeArgs,
 }
@@ -40,7 +44,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (mut cfg, ctx) = super::load_config(args.config.as_deref())?;
     super::apply_weights(&mut cfg, args.weights.as_deref())?;
     args.size.apply(&mut cfg.infer)?;
-    let detector = cfg.build_detector(&ctx)?;
+    let mut detector = cfg.build_detector(&ctx)?;
+    if args.thermal {
+        if let Some(d) = detector.for_spectrum(Spectrum::Thermal) {
+            detector = d;
+        }
+    }
     let loaded = Image::load_within(&args.image, cfg.infer.max_pixels, cfg.infer.downscale)?;
     let mut features = detector.detect(&loaded.image)?;
     features.to_full_resolution(loaded.factors());

@@ -28,6 +28,10 @@ pub struct Args {
     /// Leave out pairs smaller than the crop (default: they are an error).
     #[arg(long)]
     pub skip_small: bool,
+    /// Upscale pairs with a side under N pixels (bilinear) before cropping, as the reference
+    /// does for ReDFeat datasets (its crop height); 0 (the default) leaves them as they are.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub upscale_to: usize,
     /// The two modality subfolders, first then second (default: optical thermal, vis ir, …).
     #[arg(long, num_args = 2, value_names = ["A", "B"])]
     pub modalities: Option<Vec<String>>,
@@ -45,6 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         crop: (w, h),
         seed: args.seed,
         skip_small: args.skip_small,
+        upscale_to: args.upscale_to,
         ..TestSetOptions::default()
     };
     let set = TestSet::generate(dataset.as_ref(), &args.data.display().to_string(), &opts)?;

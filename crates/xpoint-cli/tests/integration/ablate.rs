@@ -90,6 +90,14 @@ fn rows_run_once_then_skip_and_the_table_has_the_papers_numbers() {
         serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 2);
     assert_eq!(json[1]["pairs"], 2);
+    // Each row is measured with its `eval` section: the shipped rows ask for the reference's.
+    let report_of = |row: &str| -> serde_json::Value {
+        let p = out.join(row).join("eval/report.json");
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    for row in ["rift2", "base"] {
+        assert_eq!(report_of(row)["protocol"], "reference", "row {row}");
+    }
 
     let o = ablate(&data, &out, &[]);
     let t = text(&o);
@@ -103,6 +111,17 @@ fn rows_run_once_then_skip_and_the_table_has_the_papers_numbers() {
         assert!(t.contains(done), "rerun did not skip `{done}`: {t}");
     }
 
+    // A report measured under the other protocol is measured again.
+    let mut old = report_of("rift2");
+    old["protocol"] = "native".into();
+    let path = out.join("rift2/eval/report.json");
+    std::fs::write(&path, serde_json::to_string(&old).unwrap()).unwrap();
+    let o = ablate(&data, &out, &[]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("RIFT2: re-evaluating"), "{t}");
+    assert_eq!(report_of("rift2")["protocol"], "reference");
+
     let o = ablate(&data, &out, &["--test-pairs", "1"]);
     let t = text(&o);
     assert!(!o.status.success(), "{t}");
@@ -114,4 +133,34 @@ fn rows_run_once_then_skip_and_the_table_has_the_papers_numbers() {
         !o.status.success() && t.contains("xp9") && t.contains("xpoint"),
         "{t}"
     );
+}
+
+/// Rows share one dataset, so they must read it alike: a row whose `data` section differs
+/// from the others' is refused, naming both, before anything runs.
+#[test]
+fn rows_that_read_the_dataset_differently_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rows = tmp.path().join("rows");
+    std::fs::create_dir_all(&rows).unwrap();
+    let rift2 = std::fs::read_to_string(root().join("configs/ablation/rift2.yaml")).unwrap();
+    std::fs::write(rows.join("rift2.yaml"), &rift2).unwrap();
+    let raw = format!("{rift2}data: {{ raw_thermal: true }}\n");
+    std::fs::write(rows.join("base.yaml"), raw).unwrap();
+    let out = tmp.path().join("runs");
+    let o = xpoint(&[
+        "ablate",
+        s(&rows),
+        "--data",
+        s(tmp.path()),
+        "--out",
+        s(&out),
+        "--quiet",
+    ]);
+    let t = text(&o);
+    assert!(!o.status.success(), "{t}");
+    assert!(
+        t.contains("data") && t.contains("rift2") && t.contains("base"),
+        "{t}"
+    );
+    assert!(!out.exists(), "nothing may be written: {t}");
 }

@@ -70,6 +70,9 @@ fn make_test_set_then_eval_and_compare() {
             "matching_score",
             "homography_accuracy",
             "homography_accuracy_per_corner",
+            "nn_map",
+            "precision",
+            "recall",
         ] {
             fraction(&row[key], key);
         }
@@ -78,7 +81,15 @@ fn make_test_set_then_eval_and_compare() {
         }
     }
     assert!(report["means"]["keypoints_first"].as_f64().unwrap() > 0.0);
-    for f in ["accuracy.png", "config.yaml", "report.pairs.jsonl"] {
+    let pr = &report["precision_recall"];
+    assert_eq!(pr["threshold_px"].as_f64(), Some(5.0), "{pr}");
+    assert!(!pr["first"].as_array().unwrap().is_empty(), "{pr}");
+    for f in [
+        "accuracy.png",
+        "precision-recall.png",
+        "config.yaml",
+        "report.pairs.jsonl",
+    ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let examples: Vec<String> = std::fs::read_dir(out.join("examples"))
@@ -174,4 +185,80 @@ fn bad_input_fails_with_a_message() {
             text(&o)
         );
     }
+}
+
+/// Without `--test-set`, the config's `eval.test_set` is evaluated (relative to the config's
+/// folder); `--test-set` overrides it; neither is a clear error. The config also asks for the
+/// reference protocol, which the report records.
+#[test]
+fn the_configs_test_set_is_used_unless_the_flag_overrides_it() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("eval.test_set from the config") else {
+        return;
+    };
+    let data = shared.join("data/roadscene/train");
+    let dir = tempfile::tempdir().unwrap();
+    let sets = dir.path().join("sets");
+    for (name, count) in [("two.json", "2"), ("one.json", "1")] {
+        let set = sets.join(name);
+        let o = xpoint(&[
+            "make-test-set",
+            "--data",
+            s(&data),
+            "--out",
+            s(&set),
+            "--count",
+            count,
+            "--seed",
+            "1",
+            "--skip-small",
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let cfg_dir = dir.path().join("cfg");
+    std::fs::create_dir_all(&cfg_dir).unwrap();
+    let cfg = cfg_dir.join("surf.yaml");
+    let surf = std::fs::read_to_string(config()).unwrap();
+    let eval_section = "eval: { test_set: ../sets/two.json, examples: 0, protocol: reference }\n";
+    std::fs::write(&cfg, format!("{surf}{eval_section}")).unwrap();
+    let report = |out: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
+    };
+
+    let out = dir.path().join("from-config");
+    let o = xpoint(&["eval", "--config", s(&cfg), "--out", s(&out), "--quiet"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r = report(&out);
+    assert_eq!(r["pairs"], 2);
+    assert!(
+        r["test_set"].as_str().unwrap().ends_with("two.json"),
+        "{}",
+        r["test_set"]
+    );
+    assert_eq!(r["protocol"], "reference");
+
+    let out = dir.path().join("from-flag");
+    let one = sets.join("one.json");
+    let args = [
+        "eval",
+        "--config",
+        s(&cfg),
+        "--test-set",
+        s(&one),
+        "--out",
+        s(&out),
+    ];
+    let o = xpoint(&[&args[..], &["--quiet"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let r = report(&out);
+    assert_eq!(r["pairs"], 1);
+    assert!(
+        r["test_set"].as_str().unwrap().ends_with("one.json"),
+        "{}",
+        r["test_set"]
+    );
+
+    let plain = config();
+    let out = dir.path().join("none");
+    let o = xpoint(&["eval", "--config", s(&plain), "--out", s(&out), "--quiet"]);
+    assert_clear_failure(&o, &["--test-set", "eval.test_set", "surf-magsac.yaml"]);
 }

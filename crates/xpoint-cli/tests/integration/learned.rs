@@ -195,3 +195,91 @@ fn the_shipped_visir_config_runs_the_learned_pipeline_with_no_other_argument() {
     let resolved = std::fs::read_to_string(out.join("config.yaml")).unwrap();
     assert!(resolved.contains("xpoint-visir.safetensors"), "{resolved}");
 }
+
+/// A tiny model with an encoder per spectrum, trained with same- and cross-spectrum pairs.
+const MULTISPECTRAL: &str = "
+model:
+  multispectral: true
+  encoder: { type: cnn, channels: [1, 8, 8, 16, 16] }
+  heads:
+    interest_point: { type: cell65, hidden: 16 }
+    descriptor: { type: dense, hidden: 16, dim: 16 }
+train: { batch_size: 2, crop: [64, 64], lr: 0.001, random_pairs: true }
+";
+
+/// `model.multispectral: true` end to end: a step of training, then `register` with its
+/// weights (the first image through the optical encoder, the second through the thermal
+/// one), `detect --thermal`; the same weights under a shared-encoder config are refused,
+/// naming the keys.
+#[test]
+fn train_and_register_with_a_multispectral_model() {
+    let Some(shared) = xpoint_core::testutil::shared_dir("multispectral register") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let names = crate::common::pairs::copy_pairs(&shared, dir, 2);
+    crate::common::pairs::synthetic_labels(dir, &names);
+    let cfg = dir.join("config.yaml");
+    std::fs::write(&cfg, MULTISPECTRAL).unwrap();
+    let (labels, data, run) = (dir.join("labels.jsonl"), dir.join("data"), dir.join("run"));
+    let o = xpoint(&[
+        "train",
+        "--config",
+        s(&cfg),
+        "--labels",
+        s(&labels),
+        "--data",
+        s(&data),
+        "--out",
+        s(&run),
+        "--quiet",
+        "--steps",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let w = run.join("final.safetensors");
+    let a = data.join("vis").join(&names[0]);
+    let b = data.join("ir").join(&names[0]);
+    let register = |cfg: &std::path::Path, out: &std::path::Path| {
+        xpoint(&[
+            "register",
+            s(&a),
+            s(&b),
+            "--out",
+            s(out),
+            "--config",
+            s(cfg),
+            "--weights",
+            s(&w),
+        ])
+    };
+    let reg = dir.join("reg");
+    let o = register(&cfg, &reg);
+    assert!(matches!(o.status.code(), Some(0 | 2)), "{}", text(&o));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(reg.join("homography.json")).unwrap()).unwrap();
+    assert!(v["H"].is_array() || v["reason"].is_string(), "{v}");
+    let resolved = std::fs::read_to_string(reg.join("config.yaml")).unwrap();
+    assert!(resolved.contains("multispectral: true"), "{resolved}");
+
+    // `detect --thermal` runs the thermal encoder, by default the optical one.
+    let detect = |extra: &[&str], out: &std::path::Path| {
+        let mut args = vec!["detect", s(&b), "--out", s(out), "--config", s(&cfg)];
+        args.extend(["--weights", s(&w)]);
+        args.extend(extra);
+        let o = xpoint(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(out).unwrap()).unwrap();
+        v["descriptors"].clone()
+    };
+    let optical = detect(&[], &dir.join("optical.json"));
+    let thermal = detect(&["--thermal"], &dir.join("thermal.json"));
+    assert!(optical.is_array() && optical != thermal);
+
+    let single = dir.join("single.yaml");
+    let text_of = MULTISPECTRAL.replace("multispectral: true", "multispectral: false");
+    std::fs::write(&single, text_of).unwrap();
+    let o = register(&single, &dir.join("reg-single"));
+    common::assert_clear_failure(&o, &["encoder.", "encoder_optical.", "multispectral: true"]);
+}

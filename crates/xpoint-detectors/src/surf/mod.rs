@@ -23,6 +23,7 @@ mod window_avx512;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use xpoint_core::registry::{BuildContext, DetectorConfig};
+use xpoint_core::traits::ProbMap;
 use xpoint_core::{Descriptors, Detector, Error, Features, Image, Keypoint, Result};
 
 use descriptor::Describer;
@@ -56,9 +57,10 @@ pub struct SurfConfig {
     /// the original pixels of an image loaded from an 8-bit file exactly; truncation can lose
     /// one level where f32 lands just below an integer.
     pub truncate_input: bool,
-    /// For [`SurfConfig::prob_map`]: smooth the detection map with a Gaussian. Default false.
+    /// Smooth the detection map that label export (and the reference evaluation protocol)
+    /// sees with a Gaussian, zero padded ([`SurfConfig::prob_map`]). Default false.
     pub prob_smoothing: bool,
-    /// For [`SurfConfig::prob_map`]: odd side of the smoothing Gaussian. Default 3 (the
+    /// With `prob_smoothing`: odd side of the smoothing Gaussian. Default 3 (the
     /// reference's shipped `surf/params.yaml`; its class default is 5).
     pub smoothing_kernel_size: usize,
 }
@@ -379,6 +381,19 @@ impl Detector for SurfDetector {
         let kps = self.keypoints_u8(&gray, image.width(), image.height())?;
         Ok(kps.iter().map(SurfKeypoint::to_keypoint).collect())
     }
+
+    fn detection_map(&self, image: &Image) -> Result<Option<ProbMap>> {
+        if !self.config.prob_smoothing {
+            return Ok(None);
+        }
+        let (w, h) = (image.width(), image.height());
+        let features = Features::new(self.keypoints(image)?, None)?;
+        Ok(Some(ProbMap {
+            width: w,
+            height: h,
+            data: self.config.prob_map(&features, w, h),
+        }))
+    }
 }
 
 #[cfg(test)]
@@ -393,6 +408,38 @@ mod tests {
         let f = det.detect(&Image::filled(3, 2, 0.5).unwrap()).unwrap();
         assert!(f.is_empty());
         assert_eq!(f.descriptors.map(|d| d.dim()), Some(64));
+    }
+
+    #[test]
+    fn smoothing_shapes_the_detection_map() {
+        // Dark squares on a light ground: blob responses at their centres and corners.
+        let (w, h) = (96, 80);
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                if (x / 16 + y / 16) % 2 == 0 && (8..88).contains(&x) && (8..72).contains(&y) {
+                    0.1
+                } else {
+                    0.9
+                }
+            })
+            .collect();
+        let img = Image::from_gray(w, h, data).unwrap();
+        let plain = SurfDetector::new(SurfConfig::default()).unwrap();
+        assert!(plain.detection_map(&img).unwrap().is_none());
+        let cfg = SurfConfig {
+            prob_smoothing: true,
+            ..SurfConfig::default()
+        };
+        let smooth = SurfDetector::new(cfg.clone()).unwrap();
+        let f = smooth.detect(&img).unwrap();
+        assert!(!f.is_empty());
+        let map = smooth.detection_map(&img).unwrap().unwrap();
+        assert_eq!((map.width, map.height), (w, h));
+        assert_eq!(map.data, cfg.prob_map(&f, w, h));
+        // A Gaussian spreads each spike: no pixel stays at 1, mass is kept away from borders.
+        assert!(map.data.iter().all(|&v| (0.0..1.0).contains(&v)));
+        assert!(map.data.iter().any(|&v| v > 0.2));
     }
 
     #[test]

@@ -1,8 +1,13 @@
 //! The evaluation metrics of fidelity §7.5 (repeatability, matching score, homography estimation
-//! accuracy) and the ReDFeat landmark protocol, as pure functions on points and homographies.
+//! accuracy, and the descriptors' NN-mAP that the reference reports beside them) and the
+//! ReDFeat landmark protocol, as pure functions on points and homographies.
 //!
 //! Each function works on one test pair; the means over a test set are plain averages, with
-//! the reference's rules for pairs that have nothing to measure (see each function). Test
+//! the reference's rules for pairs that have nothing to measure (see each function). NN-mAP
+//! is the exception: as the reference, [`nn_map`] pools the pairs' matches into one ranking by
+//! descriptor distance (a match is correct when `‖H_gt·p − q‖ ≤ th`; `n_gt` counts the query
+//! keypoints with a partner within `th`, summed over pairs; AP uses the interpolated
+//! precision) and reports `½ (AP_first + AP_second)`; nothing to measure gives 0. Test
 //! pairs follow the protocol of fidelity §7.6: the *slot homographies* `H_first` and `H_second`
 //! map the unwarped crop onto each image (one of them is the identity), and the ground truth
 //! from the first image to the second is `H_gt = H_second · H_first⁻¹`.
@@ -10,11 +15,13 @@
 mod homography;
 mod landmarks;
 mod matching_score;
+mod nn_map;
 mod repeatability;
 
 pub use homography::*;
 pub use landmarks::*;
 pub use matching_score::*;
+pub use nn_map::*;
 pub use repeatability::*;
 
 /// The arithmetic mean, `None` for no values.

@@ -2,3 +2,4 @@
 //! Tests of whole models (heads on an encoder) live in `xpoint-model`.
 
 mod config;
+mod detector_loss;

@@ -4,5 +4,6 @@
 mod common;
 
 mod cnn_parity;
+mod multispectral;
 mod probability_map;
 mod vmamba_model;

@@ -30,7 +30,8 @@ pub use paper::{display_name, paper_numbers, row_order, PaperNumbers, PAPER_ROWS
 pub use preset::{Preset, PRESETS};
 pub use table::{render_markdown, RowSummary, StageSeconds};
 
-use crate::data::{open_pairs, split_names, PairDataset, Subset};
+use crate::config::DataConfig;
+use crate::data::{open_pairs_with, split_names, PairDataset, Subset};
 use crate::eval::{Report, TestSet, TestSetOptions};
 
 /// What to run and where.
@@ -63,6 +64,9 @@ pub struct AblationOptions {
 struct RunRecord {
     format: String,
     data: String,
+    /// Folders made before rows could set `data` read it with the defaults.
+    #[serde(default)]
+    data_section: DataConfig,
     modalities: [String; 2],
     preset: String,
     test_fraction: f64,
@@ -146,9 +150,10 @@ pub fn run_ablation(opts: &AblationOptions, log: &mut dyn FnMut(&str)) -> Result
         .modalities
         .as_ref()
         .map(|[a, b]| [a.as_str(), b.as_str()]);
-    let dataset = open_pairs(&opts.data, modalities)?;
+    let data = shared_data_section(&configs)?;
+    let dataset = open_pairs_with(&opts.data, modalities, &data)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
-    check_record(opts, dataset.as_ref())?;
+    check_record(opts, dataset.as_ref(), &data)?;
     let (mut train_names, test_names) =
         split_names(dataset.as_ref(), opts.test_fraction, opts.seed)?;
     if let Some(n) = opts.preset.train_pairs {
@@ -199,12 +204,36 @@ pub fn run_ablation(opts: &AblationOptions, log: &mut dyn FnMut(&str)) -> Result
     Ok(summaries)
 }
 
+/// The `data` section every row reads the one dataset with (the rows share its split and
+/// test set); rows that read it differently are an error naming them.
+fn shared_data_section(configs: &[(String, ExperimentConfig)]) -> Result<DataConfig> {
+    let of = |c: &ExperimentConfig| c.data.clone().unwrap_or_default();
+    let Some((first, cfg)) = configs.first() else {
+        return Ok(DataConfig::default());
+    };
+    let data = of(cfg);
+    if let Some((other, _)) = configs.iter().find(|(_, c)| of(c) != data) {
+        return Err(Error::invalid(
+            "data",
+            format!("{first} vs {other}"),
+            "the rows of one ablation share one dataset, so their `data` sections must agree; \
+             run rows that read it differently into separate --out folders",
+        ));
+    }
+    Ok(data)
+}
+
 /// The folder's record, written on first use; a different dataset, preset or split later is
 /// an error rather than a silent mix of results.
-fn check_record(opts: &AblationOptions, dataset: &dyn PairDataset) -> Result<()> {
+fn check_record(
+    opts: &AblationOptions,
+    dataset: &dyn PairDataset,
+    data: &DataConfig,
+) -> Result<()> {
     let record = RunRecord {
         format: "xpoint-ablation".into(),
         data: opts.data.display().to_string(),
+        data_section: data.clone(),
         modalities: dataset.modalities(),
         preset: opts.preset.name.clone(),
         test_fraction: opts.test_fraction,

@@ -111,47 +111,67 @@ pub(super) fn run_row(
 
     let eval_dir = dir.join("eval");
     let report_path = eval_dir.join("report.json");
-    let report = if report_path.exists() {
-        log(&format!("evaluated ({})", report_path.display()));
-        Report::load(&report_path)?
-    } else {
-        let t0 = Instant::now();
-        let pipeline = cfg.build_pipeline(env.ctx).map_err(in_row)?;
-        let eval_cfg = cfg.eval.clone().unwrap_or_default();
-        let mut thresholds = eval_cfg.thresholds_px.clone();
-        for t in [3.0, 5.0] {
-            if !thresholds.contains(&t) {
-                thresholds.push(t);
+    // The row's `eval` section (protocol included) decides how it is measured.
+    let eval_cfg = cfg.eval.clone().unwrap_or_default();
+    let earlier = match report_path.exists() {
+        true => Some(Report::load(&report_path)?),
+        false => None,
+    };
+    if let Some(r) = earlier.as_ref().filter(|r| r.protocol != eval_cfg.protocol) {
+        // Measured under the other protocol: its report and result cache are stale.
+        log(&format!(
+            "re-evaluating: {} was measured with protocol {}, the row asks for {}",
+            report_path.display(),
+            r.protocol.name(),
+            eval_cfg.protocol.name()
+        ));
+        for f in [report_path.clone(), eval_dir.join("report.pairs.jsonl")] {
+            if f.exists() {
+                std::fs::remove_file(&f).map_err(|e| Error::io(&f, e))?;
             }
         }
-        thresholds.sort_by(f64::total_cmp);
-        std::fs::create_dir_all(&eval_dir).map_err(|e| Error::io(&eval_dir, e))?;
-        let opts = EvalOptions {
-            thresholds,
-            reference_compat: eval_cfg.reference_compat,
-            cache: Some(eval_dir.join("report.pairs.jsonl")),
-            progress: env.opts.progress,
-            meta: ReportMeta {
-                label: display_name(stem),
-                test_set: env.set_path.display().to_string(),
-                dataset: env.opts.data.display().to_string(),
-                config: cfg.to_yaml()?,
-                reference_compat: eval_cfg.reference_compat,
-            },
-        };
-        let report = evaluate(
-            &pipeline,
-            env.dataset,
-            env.set,
-            &opts,
-            &mut |_, _, _| Ok(()),
-        )
-        .map_err(in_row)?;
-        report.save(&report_path)?;
-        times.eval = Some(t0.elapsed().as_secs_f64());
-        write_stages(&stages_path, &times)?;
-        log(&format!("evaluated {} pairs", report.pairs));
-        report
+    }
+    let report = match earlier.filter(|r| r.protocol == eval_cfg.protocol) {
+        Some(r) => {
+            log(&format!("evaluated ({})", report_path.display()));
+            r
+        }
+        None => {
+            let t0 = Instant::now();
+            let pipeline = cfg.build_pipeline(env.ctx).map_err(in_row)?;
+            std::fs::create_dir_all(&eval_dir).map_err(|e| Error::io(&eval_dir, e))?;
+            let mut opts = EvalOptions::from_config(
+                &eval_cfg,
+                Some(eval_dir.join("report.pairs.jsonl")),
+                env.opts.progress,
+                ReportMeta {
+                    label: display_name(stem),
+                    test_set: env.set_path.display().to_string(),
+                    dataset: env.opts.data.display().to_string(),
+                    config: cfg.to_yaml()?,
+                    ..ReportMeta::default()
+                },
+            );
+            for t in [3.0, 5.0] {
+                if !opts.thresholds.contains(&t) {
+                    opts.thresholds.push(t);
+                }
+            }
+            opts.thresholds.sort_by(f64::total_cmp);
+            let report = evaluate(
+                &pipeline,
+                env.dataset,
+                env.set,
+                &opts,
+                &mut |_, _, _| Ok(()),
+            )
+            .map_err(in_row)?;
+            report.save(&report_path)?;
+            times.eval = Some(t0.elapsed().as_secs_f64());
+            write_stages(&stages_path, &times)?;
+            log(&format!("evaluated {} pairs", report.pairs));
+            report
+        }
     };
     summarise(stem, &cfg, &report, times)
 }

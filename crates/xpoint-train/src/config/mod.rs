@@ -15,6 +15,8 @@ use serde_yaml_ng::{Mapping, Value};
 
 pub use data::DataConfig;
 pub use train::{LrScheduleConfig, PhotometricConfig, TrainConfig};
+
+pub use crate::eval::EvalProtocol;
 use xpoint_core::config::{
     component_type, in_file, keyed, overlay, parse_document, with_key, InferConfig,
 };
@@ -133,6 +135,15 @@ pub struct EvalConfig {
     pub success_px: f64,
     /// Landmarks a benchmark pair needs to be scored by them rather than by its `H` (5).
     pub min_landmarks: usize,
+    /// How the test-set evaluation measures: `native` (ours) or `reference` (the reference
+    /// benchmark's protocol for every detector, fidelity §7.5).
+    pub protocol: EvalProtocol,
+    /// Under `protocol: reference`, the side of the NMS box on a classical detector's map (8).
+    /// A learned detector keeps its own `nms_size`.
+    pub nms_size: usize,
+    /// Under `protocol: reference`, the threshold on a classical detector's map (0.015). A
+    /// learned detector keeps its own `detection_threshold`.
+    pub detection_threshold: f64,
 }
 
 impl Default for EvalConfig {
@@ -144,6 +155,9 @@ impl Default for EvalConfig {
             examples: 3,
             success_px: 10.0,
             min_landmarks: 5,
+            protocol: EvalProtocol::Native,
+            nms_size: defaults::nms_size(),
+            detection_threshold: defaults::detection_threshold(),
         }
     }
 }
@@ -271,6 +285,13 @@ impl ExperimentConfig {
                         "must be a non-empty list of positive values",
                     ),
                     "eval.thresholds_px",
+                ));
+            }
+            if !(e.detection_threshold.is_finite() && (0.0..=1.0).contains(&e.detection_threshold))
+            {
+                return Err(keyed(
+                    Error::invalid("detection_threshold", e.detection_threshold, "in [0, 1]"),
+                    "eval.detection_threshold",
                 ));
             }
         }
@@ -413,6 +434,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("x.yaml") && e.contains("trian"), "{e}");
+    }
+
+    #[test]
+    fn eval_protocol_takes_native_or_reference() {
+        let cfg =
+            ExperimentConfig::from_yaml_str("eval: { protocol: reference }\n", "x.yaml").unwrap();
+        let eval = cfg.eval.unwrap();
+        assert_eq!(eval.protocol, EvalProtocol::Reference);
+        assert_eq!((eval.nms_size, eval.detection_threshold), (8, 0.015));
+        assert_eq!(EvalConfig::default().protocol, EvalProtocol::Native);
+        let e = ExperimentConfig::from_yaml_str("eval: { protocol: bogus }\n", "x.yaml")
+            .unwrap_err()
+            .to_string();
+        for needle in ["x.yaml", "eval.protocol", "bogus", "native", "reference"] {
+            assert!(e.contains(needle), "missing {needle}: {e}");
+        }
     }
 
     #[test]

@@ -156,6 +156,7 @@ impl TrainConfig {
                 "must be >= 0",
             ));
         }
+        self.lr_schedule.validate()?;
         if self.single_image && self.random_pairs {
             return Err(Error::invalid(
                 "random_pairs",
@@ -174,15 +175,18 @@ impl TrainConfig {
     }
 }
 
-/// Learning-rate schedule over optimiser steps.
+/// Learning-rate schedule over optimiser steps (counted after `warmup_steps`). The reference
+/// has a scheduler that is off in every shipped config: `ExponentialLR` with γ 0.89 or
+/// `StepLR` with step 2 and γ 0.89, both stepped once per epoch (fidelity §6.3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum LrScheduleConfig {
     /// The base rate throughout.
     Constant,
-    /// Multiply by `gamma` every `step_size` steps.
+    /// Multiply by `gamma` every `step_size` optimiser steps (the reference's `StepLR` counts
+    /// epochs: its step 2 is `step_size` = 2 epochs' steps).
     Step {
-        /// Steps between decays.
+        /// Optimiser steps between decays.
         step_size: usize,
         /// Decay factor.
         gamma: f64,
@@ -192,6 +196,65 @@ pub enum LrScheduleConfig {
         /// Final rate.
         min_lr: f64,
     },
+    /// Multiply by `gamma` every `every` optimiser steps: the reference's `ExponentialLR`,
+    /// stepped once per epoch.
+    Exponential {
+        /// Decay factor, in (0, 1] (0.89, the reference's).
+        #[serde(default = "exponential_gamma")]
+        gamma: f64,
+        /// Optimiser steps per decay; absent: one epoch's steps, `ceil(training pairs /
+        /// (batch_size · accumulate))`, as the reference.
+        #[serde(default)]
+        every: Option<usize>,
+    },
+}
+
+/// The reference's `ExponentialLR` factor.
+fn exponential_gamma() -> f64 {
+    0.89
+}
+
+impl LrScheduleConfig {
+    /// Range checks; errors name the key.
+    pub fn validate(&self) -> Result<()> {
+        let factor = |gamma: f64, upper: bool| {
+            if gamma.is_finite() && gamma > 0.0 && (!upper || gamma <= 1.0) {
+                return Ok(());
+            }
+            let range = if upper {
+                "must be in (0, 1]"
+            } else {
+                "must be positive"
+            };
+            Err(Error::invalid("lr_schedule.gamma", gamma, range))
+        };
+        match *self {
+            LrScheduleConfig::Constant => Ok(()),
+            LrScheduleConfig::Step { step_size, gamma } => {
+                if step_size == 0 {
+                    return Err(Error::invalid(
+                        "lr_schedule.step_size",
+                        step_size,
+                        "must be positive",
+                    ));
+                }
+                factor(gamma, false)
+            }
+            LrScheduleConfig::Cosine { min_lr } => {
+                if min_lr.is_finite() && min_lr >= 0.0 {
+                    Ok(())
+                } else {
+                    Err(Error::invalid("lr_schedule.min_lr", min_lr, "must be >= 0"))
+                }
+            }
+            LrScheduleConfig::Exponential { gamma, every } => {
+                if every == Some(0) {
+                    return Err(Error::invalid("lr_schedule.every", 0, "must be positive"));
+                }
+                factor(gamma, true)
+            }
+        }
+    }
 }
 
 /// Photometric augmentation (fidelity §6.2 step 5): primitives applied in random order to each

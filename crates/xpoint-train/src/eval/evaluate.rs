@@ -12,8 +12,11 @@ use xpoint_geometry::metrics::{
 use xpoint_geometry::warp::Mask;
 
 use super::cache::{pair_bar, ResultCache};
+use super::nn_map::NnMapRow;
+use super::reference::{self, ClassicalExtract, EvalProtocol};
 use super::report::{PairResult, Report, ReportMeta};
 use super::test_set::{MaterialisedPair, TestSet};
+use crate::config::EvalConfig;
 use crate::data::PairDataset;
 
 /// Corner errors above this are stored as this (JSON has no infinity).
@@ -26,12 +29,45 @@ pub struct EvalOptions {
     pub thresholds: Vec<f64>,
     /// Reproduce the reference's `(H, H)` corner (fidelity §7.5).
     pub reference_compat: bool,
+    /// Our measurement or the reference benchmark's (see [`EvalProtocol`]).
+    pub protocol: EvalProtocol,
+    /// Extraction from classical detectors' maps under [`EvalProtocol::Reference`].
+    pub classical: ClassicalExtract,
     /// The JSON-lines result cache; `None` evaluates everything without one.
     pub cache: Option<PathBuf>,
     /// Show a progress bar.
     pub progress: bool,
     /// Names the run in the report and, with the config and test set, keys the cache.
     pub meta: ReportMeta,
+}
+
+impl EvalOptions {
+    /// The options of an `eval` section (thresholds, corners, protocol and its classical
+    /// extraction), with the cache, progress bar and report meta given; the meta's
+    /// `reference_compat` and `protocol` are set from the section.
+    pub fn from_config(
+        cfg: &EvalConfig,
+        cache: Option<PathBuf>,
+        progress: bool,
+        meta: ReportMeta,
+    ) -> Self {
+        EvalOptions {
+            thresholds: cfg.thresholds_px.clone(),
+            reference_compat: cfg.reference_compat,
+            protocol: cfg.protocol,
+            classical: ClassicalExtract {
+                nms_size: cfg.nms_size,
+                detection_threshold: cfg.detection_threshold as f32,
+            },
+            cache,
+            progress,
+            meta: ReportMeta {
+                reference_compat: cfg.reference_compat,
+                protocol: cfg.protocol,
+                ..meta
+            },
+        }
+    }
 }
 
 /// Evaluates `pipeline` on every pair of `set` (drawn from `dataset`) and aggregates the
@@ -64,9 +100,8 @@ pub fn evaluate(
             None => {
                 bar.set_message(tp.name.clone());
                 let pair = set.materialise(i, dataset)?;
-                let (r, reg) =
-                    evaluate_pair(pipeline, &pair, &opts.thresholds, opts.reference_compat)
-                        .map_err(|e| Error::msg(format!("pair {}: {e}", tp.name)))?;
+                let (r, reg) = evaluate_pair(pipeline, &pair, opts)
+                    .map_err(|e| Error::msg(format!("pair {}: {e}", tp.name)))?;
                 if let Some(c) = cache.as_mut() {
                     c.append(&r)?;
                 }
@@ -85,24 +120,24 @@ pub fn evaluate(
     ))
 }
 
-/// Runs the pipeline on one pair and measures it (fidelity §7.5). Keypoints outside their own
-/// image's valid mask are dropped before matching, as the reference masks its probability
-/// maps. Repeatability uses the keypoints rounded to pixels (duplicates merged, as on the
-/// reference's probability maps); matching score and accuracy use the exact positions.
+/// Runs the pipeline on one pair and measures it (fidelity §7.5) under `opts.protocol`.
+///
+/// Native: keypoints outside their own image's valid mask are dropped before matching, as the
+/// reference masks its probability maps; repeatability uses the keypoints rounded to pixels
+/// (duplicates merged, as on the reference's probability maps); matching score and accuracy
+/// use the exact positions; the pipeline's `min_inliers` holds. Reference: see
+/// [`EvalProtocol::Reference`].
 pub fn evaluate_pair(
     pipeline: &Pipeline,
     pair: &MaterialisedPair,
-    thresholds: &[f64],
-    reference_compat: bool,
+    opts: &EvalOptions,
 ) -> Result<(PairResult, Registration)> {
     let (w, h) = (pair.first.width(), pair.first.height());
-    let t0 = Instant::now();
-    let (fa, fb) = pipeline.detect_pair(&pair.first, &pair.second)?;
-    let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let (fa, fb) = (in_mask(fa, &pair.masks[0])?, in_mask(fb, &pair.masks[1])?);
-    let (pa, pb) = (pixels(&fa), pixels(&fb));
-    let mut reg = pipeline.register_features(fa, fb)?;
-    reg.timings.detect_ms = detect_ms;
+    let thresholds = &opts.thresholds;
+    let (reg, [pa, pb]) = match opts.protocol {
+        EvalProtocol::Native => register_native(pipeline, pair)?,
+        EvalProtocol::Reference => reference::register(pipeline, pair, &opts.classical)?,
+    };
     let rep = repeatability(&pa, &pb, &pair.slots[0], &pair.slots[1], w, h, thresholds);
     let ms = matching_score(
         &reg.first.points(),
@@ -113,7 +148,14 @@ pub fn evaluate_pair(
         h,
         thresholds,
     )?;
-    let corners = accuracy_corners(w, h, reference_compat);
+    let nn_map = NnMapRow::measure(
+        &reg.first.points(),
+        &reg.second.points(),
+        &reg.matches.matches,
+        &pair.h_gt,
+        thresholds,
+    )?;
+    let corners = accuracy_corners(w, h, opts.reference_compat);
     let est = reg.homography();
     let result = PairResult {
         name: pair.name.clone(),
@@ -129,13 +171,30 @@ pub fn evaluate_pair(
         homography: est.map(|e| e.to_rows()),
         reason: reg.estimate.reason.clone(),
         timings_ms: reg.timings.clone(),
+        nn_map: Some(nn_map),
     };
     Ok((result, reg))
 }
 
+/// A registration with each image's keypoint pixels `(x, y)` for repeatability.
+pub(super) type Registered = (Registration, [Vec<(i64, i64)>; 2]);
+
+/// Today's path: the pipeline's detection, the keypoints outside the masks dropped, then its
+/// matching and estimate; with the repeatability pixels.
+fn register_native(pipeline: &Pipeline, pair: &MaterialisedPair) -> Result<Registered> {
+    let t0 = Instant::now();
+    let (fa, fb) = pipeline.detect_pair(&pair.first, &pair.second)?;
+    let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let (fa, fb) = (in_mask(fa, &pair.masks[0])?, in_mask(fb, &pair.masks[1])?);
+    let (pa, pb) = (pixels(&fa), pixels(&fb));
+    let mut reg = pipeline.register_features(fa, fb)?;
+    reg.timings.detect_ms = detect_ms;
+    Ok((reg, [pa, pb]))
+}
+
 /// The pixel a keypoint falls on: NumPy-style rounding (half to even), as the reference's
 /// classical detectors place keypoints on their maps.
-fn pixel_of(x: f32, y: f32) -> (i64, i64) {
+pub(super) fn pixel_of(x: f32, y: f32) -> (i64, i64) {
     (x.round_ties_even() as i64, y.round_ties_even() as i64)
 }
 
@@ -183,9 +242,17 @@ fn pixels(f: &Features) -> Vec<(i64, i64)> {
 fn fingerprint(set: &TestSet, opts: &EvalOptions) -> Result<String> {
     let set_json = serde_json::to_string(set)
         .map_err(|e| Error::msg(format!("cannot encode the test set: {e}")))?;
-    let text = format!(
+    let mut text = format!(
         "{set_json}\n{}\n{:?}\n{}",
         opts.meta.config, opts.thresholds, opts.reference_compat
     );
+    // Native keys as before, so that caches of earlier runs stay valid.
+    if opts.protocol == EvalProtocol::Reference {
+        let c = &opts.classical;
+        text += &format!(
+            "\nprotocol reference {} {}",
+            c.nms_size, c.detection_threshold
+        );
+    }
     Ok(super::cache::fingerprint_of(&text))
 }

@@ -5,6 +5,10 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use xpoint_core::pipeline::Timings;
 use xpoint_core::{Error, Result};
+
+use super::nn_map::{pooled_curves, NnMapRow};
+use super::reference::EvalProtocol;
+use xpoint_geometry::metrics::PrCurve;
 use xpoint_geometry::metrics::{
     homography_accuracy, mean, mean_defined, mean_matching_score, per_corner_accuracy,
 };
@@ -41,6 +45,9 @@ pub struct PairResult {
     pub reason: Option<String>,
     /// Stage times in milliseconds.
     pub timings_ms: Timings,
+    /// What NN-mAP needs of the matches (absent in rows cached before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nn_map: Option<NnMapRow>,
 }
 
 impl super::cache::CachedRow for PairResult {
@@ -67,6 +74,16 @@ pub struct ThresholdRow {
     pub homography_accuracy: Option<f64>,
     /// The paper's variant: mean fraction of corners within the threshold.
     pub homography_accuracy_per_corner: Option<f64>,
+    /// Descriptor NN-mAP: ½ (AP first → second + AP second → first), the matches of all
+    /// pairs ranked together by descriptor distance (fidelity §7.5).
+    #[serde(default)]
+    pub nn_map: Option<f64>,
+    /// Correct matches / matches, pooled over the pairs, mean of the two directions.
+    #[serde(default)]
+    pub precision: Option<f64>,
+    /// Correct matches / ground-truth correspondences, pooled, mean of the two directions.
+    #[serde(default)]
+    pub recall: Option<f64>,
 }
 
 /// Means over the pairs.
@@ -107,6 +124,9 @@ pub struct Report {
     pub config: String,
     /// Whether the reference's corner typo was reproduced.
     pub reference_compat: bool,
+    /// The evaluation protocol (reports written before it existed were `native`).
+    #[serde(default)]
+    pub protocol: EvalProtocol,
     /// Pairs evaluated.
     pub pairs: usize,
     /// Pairs that counted for repeatability.
@@ -119,6 +139,45 @@ pub struct Report {
     pub table: Vec<ThresholdRow>,
     /// Mean counts and timings.
     pub means: Means,
+    /// The pooled precision/recall curves at [`PR_THRESHOLD_PX`] (absent when not measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub precision_recall: Option<PrCurves>,
+}
+
+/// Threshold of the precision/recall curves a report keeps: the paper's 5 px.
+pub const PR_THRESHOLD_PX: f64 = 5.0;
+
+/// Points kept of each curve, evenly spaced in rank (the last one always kept).
+const PR_POINTS: usize = 200;
+
+/// Precision against recall for both directions, as `[recall, precision]` points.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrCurves {
+    /// The threshold in pixels.
+    pub threshold_px: f64,
+    /// First → second.
+    pub first: Vec<[f64; 2]>,
+    /// Second → first.
+    pub second: Vec<[f64; 2]>,
+}
+
+impl PrCurves {
+    fn of(th: f64, [a, b]: &[PrCurve; 2]) -> Self {
+        let thin = |c: &PrCurve| -> Vec<[f64; 2]> {
+            let n = c.precision.len();
+            let step = n.div_ceil(PR_POINTS).max(1);
+            (0..n)
+                .filter(|k| k % step == step - 1 || k + 1 == n)
+                .map(|k| [c.recall[k], c.precision[k]])
+                .collect()
+        };
+        PrCurves {
+            threshold_px: th,
+            first: thin(a),
+            second: thin(b),
+        }
+    }
 }
 
 /// Where a report came from (everything but the results).
@@ -134,6 +193,8 @@ pub struct ReportMeta {
     pub config: String,
     /// See [`Report::reference_compat`].
     pub reference_compat: bool,
+    /// See [`Report::protocol`].
+    pub protocol: EvalProtocol,
 }
 
 impl Report {
@@ -144,6 +205,7 @@ impl Report {
         };
         let errors: Vec<f64> = results.iter().map(|r| r.corner_error).collect();
         let corners: Vec<Option<[f64; 4]>> = results.iter().map(|r| r.corner_distances).collect();
+        let evidence: Vec<Option<&NnMapRow>> = results.iter().map(|r| r.nn_map.as_ref()).collect();
         let table = thresholds
             .iter()
             .enumerate()
@@ -160,8 +222,14 @@ impl Report {
                     .iter()
                     .filter_map(|r| r.ms_second.get(i).copied())
                     .collect();
+                let curves = pooled_curves(&evidence, i, th);
+                let both =
+                    |f: fn(&PrCurve) -> f64| curves.as_ref().map(|[a, b]| 0.5 * (f(a) + f(b)));
                 ThresholdRow {
                     threshold_px: th,
+                    nn_map: both(|c| c.average_precision),
+                    precision: both(PrCurve::precision_all),
+                    recall: both(PrCurve::recall_all),
                     repeatability: mean_defined(&rep),
                     matching_score: mean_matching_score(&msf, &mss),
                     matching_score_first: mean(&msf),
@@ -171,6 +239,11 @@ impl Report {
                 }
             })
             .collect();
+        let precision_recall = thresholds
+            .iter()
+            .position(|&t| (t - PR_THRESHOLD_PX).abs() < 1e-9)
+            .and_then(|i| pooled_curves(&evidence, i, PR_THRESHOLD_PX))
+            .map(|c| PrCurves::of(PR_THRESHOLD_PX, &c));
         let estimated: Vec<f64> = results
             .iter()
             .filter(|r| r.homography.is_some())
@@ -186,6 +259,7 @@ impl Report {
             dataset: meta.dataset,
             config: meta.config,
             reference_compat: meta.reference_compat,
+            protocol: meta.protocol,
             pairs: results.len(),
             repeatability_pairs: results
                 .iter()
@@ -204,6 +278,7 @@ impl Report {
                 estimate_ms: col(&|r| t(r).estimate_ms),
                 total_ms: col(&|r| t(r).detect_ms + t(r).match_ms + t(r).estimate_ms),
             },
+            precision_recall,
         }
     }
 

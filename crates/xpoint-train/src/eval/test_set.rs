@@ -14,6 +14,7 @@ use xpoint_geometry::warp::{valid_mask, warp_perspective, Border, Interpolation,
 use xpoint_geometry::{sample_homography, HomographyParams};
 
 use crate::data::PairDataset;
+use crate::train::upscale::{resize_bilinear, upscaled_size};
 
 /// The `format` tag of a test-set file.
 pub const TEST_SET_FORMAT: &str = "xpoint-test-set";
@@ -92,8 +93,16 @@ pub struct TestSet {
     pub valid_border_margin: usize,
     /// The sampler parameters the homographies were drawn with (for the record).
     pub homography: HomographyParams,
+    /// Pairs with a side under this are upscaled (bilinear, both sides reaching it) before
+    /// the crop, as the reference's dataset does for ReDFeat images (fidelity §6.1); 0: off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub upscale_to: usize,
     /// The pairs, in evaluation order.
     pub pairs: Vec<TestPair>,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 /// How [`TestSet::generate`] draws a set; the defaults are the test protocol's.
@@ -111,6 +120,8 @@ pub struct TestSetOptions {
     pub seed: u64,
     /// Leave out pairs smaller than the crop instead of failing.
     pub skip_small: bool,
+    /// Upscale pairs with a side under this before cropping (0: off); see [`TestSet::upscale_to`].
+    pub upscale_to: usize,
 }
 
 impl Default for TestSetOptions {
@@ -122,6 +133,7 @@ impl Default for TestSetOptions {
             valid_border_margin: 4,
             seed: 0,
             skip_small: false,
+            upscale_to: 0,
         }
     }
 }
@@ -187,6 +199,7 @@ impl TestSet {
             let name = &names[i];
             let pair = dataset.load(name)?;
             let (w, h) = (pair.first.width(), pair.first.height());
+            let (w, h) = upscaled_size(w, h, opts.upscale_to).unwrap_or((w, h));
             if w >= cw && h >= ch {
                 chosen.push((i, w, h));
             } else if !opts.skip_small {
@@ -236,6 +249,7 @@ impl TestSet {
             seed: opts.seed,
             valid_border_margin: opts.valid_border_margin,
             homography: opts.homography.clone(),
+            upscale_to: opts.upscale_to,
             pairs,
         })
     }
@@ -297,7 +311,7 @@ impl TestSet {
                 format!("the set has {} pairs", self.pairs.len()),
             )
         })?;
-        pair.materialise(dataset, self.valid_border_margin)
+        pair.materialise(dataset, self.valid_border_margin, self.upscale_to)
     }
 }
 
@@ -307,16 +321,23 @@ impl TestPair {
         Homography::from_rows(self.h).map_err(|e| Error::msg(format!("pair {}: H: {e}", self.name)))
     }
 
-    /// Loads the pair, crops both images, warps the chosen slot (bilinear, reflect-101
-    /// border, as the reference's augmentation) and computes its valid mask (erosion by
-    /// `2 · margin`, image border included).
+    /// Loads the pair (upscaled when a side is under `upscale_to`, 0 = never), crops both
+    /// images, warps the chosen slot (bilinear, reflect-101 border, as the reference's
+    /// augmentation) and computes its valid mask (erosion by `2 · margin`, image border
+    /// included).
     pub fn materialise(
         &self,
         dataset: &dyn PairDataset,
         margin: usize,
+        upscale_to: usize,
     ) -> Result<MaterialisedPair> {
         let h = self.homography()?;
-        let pair = dataset.load(&self.name)?;
+        let mut pair = dataset.load(&self.name)?;
+        let (w0, h0) = (pair.first.width(), pair.first.height());
+        if let Some((nw, nh)) = upscaled_size(w0, h0, upscale_to) {
+            pair.first = resize_bilinear(&pair.first, nw, nh)?;
+            pair.second = resize_bilinear(&pair.second, nw, nh)?;
+        }
         let Crop {
             width: w,
             height: hgt,

@@ -311,6 +311,8 @@ fn evaluation_resumes_from_its_cache() {
     let o = EvalOptions {
         thresholds: (1..=10).map(f64::from).collect(),
         reference_compat: false,
+        protocol: EvalProtocol::Native,
+        classical: ClassicalExtract::default(),
         cache: Some(cache.clone()),
         progress: false,
         meta: ReportMeta {
@@ -331,6 +333,9 @@ fn evaluation_resumes_from_its_cache() {
             row.repeatability,
             row.matching_score,
             row.homography_accuracy,
+            row.nn_map,
+            row.precision,
+            row.recall,
         ]
         .into_iter()
         .flatten()
@@ -338,6 +343,12 @@ fn evaluation_resumes_from_its_cache() {
             assert!((0.0..=1.0).contains(&v), "{row:?}");
         }
     }
+    // Descriptor metrics are measured; the share of correct matches can only grow with the
+    // threshold (NN-mAP and recall need not: n_gt grows too).
+    let precision: Vec<f64> = first.table.iter().map(|r| r.precision.unwrap()).collect();
+    assert!(precision.windows(2).all(|w| w[0] <= w[1]), "{precision:?}");
+    assert!(first.table.iter().all(|r| r.nn_map.is_some()));
+    assert!(first.table[9].nn_map.unwrap() > 0.0);
     // The accuracy can only grow with the threshold.
     let acc = first.accuracy_curve();
     assert_eq!(acc.len(), 10);
@@ -359,8 +370,55 @@ fn evaluation_resumes_from_its_cache() {
     };
     let e = evaluate(&pipeline, &ds, &set, &other, &mut count).unwrap_err();
     assert!(e.to_string().contains("another config"), "{e}");
+    // So does the other protocol.
+    let reference = EvalOptions {
+        protocol: EvalProtocol::Reference,
+        ..o.clone()
+    };
+    let e = evaluate(&pipeline, &ds, &set, &reference, &mut count).unwrap_err();
+    assert!(e.to_string().contains("another config"), "{e}");
     // The report round-trips through its file.
     let p = dir.path().join("report.json");
     first.save(&p).unwrap();
     assert_eq!(Report::load(&p).unwrap(), first);
+}
+
+#[test]
+fn small_pairs_are_upscaled_before_the_crop_when_asked() {
+    // 60x40 pairs cannot hold a 64x48 crop; upscaled to a short side of 48 they are 72x48.
+    let ds = Mem::new(2, (60, 40));
+    assert!(TestSet::generate(&ds, "mem", &opts(2, 0)).is_err());
+    let o = TestSetOptions {
+        upscale_to: 48,
+        ..opts(2, 0)
+    };
+    let set = TestSet::generate(&ds, "mem", &o).unwrap();
+    assert_eq!(set.upscale_to, 48);
+    for p in &set.pairs {
+        assert!(p.crop.x + p.crop.width <= 72 && p.crop.y + p.crop.height <= 48);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("set.json");
+    set.save(&path).unwrap();
+    let back = TestSet::load(&path).unwrap();
+    assert_eq!(back, set);
+    let pair = back.materialise(0, &ds).unwrap();
+    assert_eq!((pair.first.width(), pair.first.height()), (64, 48));
+    // The crop is taken from the upscaled image: its pixels are the resized ones.
+    let loaded = ds.load(&set.pairs[0].name).unwrap();
+    let (plain, image) = match set.pairs[0].warped {
+        Slot::First => (&loaded.second, &pair.second),
+        Slot::Second => (&loaded.first, &pair.first),
+    };
+    let full = crate::train::upscale::resize_bilinear(plain, 72, 48).unwrap();
+    let c = &set.pairs[0].crop;
+    for (x, y) in [(0, 0), (3, 5), (63, 47)] {
+        assert_eq!(image.get(x, y, 0), full.get(c.x + x, c.y + y, 0));
+    }
+    // Sets written without the key read as "off".
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("\"upscale_to\": 48,", "");
+    std::fs::write(&path, text).unwrap();
+    assert_eq!(TestSet::load(&path).unwrap().upscale_to, 0);
 }

@@ -8,7 +8,7 @@ use rand::Rng;
 use rayon::prelude::*;
 use xpoint_core::registry::BuildContext;
 use xpoint_core::traits::{Acceptance, CombineFrame, Combined, ProbMap};
-use xpoint_core::{Detector, Error, Homography, Image, Result};
+use xpoint_core::{Detector, Error, Homography, Image, Result, Spectrum};
 use xpoint_geometry::warp::{
     valid_mask, warp_perspective, warp_perspective_reference_compat, Border, Interpolation, Padding,
 };
@@ -205,6 +205,10 @@ fn add_into(a: &mut ProbMap, b: &ProbMap) {
 #[derive(Debug)]
 pub struct HomographicAdaptation {
     detector: Box<dyn Detector>,
+    /// The detector bound to each spectrum (first optical, second thermal), for one that
+    /// treats them apart (a multispectral network, whose export routes each image to its
+    /// spectrum's encoder as the reference's does).
+    per_spectrum: Option<[Box<dyn Detector>; 2]>,
     rule: Box<dyn Acceptance>,
     settings: AdaptationSettings,
 }
@@ -231,8 +235,16 @@ impl HomographicAdaptation {
             ));
         }
         settings.homographies.validate()?;
+        let per_spectrum = match (
+            detector.for_spectrum(Spectrum::Optical),
+            detector.for_spectrum(Spectrum::Thermal),
+        ) {
+            (Some(optical), Some(thermal)) => Some([optical, thermal]),
+            _ => None,
+        };
         Ok(HomographicAdaptation {
             detector,
+            per_spectrum,
             rule,
             settings,
         })
@@ -274,8 +286,10 @@ impl HomographicAdaptation {
             .map(|_| sample_homography(w, h, &self.settings.homographies, rng))
             .collect::<Result<Vec<_>>>()?;
         // Every view has this size: build the detector's size-dependent state once, up front.
-        self.detector.prepare(w, h)?;
-        let (p1, p2) = rayon::join(|| self.detect(first), || self.detect(second));
+        for slot in 0..2 {
+            self.detector(slot).prepare(w, h)?;
+        }
+        let (p1, p2) = rayon::join(|| self.detect(0, first), || self.detect(1, second));
         let mut acc = Accumulator::new(self.rule.as_ref(), w, h);
         acc.add_identity(&p1?, &p2?)?;
         // Views run a chunk at a time, so that a pair holds at most one chunk of finished view
@@ -330,14 +344,27 @@ impl HomographicAdaptation {
         })
     }
 
-    fn detect(&self, image: &Image) -> Result<ProbMap> {
+    /// The detector of a pair's slot (0 optical, 1 thermal).
+    fn detector(&self, slot: usize) -> &dyn Detector {
+        match &self.per_spectrum {
+            Some(d) => d[slot].as_ref(),
+            None => self.detector.as_ref(),
+        }
+    }
+
+    /// The map of `image`, in slot `slot` of its pair.
+    fn detect(&self, slot: usize, image: &Image) -> Result<ProbMap> {
+        let detector = self.detector(slot);
         if self.settings.soft_maps {
-            if let Some(map) = self.detector.probability_map(image)? {
+            if let Some(map) = detector.probability_map(image)? {
                 return Ok(map);
             }
         }
+        if let Some(map) = detector.detection_map(image)? {
+            return Ok(map);
+        }
         // Positions are all a view needs: the detector may skip its description.
-        let keypoints = self.detector.keypoints(image)?;
+        let keypoints = detector.keypoints(image)?;
         Ok(detections_to_prob_map(
             &keypoints,
             image.width(),
@@ -357,8 +384,8 @@ impl HomographicAdaptation {
         };
         let back = hom.inverse();
         let (q1, q2) = rayon::join(
-            || self.detect(&self.warp_image(first, hom)?),
-            || self.detect(&self.warp_image(second, hom)?),
+            || self.detect(0, &self.warp_image(first, hom)?),
+            || self.detect(1, &self.warp_image(second, hom)?),
         );
         let valid = self.unwarp(&mask, &back, Interpolation::Nearest)?;
         let combined = combine_view(self.rule.as_ref(), &q1?, &q2?, |m| {
@@ -399,3 +426,6 @@ impl HomographicAdaptation {
 fn views_in_flight() -> usize {
     rayon::current_num_threads().max(1)
 }
+
+#[cfg(test)]
+mod tests;

@@ -9,7 +9,7 @@ use crate::config::TrainConfig;
 use candle_core::{Device, Tensor};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use xpoint_core::{Error, Homography, Image, Point, Result};
+use xpoint_core::{Error, Homography, Image, Point, Result, Spectrum};
 use xpoint_geometry::sample_homography;
 use xpoint_geometry::warp::{valid_mask, warp_perspective, Border, Interpolation, Mask};
 
@@ -32,7 +32,8 @@ pub struct Sample {
     pub valid: [Mask; 2],
     /// Per-slot homography from the common (cropped, unwarped) frame; one is the identity.
     pub homographies: [Homography; 2],
-    /// Whether each slot holds the first modality's image.
+    /// Whether each slot holds the first modality's (optical) image, the second's (thermal)
+    /// otherwise: the encoder it goes through in a multispectral model.
     pub is_first: [bool; 2],
     /// The homography-regression target (corner displacements, 8 values), when asked for.
     pub hom_target: Option<[f32; 8]>,
@@ -293,7 +294,12 @@ fn keypoint_map(p: &[(usize, usize)], w: usize, h: usize) -> Vec<f32> {
 /// square with the `(h/2, w/2)` origin read as `(x, y)`, moved by the warped slot's H without
 /// perspective division and truncated. Correct (§9 item 3): corners of the central square
 /// moved by `H_gt = H₂·H₁⁻¹` with division, displacements divided by the square's side.
-fn hom_target(hs: &[Homography; 2], w: usize, h: usize, reference: bool) -> Result<[f32; 8]> {
+pub(super) fn hom_target(
+    hs: &[Homography; 2],
+    w: usize,
+    h: usize,
+    reference: bool,
+) -> Result<[f32; 8]> {
     let mut out = [0f32; 8];
     if reference {
         let (a, b) = (hs[0].to_rows(), hs[1].to_rows());
@@ -339,6 +345,8 @@ pub struct SlotBatch {
     pub valid: Tensor,
     /// Homographies `B×3×3`.
     pub homographies: Tensor,
+    /// Each image's spectrum (with `random_pairs` or `single_image`, not always the slot's).
+    pub spectra: Vec<Spectrum>,
 }
 
 /// A batch of samples as tensors (f32, CPU).
@@ -391,6 +399,10 @@ pub fn collate(samples: &[Sample]) -> Result<Batch> {
             keypoints: Tensor::from_vec(kp, (b, h, w), &dev)?,
             valid: Tensor::from_vec(valid, (b, h, w), &dev)?,
             homographies: Tensor::from_vec(hs, (b, 3, 3), &dev)?,
+            spectra: samples
+                .iter()
+                .map(|s| Spectrum::of_slot(usize::from(!s.is_first[k])))
+                .collect(),
         })
     };
     let hom_target = match samples

@@ -9,6 +9,8 @@ use super::sample::{collate, warp_labels, SampleBuilder};
 use crate::data::ImagePair;
 use crate::labels::PairLabels;
 
+mod reference_compat;
+
 fn pair(w: usize, h: usize) -> (ImagePair, PairLabels) {
     let img = |s: usize| {
         let d = (0..w * h).map(|i| ((i * s) % 97) as f32 / 96.0).collect();

@@ -139,10 +139,15 @@ impl<'a> Trainer<'a> {
 
     /// Optimiser steps of the whole run.
     pub fn total_steps(&self) -> usize {
-        self.cfg.steps.unwrap_or_else(|| {
-            let per = self.cfg.batch_size * self.cfg.accumulate;
-            self.cfg.epochs * self.train.len().div_ceil(per)
-        })
+        self.cfg
+            .steps
+            .unwrap_or_else(|| self.cfg.epochs * self.epoch_steps())
+    }
+
+    /// Optimiser steps of one pass over the training pairs.
+    pub fn epoch_steps(&self) -> usize {
+        let per = self.cfg.batch_size * self.cfg.accumulate;
+        self.train.len().div_ceil(per)
     }
 
     /// The held-out pair names.
@@ -157,6 +162,11 @@ impl<'a> Trainer<'a> {
             LrScheduleConfig::Cosine { min_lr } => LrSchedule::Cosine {
                 total: self.total_steps().saturating_sub(self.cfg.warmup_steps),
                 min_lr,
+            },
+            // ExponentialLR stepped per epoch is StepLR with one epoch per decay.
+            LrScheduleConfig::Exponential { gamma, every } => LrSchedule::Step {
+                step_size: every.unwrap_or_else(|| self.epoch_steps()),
+                gamma,
             },
         }
     }
@@ -212,9 +222,7 @@ impl<'a> Trainer<'a> {
                 // The pass's randomness (drop path, dropout, hard assignment) comes from the
                 // checkpointed generator too, so a resumed run repeats this draw.
                 let pass = Mode::train(rng.random());
-                let out =
-                    self.model
-                        .forward_pair(&batch.first.images, &batch.second.images, pass)?;
+                let out = self.forward(&batch, pass)?;
                 let l = self.losses(&out, &batch, pass)?;
                 let g = (l.total / self.cfg.accumulate as f64)?.backward()?;
                 grads = Some(match grads {
@@ -232,7 +240,7 @@ impl<'a> Trainer<'a> {
             let mut grads = grads.ok_or_else(|| Error::msg("train.accumulate must be positive"))?;
             if state.step < self.cfg.freeze_encoder_steps {
                 for (n, v) in self.names.iter().zip(&self.vars) {
-                    if n.starts_with("encoder.") {
+                    if self.model.is_encoder_variable(n) {
                         grads.remove(v.as_tensor());
                     }
                 }
@@ -329,6 +337,14 @@ impl<'a> Trainer<'a> {
         collate(&samples)
     }
 
+    /// The network on a batch, each image through its spectrum's encoder (§6.2: with
+    /// `random_pairs` a slot may hold either spectrum).
+    fn forward(&self, b: &Batch, mode: Mode) -> Result<PairOutputs> {
+        let spectra = [b.first.spectra.as_slice(), b.second.spectra.as_slice()];
+        self.model
+            .forward_pair_as(&b.first.images, &b.second.images, spectra, mode)
+    }
+
     fn losses(&self, out: &PairOutputs, b: &Batch, pass: Mode) -> Result<Losses> {
         let ip = self.model.interest_point();
         let (first, second) = (pass.derive(LOSS_FIRST), pass.derive(LOSS_SECOND));
@@ -373,9 +389,7 @@ impl<'a> Trainer<'a> {
         let (mut sum, mut hom, mut n) = ([0f64; 6], None::<f64>, 0usize);
         for names in self.val.chunks(self.cfg.batch_size) {
             let batch = self.batch(names, &mut rng)?;
-            let out =
-                self.model
-                    .forward_pair(&batch.first.images, &batch.second.images, Mode::Eval)?;
+            let out = self.forward(&batch, Mode::Eval)?;
             let l = self.losses(&out, &batch, Mode::Eval)?;
             let k = names.len() as f64;
             for (s, v) in sum.iter_mut().zip(l.parts) {

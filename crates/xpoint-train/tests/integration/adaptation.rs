@@ -178,3 +178,33 @@ fn soft_maps_are_aggregated_when_the_detector_has_them() {
         }
     }
 }
+
+/// A classical detector that finds nothing itself but shapes its detection map (as SURF's
+/// `prob_smoothing` does): label export must aggregate that map, whatever `soft_maps` says.
+#[derive(Debug)]
+struct ShapedMap;
+
+impl Detector for ShapedMap {
+    fn detect(&self, _: &Image) -> Result<Features> {
+        Features::new(Vec::new(), None)
+    }
+
+    fn detection_map(&self, img: &Image) -> Result<Option<xpoint_core::traits::ProbMap>> {
+        SoftOnly.probability_map(img)
+    }
+}
+
+#[test]
+fn a_detectors_own_detection_map_is_aggregated() {
+    let img = blob_image(190, 160);
+    let ctx = BuildContext::default();
+    for soft in [true, false] {
+        let mut s = settings(false);
+        s.soft_maps = soft;
+        let rule = ProposedWindowConfig::default().build(&ctx).unwrap();
+        let ha = HomographicAdaptation::new(Box::new(ShapedMap), rule, s).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let l = ha.label("blobs", &img, &img, &mut rng).unwrap();
+        assert_eq!(l.first.len(), BLOBS.len(), "soft {soft}: {:?}", l.first);
+    }
+}

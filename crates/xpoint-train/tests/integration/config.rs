@@ -82,3 +82,35 @@ fn the_data_section_and_the_dataset_keys_of_train_parse_and_validate() {
         "{e}"
     );
 }
+
+#[test]
+fn extraction_keys_on_a_classical_detector_say_where_they_belong() {
+    for (yaml, field) in [
+        (
+            "infer:\n  detector: { type: rift2, detection_threshold: 0.01 }\n",
+            "detection_threshold",
+        ),
+        (
+            "infer:\n  detector: { type: surf, nms_size: 4 }\n",
+            "nms_size",
+        ),
+        ("infer:\n  threshold: 0.01\n", "threshold"),
+    ] {
+        let e = xpoint_train::config::ExperimentConfig::from_yaml_str(yaml, "c.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("unknown field `{field}`")), "{e}");
+        assert!(
+            e.contains("type: learned") && e.contains("eval.protocol"),
+            "{e}"
+        );
+    }
+    // Other unknown keys keep the plain message.
+    let e = xpoint_train::config::ExperimentConfig::from_yaml_str(
+        "infer:\n  detector: { type: rift2, bogus: 1 }\n",
+        "c.yaml",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("bogus") && !e.contains("eval.protocol"), "{e}");
+}

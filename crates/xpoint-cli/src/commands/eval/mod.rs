@@ -1,6 +1,7 @@
-//! `xpoint eval --config FILE (--test-set SET | --benchmark BENCH) --out DIR`: a pipeline
-//! measured on a persisted test set of warped crops (the paper's metrics) or on a benchmark of
-//! whole-image pairs (registration successes and errors); both resume and draw examples.
+//! `xpoint eval --config FILE [--test-set SET | --benchmark BENCH] --out DIR`: a pipeline
+//! measured on a persisted test set of warped crops (the paper's metrics; without either flag,
+//! the config's `eval.test_set`) or on a benchmark of whole-image pairs (registration
+//! successes and errors); both resume and draw examples.
 
 mod benchmark;
 mod test_set;
@@ -14,12 +15,12 @@ use xpoint_viz as viz;
 
 /// Arguments of `xpoint eval`.
 #[derive(Debug, clap::Args)]
-#[command(group(clap::ArgGroup::new("input").required(true).args(["test_set", "benchmark"])))]
+#[command(group(clap::ArgGroup::new("input").args(["test_set", "benchmark"])))]
 pub struct Args {
     /// Experiment config: the `infer` section builds the pipeline, `eval` sets thresholds.
     #[arg(long)]
     pub config: PathBuf,
-    /// A test set (from `xpoint make-test-set`).
+    /// A test set (from `xpoint make-test-set`); default: the config's `eval.test_set`.
     #[arg(long)]
     pub test_set: Option<PathBuf>,
     /// A benchmark folder with pairs.json (from `xpoint make-benchmark`, or written by hand).
@@ -52,7 +53,7 @@ pub struct Args {
 /// Evaluates on the test set or the benchmark.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match (&args.test_set, &args.benchmark) {
-        (Some(set), None) => test_set::run(&args, set),
+        (set, None) => test_set::run(&args, set.as_deref()),
         (None, Some(bench)) => benchmark::run(&args, bench),
         _ => anyhow::bail!("give either --test-set or --benchmark"),
     }

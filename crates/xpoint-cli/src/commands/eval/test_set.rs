@@ -1,5 +1,6 @@
-//! `xpoint eval --test-set SET`: the paper's metrics on a persisted test set (fidelity §7.5),
-//! resumable, with a table, `report.json`, an accuracy plot and example images.
+//! `xpoint eval --test-set SET` (or the config's `eval.test_set`): the paper's metrics on a
+//! persisted test set (fidelity §7.5) under `eval.protocol`, resumable, with a table,
+//! `report.json`, an accuracy plot and example images.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -14,30 +15,41 @@ use xpoint_train::eval::{
 };
 use xpoint_viz::LineChart;
 
-/// Evaluates, then writes and prints the results.
-pub fn run(args: &Args, test_set: &Path) -> anyhow::Result<ExitCode> {
+/// Evaluates on `given` (else the config's `eval.test_set`), then writes and prints the
+/// results.
+pub fn run(args: &Args, given: Option<&Path>) -> anyhow::Result<ExitCode> {
     let (mut cfg, ctx) = super::super::load_config(Some(&args.config))?;
     super::super::apply_weights(&mut cfg, args.weights.as_deref())?;
-    let pipeline = cfg.build_pipeline(&ctx)?;
     let eval_cfg = cfg.eval.clone().unwrap_or_default();
+    // The config's path resolves against its folder, as its other paths do.
+    let test_set = match (given, &eval_cfg.test_set) {
+        (Some(p), _) => p.to_path_buf(),
+        (None, Some(p)) => ctx.resolve(p),
+        (None, None) => anyhow::bail!(
+            "{}: no test set to evaluate on: pass --test-set SET (or --benchmark BENCH), or set \
+             `eval.test_set` in the config",
+            args.config.display()
+        ),
+    };
+    let test_set = test_set.as_path();
+    let pipeline = cfg.build_pipeline(&ctx)?;
     let set = TestSet::load(test_set)?;
     let data = dataset_path(args, test_set, &set)?;
     let [m0, m1] = &set.modalities;
     let dataset = open_pairs(&data, Some([m0.as_str(), m1.as_str()]))?;
     let label = super::run_label(args);
-    let opts = EvalOptions {
-        thresholds: eval_cfg.thresholds_px.clone(),
-        reference_compat: eval_cfg.reference_compat,
-        cache: Some(args.out.join("report.pairs.jsonl")),
-        progress: !args.quiet,
-        meta: ReportMeta {
+    let opts = EvalOptions::from_config(
+        &eval_cfg,
+        Some(args.out.join("report.pairs.jsonl")),
+        !args.quiet,
+        ReportMeta {
             label,
             test_set: test_set.display().to_string(),
             dataset: data.display().to_string(),
             config: cfg.to_yaml()?,
-            reference_compat: eval_cfg.reference_compat,
+            ..ReportMeta::default()
         },
-    };
+    );
     let compared = args
         .compare
         .iter()
@@ -57,8 +69,7 @@ pub fn run(args: &Args, test_set: &Path) -> anyhow::Result<ExitCode> {
     for i in 0..n_examples.min(set.pairs.len()) {
         if !super::example_path(&examples, &set.pairs[i].name, "matches").exists() {
             let pair = set.materialise(i, dataset.as_ref())?;
-            let (_, reg) =
-                evaluate_pair(&pipeline, &pair, &opts.thresholds, opts.reference_compat)?;
+            let (_, reg) = evaluate_pair(&pipeline, &pair, &opts)?;
             super::draw_example(&pair.first, &pair.second, &pair.name, &reg, &examples)?;
         }
     }
@@ -67,6 +78,7 @@ pub fn run(args: &Args, test_set: &Path) -> anyhow::Result<ExitCode> {
     let mut all = vec![&report];
     all.extend(compared.iter());
     plot_accuracy(&all, &args.out.join("accuracy.png"))?;
+    plot_precision_recall(&all, &args.out.join("precision-recall.png"))?;
     print_table(&all);
     eprintln!(
         "{} pairs in {:.1} s -> {}",
@@ -113,6 +125,30 @@ fn plot_accuracy(reports: &[&Report], path: &Path) -> Result<()> {
     chart.save_png(path)
 }
 
+/// Descriptor precision against recall at the report's curve threshold, both directions of
+/// every report.
+fn plot_precision_recall(reports: &[&Report], path: &Path) -> Result<()> {
+    let th = reports
+        .iter()
+        .find_map(|r| r.precision_recall.as_ref().map(|c| c.threshold_px))
+        .unwrap_or(xpoint_train::eval::PR_THRESHOLD_PX);
+    let mut chart = LineChart::new(
+        format!("Descriptor precision / recall at {th} px"),
+        "recall",
+        "precision",
+    )
+    .y_range(0.0, 1.0);
+    let pts = |c: &[[f64; 2]]| c.iter().map(|&[r, p]| (r, p)).collect::<Vec<_>>();
+    for r in reports {
+        if let Some(c) = &r.precision_recall {
+            chart = chart
+                .series(format!("{} first->second", r.label), &pts(&c.first))
+                .series(format!("{} second->first", r.label), &pts(&c.second));
+        }
+    }
+    chart.save_png(path)
+}
+
 /// The paper's numbers, one column per report.
 fn print_table(reports: &[&Report]) {
     let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
@@ -132,6 +168,13 @@ fn print_table(reports: &[&Report]) {
                 .collect(),
         ),
     ];
+    rows.push((
+        "NN-mAP@5".into(),
+        reports
+            .iter()
+            .map(|r| f(r.at(5.0).and_then(|t| t.nn_map)))
+            .collect(),
+    ));
     for th in [1.0, 3.0, 5.0, 10.0] {
         rows.push((
             format!("HE accuracy@{th}"),

@@ -20,6 +20,7 @@ use rand_chacha::ChaCha12Rng;
 use super::layers::{is_buffer_name, BatchNorm2d, Conv2d, Linear};
 use crate::{Error, Result};
 
+mod adopt;
 mod pack;
 
 pub use pack::PackPart;

@@ -4,7 +4,7 @@ use std::path::Path;
 use xpoint_nn::Mode;
 
 use crate::config::TrainConfig;
-use xpoint_core::{BuildContext, Image};
+use xpoint_core::{BuildContext, Image, Spectrum};
 use xpoint_encoders as _;
 use xpoint_heads as _;
 use xpoint_model::ModelConfig;
@@ -13,6 +13,9 @@ use xpoint_model::XPointModel;
 use super::*;
 use crate::data::{FolderPairs, ImagePair, Subset};
 use crate::labels::{LabelHeader, PairLabels};
+
+mod hom_grad;
+mod schedule;
 
 /// The tiny CNN model of the tests.
 const TINY: &str = "
@@ -371,4 +374,64 @@ fn a_frozen_encoder_stays_put_and_validation_is_logged() {
     assert_ne!(before, weights(&m));
     let text = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
     assert!(text.lines().any(|l| l.contains("\"kind\":\"val\"")));
+}
+
+/// `model.multispectral` with `random_pairs`: a slot's images may be of either spectrum, each
+/// goes through its spectrum's encoder (mixed slots split), both encoders train, and
+/// `freeze_encoder_steps` holds both.
+#[test]
+fn a_multispectral_model_trains_both_encoders_with_random_pairs() {
+    let yaml = format!("multispectral: true\n{TINY}");
+    let names: Vec<String> = (0..4).map(|i| i.to_string()).collect();
+    let data = Synthetic(names.clone());
+    let labels = synthetic_labels(&names, 96, 80);
+    let cfg = TrainConfig {
+        random_pairs: true,
+        batch_size: 4,
+        ..tiny_cfg(2)
+    };
+    let m = model_of(&yaml, 8);
+    let t = Trainer::new(&m, &cfg, &data, &labels).unwrap();
+    let mut rng = stream(0, 0);
+    let mixed = (0..8).any(|_| {
+        let b = t.batch(&names, &mut rng).unwrap();
+        [&b.first.spectra, &b.second.spectra]
+            .iter()
+            .any(|s| s.contains(&Spectrum::Optical) && s.contains(&Spectrum::Thermal))
+    });
+    assert!(mixed, "random_pairs never mixed the spectra of a slot");
+
+    let before = weights(&m);
+    let dir = tempfile::tempdir().unwrap();
+    run(&m, &cfg, dir.path(), false);
+    let after = weights(&m);
+    for name in [
+        "encoder_optical.1.weight",
+        "encoder_thermal.1.weight",
+        "detector_head_convolutions.1.weight",
+    ] {
+        let at = |w: &[(String, Vec<f32>)]| w.iter().find(|(n, _)| n == name).unwrap().1.clone();
+        assert_ne!(at(&before), at(&after), "{name} did not train");
+    }
+
+    let m = model_of(&yaml, 8);
+    let before = weights(&m);
+    let frozen = TrainConfig {
+        freeze_encoder_steps: 1,
+        ..tiny_cfg(1)
+    };
+    run(
+        &m,
+        &TrainConfig {
+            random_pairs: true,
+            ..frozen
+        },
+        &dir.path().join("frozen"),
+        false,
+    );
+    for ((n, a), (_, b)) in before.iter().zip(weights(&m)) {
+        if m.is_encoder_variable(n) && !n.contains("running") {
+            assert_eq!(*a, b, "{n} changed while frozen");
+        }
+    }
 }
