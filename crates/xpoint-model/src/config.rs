@@ -27,6 +27,29 @@ pub struct ModelConfig {
     /// feeds the homography head detached features (fidelity §9 item 2), so the default is false.
     #[serde(default)]
     pub hom_head_grad_to_encoder: bool,
+    /// What the network does to each image before its encoder. The reference feeds values
+    /// in `[0, 1]` as they are (`none`, fidelity §0).
+    #[serde(default, skip_serializing_if = "InputNorm::is_none")]
+    pub input_norm: InputNorm,
+}
+
+/// Normalisation of each input image.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputNorm {
+    /// Values as given (the reference).
+    #[default]
+    None,
+    /// Each image shifted and scaled to zero mean and unit standard deviation, so that the
+    /// network sees every camera's brightness and contrast alike (a global affine change of an
+    /// image does not change what it computes).
+    PerImage,
+}
+
+impl InputNorm {
+    fn is_none(&self) -> bool {
+        *self == InputNorm::None
+    }
 }
 
 /// The heads of the network.

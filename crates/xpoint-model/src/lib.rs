@@ -17,7 +17,7 @@ use std::path::Path;
 
 use candle_core::Tensor;
 
-pub use config::{HeadsConfig, ModelConfig};
+pub use config::{HeadsConfig, InputNorm, ModelConfig};
 pub use detector::LearnedDetector;
 pub use encoders::{OPTICAL_PREFIX, SHARED_PREFIX, THERMAL_PREFIX};
 pub use learned::{LearnedDetectorConfig, ModelSection};
@@ -91,6 +91,7 @@ pub struct XPointModel {
     descriptor: Box<dyn DescriptorHead>,
     homography: Option<Box<dyn HomographyHead>>,
     hom_grad_to_encoder: bool,
+    input_norm: InputNorm,
 }
 
 impl XPointModel {
@@ -116,6 +117,7 @@ impl XPointModel {
             descriptor,
             homography,
             hom_grad_to_encoder: cfg.hom_head_grad_to_encoder,
+            input_norm: cfg.input_norm,
         })
     }
 
@@ -222,6 +224,14 @@ impl XPointModel {
                 ),
             });
         }
+        let normalised;
+        let images = match self.input_norm {
+            InputNorm::None => images,
+            InputNorm::PerImage => {
+                normalised = per_image_standardised(images)?;
+                &normalised
+            }
+        };
         let features = self.encoders.forward(images, spectra, mode)?;
         let logits = self
             .interest_point
@@ -292,6 +302,20 @@ impl XPointModel {
     }
 }
 
+/// Each image of a `B×C×H×W` batch shifted and scaled to zero mean and unit standard
+/// deviation over its `C×H×W` values; a flat image (σ below 1e-6 of the unit range) is only
+/// shifted, so that it stays flat instead of amplifying rounding noise.
+fn per_image_standardised(x: &Tensor) -> Result<Tensor> {
+    let b = x.dim(0)?;
+    let flat = x.reshape((b, ()))?;
+    let mean = flat.mean_keepdim(1)?;
+    let centred = flat.broadcast_sub(&mean)?;
+    let std = centred.sqr()?.mean_keepdim(1)?.sqrt()?;
+    let scale = std.maximum(1e-6)?.recip()?;
+    let scale = std.ge(1e-6)?.where_cond(&scale, &std.ones_like()?)?;
+    Ok(centred.broadcast_mul(&scale)?.reshape(x.dims())?)
+}
+
 /// The error of a checkpoint that lacks some of the model's tensors: what is missing and what
 /// is left over, by name, and the likely cause when one encoder layout meets the other.
 fn incomplete(path: &Path, report: &ImportReport, multispectral: bool) -> Error {
@@ -341,6 +365,31 @@ fn incomplete(path: &Path, report: &ImportReport, multispectral: bool) -> Error 
         path: path.to_path_buf(),
         key: report.missing[0].clone(),
         reason,
+    }
+}
+
+#[cfg(test)]
+mod input_norm_tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn each_image_gets_zero_mean_and_unit_deviation_and_flat_ones_stay_flat() {
+        let x = Tensor::new(
+            &[1f32, 2., 3., 4., 0.5, 0.5, 0.5, 0.5],
+            &candle_core::Device::Cpu,
+        )
+        .unwrap()
+        .reshape((2, 1, 2, 2))
+        .unwrap();
+        let y = per_image_standardised(&x).unwrap();
+        assert_eq!(y.dims(), x.dims());
+        let v = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let s = 1.25f32.sqrt();
+        for (got, want) in v[..4].iter().zip([-1.5 / s, -0.5 / s, 0.5 / s, 1.5 / s]) {
+            assert!((got - want).abs() < 1e-6, "{v:?}");
+        }
+        assert_eq!(&v[4..], &[0.0; 4]);
     }
 }
 

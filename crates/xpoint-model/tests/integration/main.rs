@@ -4,6 +4,7 @@
 mod common;
 
 mod cnn_parity;
+mod input_norm;
 mod multispectral;
 mod probability_map;
 mod vmamba_model;
