@@ -46,6 +46,31 @@ impl MaxPool {
         }
         best.map(|(i, _)| i)
     }
+
+    /// Whether the windows tile the plane (kernel = stride, no padding), as in the encoders'
+    /// 2×2 pooling: then [`tiled_max`](Self::tiled_max) gives the forward values.
+    fn tiles(&self) -> bool {
+        self.kernel == self.stride && self.padding == 0
+    }
+
+    /// The window maxima of a tiled pooling, each input row read once left to right (which
+    /// vectorises), with the values [`argmax`](Self::argmax) picks: the maximum, NaN winning.
+    fn tiled_max(&self, plane: &[f32], dst: &mut [f32]) {
+        let (_, w, ho, wo) = self.hw;
+        let k = self.kernel;
+        for (oy, out) in dst.chunks_exact_mut(wo.max(1)).take(ho).enumerate() {
+            for dy in 0..k {
+                let row = &plane[(oy * k + dy) * w..][..wo * k];
+                for (o, win) in out.iter_mut().zip(row.chunks_exact(k)) {
+                    for &v in win {
+                        if v > *o || v.is_nan() && !o.is_nan() {
+                            *o = v;
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 impl CustomOp1 for MaxPool {
@@ -60,6 +85,9 @@ impl CustomOp1 for MaxPool {
         out.par_chunks_mut((ho * wo).max(1))
             .zip(x.par_chunks((h * w).max(1)))
             .for_each(|(dst, plane)| {
+                if self.tiles() {
+                    return self.tiled_max(plane, dst);
+                }
                 for oy in 0..ho {
                     for ox in 0..wo {
                         if let Some(i) = self.argmax(plane, oy, ox) {
@@ -169,6 +197,39 @@ mod tests {
         );
         let y = max_pool2d(&x, 2, 2, 0).unwrap();
         assert_eq!(y.to_vec2::<f32>().unwrap(), vec![vec![5.]]);
+    }
+
+    #[test]
+    fn tiled_windows_give_the_generic_maxima() {
+        // Odd sizes (the last row and column are dropped), ties, infinities and NaNs.
+        let (h, w) = (7, 9);
+        let vals: Vec<f32> = (0..3 * h * w)
+            .map(|i| match i % 23 {
+                5 => f32::NAN,
+                11 => f32::NEG_INFINITY,
+                17 => f32::INFINITY,
+                r => ((i * 13) % 7) as f32 - r as f32 * 0.25,
+            })
+            .collect();
+        for k in [2, 3] {
+            let op = MaxPool {
+                kernel: k,
+                stride: k,
+                padding: 0,
+                hw: (h, w, h / k, w / k),
+            };
+            for plane in vals.chunks(h * w) {
+                let mut fast = vec![f32::NEG_INFINITY; (h / k) * (w / k)];
+                op.tiled_max(plane, &mut fast);
+                for oy in 0..h / k {
+                    for ox in 0..w / k {
+                        let want = plane[op.argmax(plane, oy, ox).unwrap()];
+                        let got = fast[oy * (w / k) + ox];
+                        assert!(got == want || got.is_nan() && want.is_nan(), "{got} {want}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
