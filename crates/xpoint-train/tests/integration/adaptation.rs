@@ -9,8 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use xpoint_core::registry::{AcceptanceConfig, BuildContext};
 use xpoint_core::{Detector, Features, Image, Keypoint, Result};
 use xpoint_train::labels::{
-    AdaptationSettings, GaussianProductConfig, HomographicAdaptation, ProposedWindowConfig,
-    WindowConfig,
+    AdaptationSettings, GaussianProductConfig, HomographicAdaptation, PairLabels,
+    ProposedWindowConfig, WindowConfig,
 };
 
 /// Local maxima above 0.5 in a 3×3 neighbourhood, at the intensity centroid.
@@ -154,17 +154,24 @@ impl Detector for SoftOnly {
     }
 }
 
+/// Labels of the blob image (as both spectra) from `detector` under the proposed window,
+/// with `soft_maps` as given.
+fn blob_labels(detector: Box<dyn Detector>, soft: bool) -> PairLabels {
+    let img = blob_image(190, 160);
+    let mut s = settings(false);
+    s.soft_maps = soft;
+    let rule = ProposedWindowConfig::default()
+        .build(&BuildContext::default())
+        .unwrap();
+    let ha = HomographicAdaptation::new(detector, rule, s).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    ha.label("blobs", &img, &img, &mut rng).unwrap()
+}
+
 #[test]
 fn soft_maps_are_aggregated_when_the_detector_has_them() {
-    let img = blob_image(190, 160);
-    let ctx = BuildContext::default();
     for soft in [true, false] {
-        let mut s = settings(false);
-        s.soft_maps = soft;
-        let rule = ProposedWindowConfig::default().build(&ctx).unwrap();
-        let ha = HomographicAdaptation::new(Box::new(SoftOnly), rule, s).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let l = ha.label("blobs", &img, &img, &mut rng).unwrap();
+        let l = blob_labels(Box::new(SoftOnly), soft);
         if !soft {
             assert!(l.first.is_empty() && l.second.is_empty(), "{l:?}");
             continue;
@@ -196,15 +203,8 @@ impl Detector for ShapedMap {
 
 #[test]
 fn a_detectors_own_detection_map_is_aggregated() {
-    let img = blob_image(190, 160);
-    let ctx = BuildContext::default();
     for soft in [true, false] {
-        let mut s = settings(false);
-        s.soft_maps = soft;
-        let rule = ProposedWindowConfig::default().build(&ctx).unwrap();
-        let ha = HomographicAdaptation::new(Box::new(ShapedMap), rule, s).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let l = ha.label("blobs", &img, &img, &mut rng).unwrap();
+        let l = blob_labels(Box::new(ShapedMap), soft);
         assert_eq!(l.first.len(), BLOBS.len(), "soft {soft}: {:?}", l.first);
     }
 }
