@@ -18,7 +18,7 @@ use xpoint_nn::registry::EncoderConfig;
 use xpoint_nn::traits::Encoder;
 use xpoint_nn::NetContext;
 use xpoint_nn::{
-    conv_block_eval, max_pool2d, relu, BatchNorm2d, Conv2d, Mode, ParamStore, Post, Scope,
+    conv_block_eval_pooled, max_pool2d, relu, BatchNorm2d, Conv2d, Mode, ParamStore, Post, Scope,
 };
 
 /// Configuration of the `cnn` encoder.
@@ -190,10 +190,8 @@ impl Encoder for CnnEncoder {
                     (Some(bn), false) => Post::ReluBn(bn),
                     (None, _) => Post::Relu,
                 };
-                x = conv_block_eval(&x, &unit.conv, usize::from(self.reflection_pad), post)?;
-                if unit.pool {
-                    x = max_pool2d(&x, 2, 2, 0)?;
-                }
+                let pad = usize::from(self.reflection_pad);
+                x = conv_block_eval_pooled(&x, &unit.conv, pad, post, unit.pool)?;
                 continue;
             }
             // Training: padding, bias and ReLU fused into the convolution and batch-norm ops.

@@ -1,7 +1,7 @@
 //! xpoint-kernels: the numeric kernels under every xpoint crate, on plain f32 buffers:
 //! single-precision GEMM (OpenBLAS behind the `openblas` feature, else the `gemm` crate),
 //! vectorised maths (exp, softplus, sigmoid, SiLU, GELU), layer-norm and linear rows, small
-//! matrix products, direct convolution, parallel copies, buffer pools, and the process's
+//! matrix products, direct and Winograd convolution, parallel copies, buffer pools, and the process's
 //! allocator and thread settings.
 //!
 //! This is the only crate that declares `extern "C"` functions or `#[target_feature]` code
@@ -10,6 +10,7 @@
 
 pub mod blas;
 pub mod conv_direct;
+pub mod conv_stencil;
 mod copy;
 pub mod layer_norm;
 pub mod memory;
@@ -20,6 +21,7 @@ pub mod simd;
 mod small_matmul;
 pub mod threads;
 mod vmath;
+pub mod winograd;
 
 pub use blas::{sgemm, sgemm_new, Operand};
 pub use copy::{par_concat, par_copy, par_copy_map};

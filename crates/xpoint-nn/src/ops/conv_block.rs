@@ -9,11 +9,13 @@
 use candle_core::{Device, Tensor};
 
 use super::layers::{BatchNorm2d, Conv2d};
+use super::pool::max_pool2d;
 use super::util::with_f32;
 use crate::{Error, Result};
 use xpoint_kernels::conv_direct::{
     conv_padded_into, crop_into, pad_plane_into, PadMode, Plane, SCRATCH,
 };
+use xpoint_kernels::{conv_stencil, winograd};
 
 /// What follows the convolution (and its bias).
 #[derive(Clone, Copy, Debug)]
@@ -43,6 +45,20 @@ pub fn conv_block_eval(
     conv: &Conv2d,
     reflect_pad: usize,
     post: Post<'_>,
+) -> Result<Tensor> {
+    conv_block_eval_pooled(x, conv, reflect_pad, post, false)
+}
+
+/// [`conv_block_eval`], followed by a 2×2, stride-2 max pool (floor mode) when `pool` is set:
+/// `B×O×⌊Ho/2⌋×⌊Wo/2⌋`. Padded 3×3 convolutions with 16 or more input channels run by
+/// Winograd's F(2×2, 3×3) with the pool fused, those with fewer as a stencil; the others are
+/// shifted-view GEMMs, and they and the stencil pool the full output.
+pub fn conv_block_eval_pooled(
+    x: &Tensor,
+    conv: &Conv2d,
+    reflect_pad: usize,
+    post: Post<'_>,
+    pool: bool,
 ) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4().map_err(|_| Error::SizeMismatch {
         what: format!("conv block: input must be B×C×H×W, got {:?}", x.dims()),
@@ -112,6 +128,49 @@ pub fn conv_block_eval(
         Post::BnRelu(_) => (false, true),
         Post::Identity | Post::Bn(_) => (false, false),
     };
+    let chw = c * h * w;
+    if !pool && conv_stencil::fits(c, kh, kw, pad, h, w) {
+        let epi = winograd::Epilogue {
+            bias,
+            scale,
+            shift,
+            relu_before,
+            relu_after,
+        };
+        let mut out = vec![0f32; b * o * h * w];
+        let mut run = |xs: &[f32]| {
+            for (bi, dst) in out.chunks_exact_mut(o * h * w).enumerate() {
+                let x = &xs[bi * chw..(bi + 1) * chw];
+                conv_stencil::conv3x3_into(x, &ws, (c, o, h, w), mode, &epi, dst);
+            }
+        };
+        if !read_in_place(x, &mut run) {
+            run(&vec_of(x)?);
+        }
+        return Ok(Tensor::from_vec(out, (b, o, h, w), &Device::Cpu)?);
+    }
+    if winograd::fits(c, kh, kw, pad, h, w) {
+        let g = winograd::Geometry { c, o, h, w, pool };
+        let (ho, wo) = g.out_hw();
+        let u = winograd::transform_kernel(&ws, o, c);
+        let epi = winograd::Epilogue {
+            bias,
+            scale,
+            shift,
+            relu_before,
+            relu_after,
+        };
+        let mut out = vec![0f32; b * o * ho * wo];
+        let mut run = |xs: &[f32]| {
+            for (bi, dst) in out.chunks_exact_mut((o * ho * wo).max(1)).enumerate() {
+                winograd::conv3x3_into(&xs[bi * chw..(bi + 1) * chw], &u, &g, mode, &epi, dst);
+            }
+        };
+        if !read_in_place(x, &mut run) {
+            run(&vec_of(x)?);
+        }
+        return Ok(Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?);
+    }
     let f = move |oc: usize, v: f32| {
         let mut y = v + bias[oc];
         if relu_before {
@@ -125,7 +184,6 @@ pub fn conv_block_eval(
     };
     let (ho, wo) = p.out_hw();
     let mut out = vec![0f32; b * o * ho * wo];
-    let chw = c * h * w;
     let (mut padded, mut wide) = (SCRATCH.take(), SCRATCH.take());
     let mut run = |xs: &[f32]| {
         for (bi, dst) in out.chunks_exact_mut(o * ho * wo).enumerate() {
@@ -134,15 +192,28 @@ pub fn conv_block_eval(
             crop_into(&wide, &p, dst, &f);
         }
     };
-    // The input is read in place when it is contiguous f32 on the CPU (the usual case).
-    let in_place = x.dtype() == candle_core::DType::F32
-        && x.device().is_cpu()
-        && x.is_contiguous()
-        && with_f32(x, "conv block", &mut run).is_ok();
-    if !in_place {
+    if !read_in_place(x, &mut run) {
         run(&vec_of(x)?);
     }
     SCRATCH.give(padded);
     SCRATCH.give(wide);
-    Ok(Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?)
+    let y = Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?;
+    if pool {
+        max_pool2d(&y, 2, 2, 0)
+    } else {
+        Ok(y)
+    }
 }
+
+/// Runs `run` on the input's own buffer when it is contiguous f32 on the CPU (the usual case);
+/// false when it must be copied first.
+fn read_in_place(x: &Tensor, run: &mut dyn FnMut(&[f32])) -> bool {
+    x.dtype() == candle_core::DType::F32
+        && x.device().is_cpu()
+        && x.is_contiguous()
+        && with_f32(x, "conv block", run).is_ok()
+}
+
+#[cfg(test)]
+#[path = "conv_block_tests.rs"]
+mod tests;

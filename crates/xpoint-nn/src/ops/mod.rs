@@ -35,7 +35,7 @@ pub mod util;
 pub use activation::{drop_path, drop_path_scales, dropout, gelu, relu, silu, softmax, softplus};
 pub use bias::add_bias;
 pub use conv::conv2d;
-pub use conv_block::{conv_block_eval, Post};
+pub use conv_block::{conv_block_eval, conv_block_eval_pooled, Post};
 pub use eval::F32View;
 pub use grid_sample::grid_sample;
 pub use layer_norm::{layer_norm, layer_norm2d};
