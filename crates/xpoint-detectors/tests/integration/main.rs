@@ -3,6 +3,7 @@
 mod surf_common;
 
 mod keypoints_only;
+mod pyramid;
 mod rift2_parity;
 mod rift2_unit;
 mod surf_invariance;
