@@ -50,9 +50,10 @@ pub fn conv3x3_into(
                 padded_row(x, (c, h, w), mode, ci, y0 + r, d);
             }
         }
-        let mut acc = vec![0f32; w];
         for oc in 0..o {
             for y in y0..y1 {
+                // SAFETY: row y of plane oc, inside `out`; other tasks write other rows.
+                let acc = unsafe { std::slice::from_raw_parts_mut(dst.0.add((oc * h + y) * w), w) };
                 acc.fill(0.0);
                 for ci in 0..c {
                     let k = &kernel[(oc * c + ci) * 9..][..9];
@@ -66,11 +67,7 @@ pub fn conv3x3_into(
                         }
                     }
                 }
-                epi.apply(oc, &mut acc);
-                // SAFETY: row y of plane oc, inside `out`; other tasks write other rows.
-                unsafe {
-                    std::ptr::copy_nonoverlapping(acc.as_ptr(), dst.0.add((oc * h + y) * w), w)
-                };
+                epi.apply(oc, acc);
             }
         }
     });
