@@ -171,10 +171,19 @@ impl XPointModel {
     pub fn load_weights(&self, path: &Path) -> Result<ImportReport> {
         let ckpt = read_checkpoint(path)?;
         let report = import_into(&self.store, &ckpt, &KeyTable::preset("xpoint")?)?;
-        if !report.missing.is_empty() {
-            return Err(incomplete(path, &report, self.is_multispectral()));
-        }
+        self.check_complete(path, &report)?;
         Ok(report)
+    }
+
+    /// An error when an import from the checkpoint at `path` left some of the model's tensors
+    /// missing: what is missing and left over, by name, and the likely cause when one encoder
+    /// layout (shared, or one per spectrum) meets the other.
+    pub fn check_complete(&self, path: &Path, report: &ImportReport) -> Result<()> {
+        if report.missing.is_empty() {
+            Ok(())
+        } else {
+            Err(incomplete(path, report, self.is_multispectral()))
+        }
     }
 
     /// Saves the whole model to a safetensors checkpoint, atomically.

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::bail;
+use anyhow::{bail, Context};
 use xpoint_model::XPointModel;
 use xpoint_nn::checkpoint::KeyTable;
 use xpoint_nn::checkpoint::{
@@ -88,15 +88,9 @@ fn into_model(
         cfg_path.display()
     );
     println!("{report}");
-    if !report.missing.is_empty() {
-        bail!(
-            "{}: the model of {} needs {} tensor(s) the checkpoint lacks: {}",
-            args.input.display(),
-            cfg_path.display(),
-            report.missing.len(),
-            report.missing.join(", ")
-        );
-    }
+    model
+        .check_complete(&args.input, &report)
+        .with_context(|| format!("the model of {}", cfg_path.display()))?;
     model.save_weights(&args.output)?;
     println!("wrote {}", args.output.display());
     Ok(ExitCode::SUCCESS)

@@ -129,4 +129,20 @@ fn converts_into_the_model_of_a_config() {
     assert!(!o.status.success());
     assert!(text(&o).contains("lacks"), "{}", text(&o));
     assert!(!partial.exists());
+
+    // The shared-encoder weights into a model with an encoder per spectrum: the error says
+    // which layout the checkpoint has and which key to change.
+    let multi = dir.path().join("multi.yaml");
+    let yaml = std::fs::read_to_string(&cfg).unwrap();
+    let yaml = yaml.replacen("model:\n", "model:\n  multispectral: true\n", 1);
+    assert!(yaml.contains("multispectral: true"), "{yaml}");
+    std::fs::write(&multi, yaml).unwrap();
+    let o = xpoint(&["convert", s(&weights), s(&partial), "--config", s(&multi)]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("lacks") && text(&o).contains("`model.multispectral: false`"),
+        "{}",
+        text(&o)
+    );
+    assert!(!partial.exists());
 }
