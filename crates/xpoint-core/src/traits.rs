@@ -51,6 +51,18 @@ pub trait Detector: Send + Sync + std::fmt::Debug {
         Ok(None)
     }
 
+    /// [`detection_map`](Self::detection_map) drawn from `features` this detector already
+    /// found in a `width × height` image, so that a caller holding them does not detect again.
+    /// `None` exactly when `detection_map` gives none.
+    fn detection_map_of(
+        &self,
+        _features: &Features,
+        _width: usize,
+        _height: usize,
+    ) -> Result<Option<ProbMap>> {
+        Ok(None)
+    }
+
     /// This detector bound to images of `spectrum`, for a detector that treats the spectra
     /// apart (a learned network with an encoder per spectrum, `model.multispectral`); every
     /// method of the returned detector then takes its images as that spectrum. The default,

@@ -386,12 +386,23 @@ impl Detector for SurfDetector {
         if !self.config.prob_smoothing {
             return Ok(None);
         }
-        let (w, h) = (image.width(), image.height());
         let features = Features::new(self.keypoints(image)?, None)?;
+        self.detection_map_of(&features, image.width(), image.height())
+    }
+
+    fn detection_map_of(
+        &self,
+        features: &Features,
+        width: usize,
+        height: usize,
+    ) -> Result<Option<ProbMap>> {
+        if !self.config.prob_smoothing {
+            return Ok(None);
+        }
         Ok(Some(ProbMap {
-            width: w,
-            height: h,
-            data: self.config.prob_map(&features, w, h),
+            width,
+            height,
+            data: self.config.prob_map(features, width, height),
         }))
     }
 }
@@ -437,6 +448,10 @@ mod tests {
         let map = smooth.detection_map(&img).unwrap().unwrap();
         assert_eq!((map.width, map.height), (w, h));
         assert_eq!(map.data, cfg.prob_map(&f, w, h));
+        // From the features at hand: the same map, and none without smoothing.
+        let of = smooth.detection_map_of(&f, w, h).unwrap().unwrap();
+        assert_eq!(of.data, map.data);
+        assert!(plain.detection_map_of(&f, w, h).unwrap().is_none());
         // A Gaussian spreads each spike: no pixel stays at 1, mass is kept away from borders.
         assert!(map.data.iter().all(|&v| (0.0..1.0).contains(&v)));
         assert!(map.data.iter().any(|&v| v > 0.2));

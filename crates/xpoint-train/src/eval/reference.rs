@@ -166,7 +166,8 @@ pub(super) fn detect(
         return Ok(Detection { features, pixels });
     }
     let found = detector.detect(image)?;
-    let map = match detector.detection_map(image)? {
+    // From the features at hand: SURF's smoothed map needs only their positions.
+    let map = match detector.detection_map_of(&found, w, h)? {
         Some(m) if (m.width, m.height) == (w, h) && m.data.len() == w * h => m,
         Some(m) => {
             return Err(Error::SizeMismatch {
