@@ -1,6 +1,6 @@
 # The learned pipeline for visible/infrared pairs: the CNN model of the CPU preset
 # (configs/visir-train/xpoint-visir.yaml: RIFT2 pseudo labels on RoadScene's training pairs),
-# fine-tuned for whole-image registration on 256² crops (configs/visir-recipes/r9-larger-crops.yaml), with
+# fine-tuned for whole-image registration on 256×384 crops (configs/visir-recipes/r11-wider-crops.yaml), with
 # guided matching after the first estimate; weights shipped in weights/. Run with:
 #   xpoint register A B --out DIR --config configs/xpoint-visir.yaml
 model:
