@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use xpoint_core::config::keyed;
 use xpoint_core::image::fit_within;
 use xpoint_core::registry::{BuildContext, DetectorConfig};
+use xpoint_core::traits::ProbMap;
 use xpoint_core::{Descriptors, Detector, Error, Features, Image, Keypoint, Result, Spectrum};
 
 use crate::rift2::Rift2Config;
@@ -235,6 +236,29 @@ impl Detector for PyramidDetector {
             out.extend(Self::lift(features, &level, image).keypoints);
         }
         Ok(out)
+    }
+
+    /// The wrapped detector's own map (SURF's `prob_smoothing`) of every level's keypoints at
+    /// full resolution; none, without detecting, when it draws none.
+    fn detection_map(&self, image: &Image) -> Result<Option<ProbMap>> {
+        let (w, h) = (image.width(), image.height());
+        if self
+            .inner
+            .detection_map_of(&Features::default(), w, h)?
+            .is_none()
+        {
+            return Ok(None);
+        }
+        self.detection_map_of(&Features::new(self.keypoints(image)?, None)?, w, h)
+    }
+
+    fn detection_map_of(
+        &self,
+        features: &Features,
+        width: usize,
+        height: usize,
+    ) -> Result<Option<ProbMap>> {
+        self.inner.detection_map_of(features, width, height)
     }
 
     /// Prepares the wrapped detector for every level's size.

@@ -11,6 +11,7 @@ use xpoint_core::registry::{catalog, check_example, BuildContext, DetectorConfig
 use xpoint_core::{Descriptors, Detector, Features, Image, Keypoint, Result};
 use xpoint_detectors::pyramid::{PyramidConfig, PyramidDetector};
 use xpoint_detectors::rift2::{Rift2Config, Rift2Detector};
+use xpoint_detectors::surf::{SurfConfig, SurfDetector};
 
 /// One keypoint at the intensity centroid of the image (characteristic scale 3 px), with the
 /// level's size as its 2-D descriptor: a detector whose answer is known at every scale.
@@ -140,6 +141,25 @@ fn rift2_levels_concatenate_with_one_descriptor_length() {
     let (a, b) = det.detect_pair(&img, &other).unwrap();
     assert_eq!(a, f);
     assert_eq!(b, det.detect(&other).unwrap());
+}
+
+#[test]
+fn surf_smoothing_maps_every_levels_keypoints_and_rift2_draws_none() {
+    let img = crop("data/thermal-optical/thermal.png", 100, 50, 240, 180);
+    let cfg = SurfConfig {
+        prob_smoothing: true,
+        ..SurfConfig::default()
+    };
+    let surf = SurfDetector::new(cfg.clone()).unwrap();
+    let det = PyramidDetector::new(Box::new(surf), vec![1.0, FRAC_1_SQRT_2]).unwrap();
+    let kps = Features::new(det.keypoints(&img).unwrap(), None).unwrap();
+    assert!(!kps.is_empty());
+    let map = det.detection_map(&img).unwrap().unwrap();
+    assert_eq!((map.width, map.height), (img.width(), img.height()));
+    assert_eq!(map.data, cfg.prob_map(&kps, img.width(), img.height()));
+    let rift2 = Rift2Detector::new(Rift2Config::default()).unwrap();
+    let det = PyramidDetector::new(Box::new(rift2), vec![1.0, FRAC_1_SQRT_2]).unwrap();
+    assert!(det.detection_map(&img).unwrap().is_none());
 }
 
 #[test]
