@@ -21,18 +21,20 @@ use crate::errors::{guarded, Failure};
 
 /// `(keypoints, descriptors)` of one image by the config's detector, as `xpoint detect`.
 #[pyfunction]
-#[pyo3(signature = (image, config_path=None, config_text=None, weights=None))]
+#[pyo3(signature = (image, config_path=None, config_text=None, weights=None, thermal=false))]
 fn detect<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
     config_path: Option<PathBuf>,
     config_text: Option<String>,
     weights: Option<PathBuf>,
+    thermal: bool,
 ) -> PyResult<Bound<'py, PyTuple>> {
     let source = ConfigSource::from_args(config_path, config_text).map_err(|f| f.raise(py))?;
     let (detector, size) = py
         .detach(|| guarded(|| pipeline::build_detector(&source, weights.as_deref())))
         .map_err(|f| f.raise(py))?;
+    let detector = pipeline::for_spectrum(detector.as_ref(), thermal).unwrap_or(detector);
     pipeline::detect_with(py, detector.as_ref(), size, image)
 }
 

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
-use xpoint::{Detector, Error};
+use xpoint::{Detector, Error, Spectrum};
 
 use crate::arrays;
 use crate::config::{self, ConfigSource};
@@ -63,14 +63,19 @@ impl NativePipeline {
         arrays::registration(py, &reg)
     }
 
-    /// Keypoints and descriptors of one image by the pipeline's detector.
+    /// Keypoints and descriptors of one image by the pipeline's detector; `thermal` takes the
+    /// image as thermal (a model with an encoder per spectrum runs its thermal one).
+    #[pyo3(signature = (image, thermal=false))]
     fn detect<'py>(
         &self,
         py: Python<'py>,
         image: &Bound<'py, PyAny>,
+        thermal: bool,
     ) -> PyResult<Bound<'py, PyTuple>> {
         let size = (self.pipeline.max_pixels, self.pipeline.downscale);
-        detect_with(py, self.pipeline.detector.as_ref(), size, image)
+        let bound = for_spectrum(self.pipeline.detector.as_ref(), thermal);
+        let detector = bound.as_deref().unwrap_or(self.pipeline.detector.as_ref());
+        detect_with(py, detector, size, image)
     }
 
     /// The resolved config (every default filled in) as YAML, as `register --out` writes it.
@@ -104,6 +109,14 @@ pub fn build_detector(source: &ConfigSource, weights: Option<&Path>) -> Outcome<
         .map_err(fail)?;
     let detector = cfg.build_detector(&ctx).map_err(fail)?;
     Ok((detector, (cfg.infer.max_pixels, cfg.infer.downscale)))
+}
+
+/// The detector bound to thermal images when `thermal` is set and it treats the spectra apart
+/// (`model.multispectral`), as `xpoint detect --thermal`; `None` means `detector` itself.
+pub fn for_spectrum(detector: &dyn Detector, thermal: bool) -> Option<Box<dyn Detector>> {
+    thermal
+        .then(|| detector.for_spectrum(Spectrum::Thermal))
+        .flatten()
 }
 
 /// `(keypoints, descriptors)` of `image` by `detector` within the working size `(max_pixels,

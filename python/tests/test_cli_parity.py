@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +100,62 @@ def test_learned_pipeline_with_weights_equals_cli(cli, tmp_path: Path) -> None:
     )
     reg = xpoint.register(VISIBLE, VISIBLE_WARPED, config=config, weights=weights)
     assert_same_as_cli(reg, report)
+
+
+MULTISPECTRAL = """
+model:
+  multispectral: true
+  encoder: { type: cnn, channels: [1, 8, 8, 16, 16] }
+  heads:
+    interest_point: { type: cell65, hidden: 16 }
+    descriptor: { type: dense, hidden: 16, dim: 16 }
+train: { batch_size: 1, crop: [64, 64], lr: 0.001 }
+infer:
+  detector: { type: learned }
+"""
+
+
+def _features(f: dict) -> tuple:
+    keypoints = np.array([[k["x"], k["y"]] for k in f["keypoints"]], dtype=np.float32)
+    return keypoints.reshape(-1, 2), np.array(f["descriptors"], dtype=np.float32)
+
+
+def test_detect_thermal_runs_the_thermal_encoder_as_the_cli(cli, tmp_path: Path) -> None:
+    """`thermal=True` is `detect --thermal`: a model with an encoder per spectrum (trained
+    for one step here, so that the two encoders differ) describes through its thermal one."""
+    data = tmp_path / "data"
+    for modality, image in (("vis", VISIBLE), ("ir", THERMAL)):
+        (data / modality).mkdir(parents=True)
+        (data / modality / "a.png").write_bytes(image.read_bytes())
+    points = [[(i * 37) % 640, (i * 53) % 512] for i in range(80)]
+    header = '{"format":"xpoint-labels","version":1,"modalities":["vis","ir"],"config":null}'
+    row = json.dumps(
+        {"name": "a.png", "width": 640, "height": 512, "shared": True,
+         "first": points, "second": points}
+    )
+    (tmp_path / "labels.jsonl").write_text(header + "\n" + row + "\n")
+    config = tmp_path / "config.yaml"
+    config.write_text(MULTISPECTRAL)
+    done = cli.run(
+        "train", "--config", config, "--labels", tmp_path / "labels.jsonl", "--data", data,
+        "--out", tmp_path / "run", "--quiet", "--steps", "1",
+    )
+    assert done.returncode == 0, done.stderr
+    weights = tmp_path / "run" / "final.safetensors"
+    pipeline = xpoint.Pipeline(config, weights=weights)
+    results = {}
+    for thermal in (False, True):
+        extra = ("--config", config, "--weights", weights) + (("--thermal",) if thermal else ())
+        want = _features(cli.detect(THERMAL, tmp_path / f"f{thermal}.json", *extra))
+        for got in (
+            xpoint.detect(THERMAL, config=config, weights=weights, thermal=thermal),
+            pipeline.detect(THERMAL, thermal=thermal),
+        ):
+            assert np.array_equal(got[0][:, :2], want[0])
+            assert np.array_equal(got[1], want[1])
+        results[thermal] = want
+    optical, thermal = results[False], results[True]
+    assert optical[0].shape != thermal[0].shape or not np.array_equal(optical[1], thermal[1])
 
 
 def test_above_the_working_size_equals_cli(cli, tmp_path: Path) -> None:

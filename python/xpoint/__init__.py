@@ -150,12 +150,14 @@ class Pipeline:
         """
         return Registration(**self._native.register(_image(first), _image(second)))
 
-    def detect(self, image: ImageLike) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    def detect(
+        self, image: ImageLike, thermal: bool = False
+    ) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         """Keypoints and descriptors of one image by this pipeline's detector.
 
-        See :func:`detect` for the arrays returned.
+        See :func:`detect` for the arrays returned and for ``thermal``.
         """
-        return self._native.detect(_image(image))
+        return self._native.detect(_image(image), thermal=thermal)
 
     @property
     def config_yaml(self) -> str:
@@ -182,8 +184,13 @@ def detect(
     image: ImageLike,
     config: ConfigLike = None,
     weights: Optional[PathLike] = None,
+    thermal: bool = False,
 ) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
     """Keypoints and descriptors of one image by the config's detector, as ``xpoint detect``.
+
+    ``thermal=True`` takes the image as thermal, as ``xpoint detect --thermal``: a model with an
+    encoder per spectrum (``model.multispectral``) then runs its thermal encoder instead of the
+    optical one; every other detector treats all images alike and ignores it.
 
     Returns:
         ``(keypoints, descriptors)``: keypoints ``(N, 5)`` ``float32`` with columns x, y,
@@ -194,7 +201,9 @@ def detect(
     Raises:
         The exceptions of :class:`Pipeline` and :meth:`Pipeline.register`.
     """
-    return _xpoint.detect(_image(image), *_config_args(config), weights=_path(weights))
+    return _xpoint.detect(
+        _image(image), *_config_args(config), weights=_path(weights), thermal=thermal
+    )
 
 
 def components() -> List[Component]:
