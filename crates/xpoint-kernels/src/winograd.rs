@@ -131,6 +131,20 @@ pub struct Epilogue {
 }
 
 impl Epilogue {
+    /// Channel `oc`'s epilogue of one value.
+    #[inline]
+    pub fn value(&self, oc: usize, v: f32) -> f32 {
+        let mut y = v + self.bias[oc];
+        if self.relu_before {
+            y = y.max(0.0);
+        }
+        y = y * self.scale[oc] + self.shift[oc];
+        if self.relu_after {
+            y = y.max(0.0);
+        }
+        y
+    }
+
     /// Applies channel `oc`'s epilogue to `v` in place.
     pub fn apply(&self, oc: usize, v: &mut [f32]) {
         let (b, a, s) = (self.bias[oc], self.scale[oc], self.shift[oc]);

@@ -128,15 +128,15 @@ pub fn conv_block_eval_pooled(
         Post::BnRelu(_) => (false, true),
         Post::Identity | Post::Bn(_) => (false, false),
     };
+    let epi = winograd::Epilogue {
+        bias,
+        scale,
+        shift,
+        relu_before,
+        relu_after,
+    };
     let chw = c * h * w;
     if !pool && conv_stencil::fits(c, kh, kw, pad, h, w) {
-        let epi = winograd::Epilogue {
-            bias,
-            scale,
-            shift,
-            relu_before,
-            relu_after,
-        };
         let mut out = vec![0f32; b * o * h * w];
         let mut run = |xs: &[f32]| {
             for (bi, dst) in out.chunks_exact_mut(o * h * w).enumerate() {
@@ -153,13 +153,6 @@ pub fn conv_block_eval_pooled(
         let g = winograd::Geometry { c, o, h, w, pool };
         let (ho, wo) = g.out_hw();
         let u = winograd::transform_kernel(&ws, o, c);
-        let epi = winograd::Epilogue {
-            bias,
-            scale,
-            shift,
-            relu_before,
-            relu_after,
-        };
         let mut out = vec![0f32; b * o * ho * wo];
         let mut run = |xs: &[f32]| {
             for (bi, dst) in out.chunks_exact_mut((o * ho * wo).max(1)).enumerate() {
@@ -171,17 +164,7 @@ pub fn conv_block_eval_pooled(
         }
         return Ok(Tensor::from_vec(out, (b, o, ho, wo), &Device::Cpu)?);
     }
-    let f = move |oc: usize, v: f32| {
-        let mut y = v + bias[oc];
-        if relu_before {
-            y = y.max(0.0);
-        }
-        y = y * scale[oc] + shift[oc];
-        if relu_after {
-            y = y.max(0.0);
-        }
-        y
-    };
+    let f = |oc: usize, v: f32| epi.value(oc, v);
     let (ho, wo) = p.out_hw();
     let mut out = vec![0f32; b * o * ho * wo];
     let (mut padded, mut wide) = (SCRATCH.take(), SCRATCH.take());
