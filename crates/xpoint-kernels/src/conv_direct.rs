@@ -110,7 +110,7 @@ pub fn pad_plane_into(x: &[f32], p: &Plane, mode: PadMode, out: &mut Vec<f32>) {
 
 /// Sets `v`'s length to `len` without clearing what it held (only new elements are zeroed):
 /// for buffers that are overwritten entirely.
-fn resize_stale(v: &mut Vec<f32>, len: usize) {
+pub(crate) fn resize_stale(v: &mut Vec<f32>, len: usize) {
     if v.len() >= len {
         v.truncate(len);
     } else {

@@ -15,7 +15,7 @@ use std::cell::RefCell;
 use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
-use crate::conv_direct::{reflect, PadMode};
+use crate::conv_direct::{reflect, resize_stale, PadMode};
 
 /// Bytes of `V` and `M` a band aims at (about a core's L2).
 const BAND_BYTES: usize = 1 << 20;
@@ -90,14 +90,6 @@ thread_local! {
     /// A band's `V`, `M` and row-transform buffers, reused across bands and layers.
     static BAND: RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> =
         const { RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
-}
-
-fn resize_stale(v: &mut Vec<f32>, len: usize) {
-    if v.len() >= len {
-        v.truncate(len);
-    } else {
-        v.resize(len, 0.0);
-    }
 }
 
 /// Padded row `r` (input row `r − 1`) of channel `ci`, `wq` wide, into `dst`.

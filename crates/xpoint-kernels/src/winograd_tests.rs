@@ -86,19 +86,9 @@ fn identity(o: usize) -> Epilogue {
     }
 }
 
-/// The epilogue as a plain function, for the nested loops.
+/// The epilogue one value at a time, for the nested loops (the kernel applies it to rows).
 fn as_fn(e: &Epilogue) -> impl Fn(usize, f32) -> f32 + '_ {
-    move |o, v| {
-        let mut y = v + e.bias[o];
-        if e.relu_before {
-            y = y.max(0.0);
-        }
-        y = y * e.scale[o] + e.shift[o];
-        if e.relu_after {
-            y = y.max(0.0);
-        }
-        y
-    }
+    move |o, v| e.value(o, v)
 }
 
 #[test]

@@ -7,18 +7,9 @@
 
 use xpoint_core::{Detector, Image};
 use xpoint_detectors::rift2::{Rift2Config, Rift2Detector};
-use xpoint_detectors::surf::{SurfConfig, SurfDetector};
 
-/// A `w × h` crop at `(x0, y0)` of a shipped image, so the debug build stays quick.
-fn crop(path: &str, x0: usize, y0: usize, w: usize, h: usize) -> Image {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let img = Image::load(root.join(path)).unwrap().to_gray();
-    let data = (0..h)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .map(|(x, y)| img.get(x + x0, y + y0, 0))
-        .collect();
-    Image::from_gray(w, h, data).unwrap()
-}
+use crate::samples::crop;
+use xpoint_detectors::surf::{SurfConfig, SurfDetector};
 
 fn images() -> Vec<Image> {
     vec![

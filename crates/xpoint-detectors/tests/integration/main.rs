@@ -6,6 +6,7 @@ mod keypoints_only;
 mod pyramid;
 mod rift2_parity;
 mod rift2_unit;
+mod samples;
 mod surf_invariance;
 mod surf_parity;
 mod surf_pins;

@@ -11,6 +11,8 @@ use xpoint_core::registry::{catalog, check_example, BuildContext, DetectorConfig
 use xpoint_core::{Descriptors, Detector, Features, Image, Keypoint, Result};
 use xpoint_detectors::pyramid::{PyramidConfig, PyramidDetector};
 use xpoint_detectors::rift2::{Rift2Config, Rift2Detector};
+
+use crate::samples::crop;
 use xpoint_detectors::surf::{SurfConfig, SurfDetector};
 
 /// One keypoint at the intensity centroid of the image (characteristic scale 3 px), with the
@@ -57,17 +59,6 @@ fn blob(cx: f64, cy: f64) -> Image {
             let (x, y) = ((i % w) as f64 - cx, (i / w) as f64 - cy);
             (-(x * x + y * y) / (2.0 * 25.0)).exp() as f32
         })
-        .collect();
-    Image::from_gray(w, h, data).unwrap()
-}
-
-/// A `w × h` crop at `(x0, y0)` of a shipped image, so the debug build stays quick.
-fn crop(path: &str, x0: usize, y0: usize, w: usize, h: usize) -> Image {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let img = Image::load(root.join(path)).unwrap().to_gray();
-    let data = (0..h)
-        .flat_map(|y| (0..w).map(move |x| (x, y)))
-        .map(|(x, y)| img.get(x + x0, y + y0, 0))
         .collect();
     Image::from_gray(w, h, data).unwrap()
 }
